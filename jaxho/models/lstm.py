@@ -1,0 +1,277 @@
+"""LSTM receiver-trajectory predictor (handover paper, Sec. III-D, Fig. 2 top).
+
+    p (B, T, n_in) ─► Dense(hidden) + act ─► LSTM₁ ─► LSTM₂ ─► LSTM₃ ─► (+ LSTM₁ input) ─► MLP ─► (B, T, n_out)
+
+The network predicts after every sample, so one pass over a padded sequence yields the prediction for every
+prefix. Padding must sit at the end of a sequence (the LSTM is causal, so padded steps never change the
+predictions of the valid ones).
+
+Speed (see ``experiments/bench_train.py``): the input projections of all time steps of a layer are one matmul
+outside the recurrence, the four gates are one fused ``(hidden, 4·hidden)`` matmul inside it, and the backward
+pass is hand-written (:func:`lstm_layer`): the recurrence only carries the ``(B, hidden)`` hidden-state
+gradient, while the weight gradients ``∂W_h``, ``∂W_x`` and the input gradient are each one large matmul over
+all time steps after it, the way cuDNN does it.
+
+Streaming: :meth:`LSTMNet.init_carry` and :meth:`LSTMNet.step` run the same network one sample at a time with
+O(1) work per sample; ``step`` reproduces ``__call__`` row by row.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Callable, Sequence
+
+import flax.linen as nn
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+__all__ = ["LSTMCarry", "LSTMNet", "lstm_layer", "ACTIVATIONS"]
+
+ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
+    "relu": nn.relu,
+    "tanh": jnp.tanh,
+    "gelu": nn.gelu,
+    "silu": nn.silu,
+    "elu": nn.elu,
+}
+
+
+def _activation(name: str) -> Callable[[jax.Array], jax.Array]:
+    if name not in ACTIVATIONS:
+        raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {name!r}")
+    return ACTIVATIONS[name]
+
+
+@flax.struct.dataclass
+class LSTMCarry:
+    """Streaming state of :class:`LSTMNet`: hidden and cell state of every layer.
+
+    h, c: (n_layers, B, hidden).
+    """
+
+    h: jax.Array
+    c: jax.Array
+
+
+# ----------------------------------------------------------------------------------------------------------
+# One LSTM layer over a whole sequence, with a hand-written backward pass.
+# Gate order i, f, g, o (PyTorch's), fused: z = x W_x + h W_h + b, z: (B, 4H).
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _gates(z: jax.Array, c: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """z: (B, 4H) pre-activations, c: (B, H) previous cell → (h, c_new, activated gates (B, 4H))."""
+    H = c.shape[-1]
+    i = jax.nn.sigmoid(z[:, :H])
+    f = jax.nn.sigmoid(z[:, H : 2 * H])
+    g = jnp.tanh(z[:, 2 * H : 3 * H])
+    o = jax.nn.sigmoid(z[:, 3 * H :])
+    c_new = f * c + i * g
+    h = o * jnp.tanh(c_new)
+    return h, c_new, jnp.concatenate([i, f, g, o], axis=-1)
+
+
+def _recurrence(w_h, zx, h0, c0, unroll):
+    """zx: (T, B, 4H) input projections (bias included) → hs (T, B, H), cs (T, B, H), acts (T, B, 4H)."""
+
+    def body(carry, zx_t):
+        h, c = carry
+        z = zx_t + h @ w_h
+        h, c, act = _gates(z, c)
+        return (h, c), (h, c, act)
+
+    _, (hs, cs, acts) = jax.lax.scan(body, (h0, c0), zx, unroll=unroll)
+    return hs, cs, acts
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(6,))
+def lstm_layer(w_x, w_h, b, xs, h0, c0, unroll=1):
+    """One LSTM layer over a time-major sequence.
+
+    w_x: (d, 4H), w_h: (H, 4H), b: (4H,), xs: (T, B, d), h0, c0: (B, H) → hs: (T, B, H).
+    Gates i, f, g, o; c_t = σ(f)·c_{t−1} + σ(i)·tanh(g), h_t = σ(o)·tanh(c_t).
+    """
+    zx = jnp.einsum("tbd,dk->tbk", xs, w_x) + b
+    hs, _, _ = _recurrence(w_h, zx, h0, c0, unroll)
+    return hs
+
+
+def _lstm_fwd(w_x, w_h, b, xs, h0, c0, unroll):
+    zx = jnp.einsum("tbd,dk->tbk", xs, w_x) + b
+    hs, cs, acts = _recurrence(w_h, zx, h0, c0, unroll)
+    return hs, (w_x, w_h, xs, h0, c0, hs, cs, acts)
+
+
+def _lstm_bwd(unroll, res, d_hs):
+    w_x, w_h, xs, h0, c0, hs, cs, acts = res
+    H = h0.shape[-1]
+    c_prev = jnp.concatenate([c0[None], cs[:-1]], axis=0)  # (T, B, H)
+    h_prev = jnp.concatenate([h0[None], hs[:-1]], axis=0)  # (T, B, H)
+    w_h_t = w_h.T
+
+    def body(carry, inp):
+        dh_next, dc_next = carry
+        dh_out, act, c, cp = inp
+        i, f, g, o = act[:, :H], act[:, H : 2 * H], act[:, 2 * H : 3 * H], act[:, 3 * H :]
+        dh = dh_out + dh_next
+        tc = jnp.tanh(c)
+        dc = dc_next + dh * o * (1.0 - tc * tc)
+        dz = jnp.concatenate(
+            [
+                dc * g * i * (1.0 - i),
+                dc * cp * f * (1.0 - f),
+                dc * i * (1.0 - g * g),
+                dh * tc * o * (1.0 - o),
+            ],
+            axis=-1,
+        )  # (B, 4H)
+        return (dz @ w_h_t, dc * f), dz
+
+    zeros = jnp.zeros_like(h0)
+    (dh0, dc0), dzs = jax.lax.scan(
+        body, (zeros, zeros), (d_hs, acts, cs, c_prev), reverse=True, unroll=unroll
+    )
+    # Everything that does not feed the recurrence: one large matmul each over all T·B rows.
+    d_w_h = jnp.einsum("tbh,tbk->hk", h_prev, dzs)
+    d_w_x = jnp.einsum("tbd,tbk->dk", xs, dzs)
+    d_b = dzs.sum(axis=(0, 1))
+    d_xs = jnp.einsum("tbk,dk->tbd", dzs, w_x)
+    return d_w_x, d_w_h, d_b, d_xs, dh0, dc0
+
+
+lstm_layer.defvjp(_lstm_fwd, _lstm_bwd)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Flax modules
+# ----------------------------------------------------------------------------------------------------------
+
+
+class _LSTMLayer(nn.Module):
+    """Parameters of one fused LSTM layer (input width ``d_in``); called on a whole sequence."""
+
+    hidden: int
+    d_in: int
+    dtype: Any = jnp.float32
+    param_dtype: Any = jnp.float32
+    unroll: int = 1
+
+    def setup(self):
+        H = self.hidden
+
+        def bias_init(key, shape, dtype):  # forget-gate bias 1 (Jozefowicz et al. 2015)
+            return jnp.zeros(shape, dtype).at[H : 2 * H].set(1.0)
+
+        self.w_x = self.param("w_x", nn.initializers.lecun_normal(), (self.d_in, 4 * H), self.param_dtype)
+        self.w_h = self.param("w_h", nn.initializers.orthogonal(column_axis=-1), (H, 4 * H), self.param_dtype)
+        self.b = self.param("b", bias_init, (4 * H,), self.param_dtype)
+
+    def weights(self) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """(w_x (d_in, 4H), w_h (H, 4H), b (4H,)) in the compute dtype."""
+        return (
+            jnp.asarray(self.w_x, self.dtype),
+            jnp.asarray(self.w_h, self.dtype),
+            jnp.asarray(self.b, self.dtype),
+        )
+
+    def __call__(self, xs: jax.Array, h0: jax.Array, c0: jax.Array) -> jax.Array:
+        """xs: (T, B, d_in) time-major, h0, c0: (B, H) → hs (T, B, H)."""
+        w_x, w_h, b = self.weights()
+        return lstm_layer(w_x, w_h, b, xs, h0, c0, self.unroll)
+
+    def cell(self, h: jax.Array, c: jax.Array, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """One step: h, c (B, H), x (B, d_in) → (h, c)."""
+        w_x, w_h, b = self.weights()
+        h, c, _ = _gates(x @ w_x + b + h @ w_h, c)
+        return h, c
+
+
+class LSTMNet(nn.Module):
+    """Fig. 2 (top): Dense + act → ``n_layers`` stacked LSTMs with a residual around them → MLP → n_out.
+
+    Attributes:
+      n_out: outputs m (84 for abs/rel DMP parameters + β, s; 164 for separate arms).
+      hidden: width of the input layer and of every LSTM (the residual needs them equal).
+      n_layers: stacked LSTM layers.
+      mlp: hidden widths of the output MLP (each followed by ``activation``); the last layer is linear.
+      activation: name in :data:`ACTIVATIONS`.
+      dropout: rate on the LSTM output (before the residual) and between MLP layers; 0 disables it.
+      unroll: ``lax.scan`` unroll of the recurrence (a compile-time/speed trade-off).
+      dtype / param_dtype: compute and parameter dtypes (float32 by default, also with jax_enable_x64).
+
+    ``__call__(x, mask=None, deterministic=True)``: x (B, T, n_in) → (B, T, n_out); row t depends on samples
+    0..t only. ``mask`` (B, T) is accepted for interface parity with :class:`TransformerNet` and ignored
+    (padding must be at the end).
+    """
+
+    n_out: int
+    hidden: int = 256
+    n_layers: int = 3
+    mlp: Sequence[int] = (256,)
+    activation: str = "relu"
+    dropout: float = 0.0
+    unroll: int = 1
+    dtype: Any = jnp.float32
+    param_dtype: Any = jnp.float32
+
+    def setup(self):
+        kw = dict(dtype=self.dtype, param_dtype=self.param_dtype)
+        self.embed = nn.Dense(self.hidden, name="embed", **kw)
+        self.layers = [
+            _LSTMLayer(self.hidden, self.hidden, unroll=self.unroll, name=f"lstm_{k}", **kw)
+            for k in range(self.n_layers)
+        ]
+        self.head_hidden = [nn.Dense(w, name=f"mlp_{k}", **kw) for k, w in enumerate(self.mlp)]
+        self.head_out = nn.Dense(self.n_out, name="out", **kw)
+        self.drop = nn.Dropout(self.dropout)
+
+    def _head(self, y: jax.Array, deterministic: bool) -> jax.Array:
+        act = _activation(self.activation)
+        for layer in self.head_hidden:
+            y = act(layer(y))
+            if self.dropout > 0:
+                y = self.drop(y, deterministic=deterministic)
+        return self.head_out(y)
+
+    def __call__(self, x: jax.Array, mask: jax.Array | None = None, deterministic: bool = True) -> jax.Array:
+        """x: (B, T, n_in) → (B, T, n_out)."""
+        del mask
+        x = jnp.asarray(x, self.dtype)
+        B = x.shape[0]
+        act = _activation(self.activation)
+        u = act(self.embed(x))  # (B, T, H)
+        hs = jnp.swapaxes(u, 0, 1)  # (T, B, H) time-major for the scans
+        zero = jnp.zeros((B, self.hidden), self.dtype)
+        for layer in self.layers:
+            hs = layer(hs, zero, zero)
+        y = jnp.swapaxes(hs, 0, 1)
+        if self.dropout > 0:
+            y = self.drop(y, deterministic=deterministic)
+        y = y + u  # residual: last LSTM output + first LSTM input
+        return self._head(y, deterministic)
+
+    # ----- streaming -----
+
+    def init_carry(self, batch_size: int) -> LSTMCarry:
+        """Zero state for ``batch_size`` streams (no parameters needed)."""
+        z = jnp.zeros((self.n_layers, batch_size, self.hidden), self.dtype)
+        return LSTMCarry(h=z, c=z)
+
+    def step(self, carry: LSTMCarry, x_t: jax.Array) -> tuple[LSTMCarry, jax.Array]:
+        """One sample: x_t (B, n_in) → (new carry, y_t (B, n_out)); equals row t of ``__call__``.
+
+        Call as ``model.apply(params, carry, x_t, method=LSTMNet.step)``.
+        """
+        x_t = jnp.asarray(x_t, self.dtype)
+        act = _activation(self.activation)
+        u = act(self.embed(x_t))  # (B, H)
+        h_in = u
+        hs, cs = [], []
+        for k, layer in enumerate(self.layers):
+            h, c = layer.cell(carry.h[k], carry.c[k], h_in)
+            hs.append(h)
+            cs.append(c)
+            h_in = h
+        y = self._head(h_in + u, deterministic=True)
+        return LSTMCarry(h=jnp.stack(hs), c=jnp.stack(cs)), y

@@ -1,0 +1,112 @@
+"""Transformer-encoder receiver-trajectory predictor (handover paper, Sec. III-D, Fig. 2 bottom).
+
+    p (B, T, n_in) ─► Dense(d_model) ─► + positional encoding ─► n_layers × encoder (causal) ─► MLP ─► (B, T, n_out)
+
+The paper feeds "the last row of the output matrix" to the MLP. With a causal mask, row t of one pass is exactly
+that last row for the prefix 0..t, so one pass yields the prediction for every prefix.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxho.models.lstm import _activation
+
+__all__ = ["TransformerNet", "sinusoidal_encoding"]
+
+
+def sinusoidal_encoding(T: int, d: int) -> np.ndarray:
+    """Vaswani et al. positional encoding, (T, d) float32 (computed in numpy: static, x64-independent)."""
+    pos = np.arange(T, dtype=np.float64)[:, None]
+    k = np.arange(0, d, 2, dtype=np.float64)
+    angle = pos / np.power(10000.0, k / d)
+    pe = np.zeros((T, d), np.float64)
+    pe[:, 0::2] = np.sin(angle)
+    pe[:, 1::2] = np.cos(angle)[:, : d // 2]
+    return pe.astype(np.float32)
+
+
+class _EncoderLayer(nn.Module):
+    """Pre-LayerNorm encoder block: x + MHA(LN(x)), then x + FFN(LN(x))."""
+
+    d_model: int
+    n_heads: int
+    ff_dim: int
+    activation: str
+    dropout: float
+    dtype: Any
+    param_dtype: Any
+
+    @nn.compact
+    def __call__(self, x: jax.Array, attn_mask: jax.Array, deterministic: bool) -> jax.Array:
+        """x: (B, T, d_model), attn_mask: (B, 1, T, T) bool → (B, T, d_model)."""
+        kw = dict(dtype=self.dtype, param_dtype=self.param_dtype)
+        h = nn.LayerNorm(**kw)(x)
+        h = nn.MultiHeadDotProductAttention(
+            num_heads=self.n_heads, dropout_rate=self.dropout, deterministic=deterministic, **kw
+        )(h, h, mask=attn_mask)
+        x = x + nn.Dropout(self.dropout)(h, deterministic=deterministic)
+        h = nn.LayerNorm(**kw)(x)
+        h = _activation(self.activation)(nn.Dense(self.ff_dim, **kw)(h))
+        h = nn.Dense(self.d_model, **kw)(h)
+        return x + nn.Dropout(self.dropout)(h, deterministic=deterministic)
+
+
+class TransformerNet(nn.Module):
+    """Fig. 2 (bottom): Dense → + positional encoding → causal encoder stack → MLP → n_out, for every prefix.
+
+    Attributes:
+      n_out: outputs m.
+      d_model, n_layers, n_heads, ff_dim: encoder sizes (d_model divisible by n_heads).
+      mlp: hidden widths of the output MLP (each followed by ``activation``).
+      activation: name in ``jaxho.models.lstm.ACTIVATIONS``; also after the input Dense.
+      dropout: rate in attention, residual branches and MLP; 0 disables it.
+      dtype / param_dtype: compute and parameter dtypes.
+
+    ``__call__(x, mask=None, deterministic=True)``: x (B, T, n_in), mask (B, T) bool/0-1 valid samples
+    → (B, T, n_out), row t computed from samples 0..t only (and, with ``mask``, only from valid ones).
+    """
+
+    n_out: int
+    d_model: int = 256
+    n_layers: int = 4
+    n_heads: int = 4
+    ff_dim: int = 512
+    mlp: Sequence[int] = (256,)
+    activation: str = "relu"
+    dropout: float = 0.0
+    dtype: Any = jnp.float32
+    param_dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jax.Array, mask: jax.Array | None = None, deterministic: bool = True) -> jax.Array:
+        """x: (B, T, n_in), mask: (B, T) or None → (B, T, n_out)."""
+        if self.d_model % self.n_heads:
+            raise ValueError(f"d_model ({self.d_model}) must be divisible by n_heads ({self.n_heads})")
+        kw = dict(dtype=self.dtype, param_dtype=self.param_dtype)
+        act = _activation(self.activation)
+        x = jnp.asarray(x, self.dtype)
+        B, T, _ = x.shape
+        h = act(nn.Dense(self.d_model, name="embed", **kw)(x))
+        h = h + jnp.asarray(sinusoidal_encoding(T, self.d_model), self.dtype)
+        attn = jnp.tril(jnp.ones((T, T), bool))[None, None]  # (1, 1, T, T): query t sees keys 0..t
+        if mask is not None:
+            valid = jnp.asarray(mask).astype(bool)  # (B, T)
+            # keys must be valid; a query with no valid key (left padding) keeps key 0..t so it stays finite
+            attn = attn & valid[:, None, None, :]
+            attn = attn | ~jnp.any(attn, axis=-1, keepdims=True) & jnp.tril(jnp.ones((T, T), bool))
+        attn = jnp.broadcast_to(attn, (B, 1, T, T))
+        for k in range(self.n_layers):
+            h = _EncoderLayer(
+                self.d_model, self.n_heads, self.ff_dim, self.activation, self.dropout, name=f"layer_{k}", **kw
+            )(h, attn, deterministic)
+        h = nn.LayerNorm(name="ln_out", **kw)(h)
+        for k, w in enumerate(self.mlp):
+            h = act(nn.Dense(w, name=f"mlp_{k}", **kw)(h))
+            h = nn.Dropout(self.dropout)(h, deterministic=deterministic)
+        return nn.Dense(self.n_out, name="out", **kw)(h)

@@ -1,0 +1,159 @@
+"""Tests of jaxho.models: shapes, causality, streaming = full sequence, hand-written LSTM gradient, configs."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxho import models
+from jaxho.models import LSTMNet, TransformerNet
+from jaxho.models.lstm import _recurrence
+
+B, T, D_IN, N_OUT = 3, 8, 12, 7
+LSTM_CFG = {"kind": "lstm", "n_in": D_IN, "n_out": N_OUT, "hidden": 16, "mlp": [16]}
+TF_CFG = {"kind": "transformer", "n_in": D_IN, "n_out": N_OUT, "d_model": 16, "n_heads": 2, "ff_dim": 32,
+          "n_layers": 2, "mlp": [16]}
+
+
+@pytest.fixture(scope="module")
+def lstm():
+    model, params = models.init(LSTM_CFG, jax.random.key(0))
+    return model, params, jax.jit(model.apply), jax.jit(lambda p, c, x: model.apply(p, c, x, method=LSTMNet.step))
+
+
+@pytest.fixture(scope="module")
+def tf():
+    model, params = models.init(TF_CFG, jax.random.key(1))
+    return model, params, jax.jit(model.apply)
+
+
+@pytest.fixture(scope="module")
+def x():
+    return jax.random.normal(jax.random.key(2), (B, T, D_IN), jnp.float32)
+
+
+def _sigmoid(z):
+    return 1.0 / (1.0 + np.exp(-z))
+
+
+def _numpy_lstm_net(params, x):
+    """Independent float64 reference of Fig. 2 (top): Dense+relu → 3 LSTMs (+ residual) → MLP."""
+    p = jax.tree.map(lambda a: np.asarray(a, np.float64), params["params"])
+    u = np.maximum(x @ p["embed"]["kernel"] + p["embed"]["bias"], 0.0)  # (B, T, H)
+    hs = u
+    for k in range(3):
+        lp = p[f"lstm_{k}"]
+        H = lp["w_h"].shape[0]
+        h = np.zeros((x.shape[0], H))
+        c = np.zeros((x.shape[0], H))
+        out = []
+        for t in range(x.shape[1]):
+            z = hs[:, t] @ lp["w_x"] + h @ lp["w_h"] + lp["b"]
+            i, f, g, o = _sigmoid(z[:, :H]), _sigmoid(z[:, H:2 * H]), np.tanh(z[:, 2 * H:3 * H]), _sigmoid(z[:, 3 * H:])
+            c = f * c + i * g
+            h = o * np.tanh(c)
+            out.append(h)
+        hs = np.stack(out, 1)
+    y = np.maximum((hs + u) @ p["mlp_0"]["kernel"] + p["mlp_0"]["bias"], 0.0)
+    return y @ p["out"]["kernel"] + p["out"]["bias"]
+
+
+def test_lstm_matches_numpy_reference(lstm, x):
+    model, params, apply, _ = lstm
+    y = apply(params, x)
+    assert y.shape == (B, T, N_OUT) and y.dtype == jnp.float32
+    np.testing.assert_allclose(y, _numpy_lstm_net(params, np.asarray(x, np.float64)), atol=2e-5, rtol=1e-4)
+
+
+def test_lstm_streaming_equals_full_sequence(lstm, x):
+    model, params, apply, step = lstm
+    y_full = apply(params, x)
+    carry = model.init_carry(B)
+    assert carry.h.shape == (3, B, 16)
+    ys = []
+    for t in range(T):
+        carry, y_t = step(params, carry, x[:, t])
+        ys.append(y_t)
+    np.testing.assert_allclose(np.stack(ys, 1), y_full, atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("which", ["lstm", "tf"])
+def test_causal_prefix_predictions(which, lstm, tf, x):
+    params, apply = (lstm[1], lstm[2]) if which == "lstm" else (tf[1], tf[2])
+    y = apply(params, x)
+    t0 = 5
+    x2 = x.at[:, t0:].set(x[:, t0:] + 3.0)
+    y2 = apply(params, x2)
+    np.testing.assert_allclose(y2[:, :t0], y[:, :t0], atol=1e-5)
+    assert np.abs(np.asarray(y2[:, t0:] - y[:, t0:])).max() > 1e-3  # the future does matter once seen
+    if which == "tf":  # row t is the prediction for the prefix 0..t, as a shorter input would give
+        np.testing.assert_allclose(apply(params, x[:, :t0]), y[:, :t0], atol=1e-5)
+
+
+def test_transformer_key_mask(tf, x):
+    _, params, apply = tf
+    mask = jnp.ones((B, T), bool).at[:, :2].set(False)  # left padding
+    y = apply(params, x, mask)
+    y2 = apply(params, x.at[:, :2].set(100.0), mask)
+    np.testing.assert_allclose(y2[:, 2:], y[:, 2:], atol=1e-5)
+    assert np.all(np.isfinite(y2))
+    assert np.abs(np.asarray(apply(params, x.at[:, :2].set(100.0)) - y)).max() > 1e-3  # unmasked: it matters
+
+
+def test_lstm_layer_custom_vjp_matches_autodiff():
+    k = jax.random.split(jax.random.key(3), 7)
+    H, d = 6, 5
+    args = (jax.random.normal(k[0], (d, 4 * H)) * 0.5, jax.random.normal(k[1], (H, 4 * H)) * 0.5,
+            jax.random.normal(k[2], (4 * H,)) * 0.5, jax.random.normal(k[3], (T, 2, d)),
+            jax.random.normal(k[4], (2, H)), jax.random.normal(k[5], (2, H)))
+    ct = jax.random.normal(k[6], (T, 2, H))
+
+    def ref(w_x, w_h, b, xs, h0, c0):
+        return _recurrence(w_h, jnp.einsum("tbd,dk->tbk", xs, w_x) + b, h0, c0, 1)[0]
+
+    argnums = tuple(range(6))
+    g = jax.grad(lambda *a: jnp.sum(models.lstm_layer(*a) * ct), argnums)(*args)
+    g_ref = jax.grad(lambda *a: jnp.sum(ref(*a) * ct), argnums)(*args)
+    for a, b_ in zip(g, g_ref):
+        np.testing.assert_allclose(a, b_, atol=1e-5, rtol=1e-4)
+
+
+def test_dropout_only_when_training(x):
+    cfg = dict(LSTM_CFG, dropout=0.5)
+    model, params = models.init(cfg, jax.random.key(0))
+    y0 = model.apply(params, x)
+    np.testing.assert_allclose(model.apply(params, x, deterministic=True), y0)
+    y1 = model.apply(params, x, deterministic=False, rngs={"dropout": jax.random.key(5)})
+    assert np.abs(np.asarray(y1 - y0)).max() > 1e-3
+
+
+def test_x64_mode_keeps_float32():
+    with jax.enable_x64(True):
+        for cfg in (LSTM_CFG, dict(TF_CFG, n_layers=1)):
+            model, params = models.init(cfg, jax.random.key(0))
+            x64 = np.random.default_rng(0).normal(size=(2, 4, D_IN))  # float64 input
+            y = model.apply(params, x64)
+            assert y.dtype == jnp.float32 and np.all(np.isfinite(y))
+            assert all(a.dtype == jnp.float32 for a in jax.tree.leaves(params))
+        model, params = models.init(LSTM_CFG, jax.random.key(0))
+        carry, y_t = model.apply(params, model.init_carry(2), x64[:, 0], method=LSTMNet.step)
+        assert y_t.dtype == jnp.float32 and carry.h.dtype == jnp.float32
+
+
+def test_build_and_config_validation():
+    cfg = models.normalize_config({"kind": "lstm", "n_in": 12, "n_out": 84})
+    assert cfg["hidden"] == 256 and cfg["n_layers"] == 3
+    m = models.build(cfg)
+    assert isinstance(m, LSTMNet) and m.n_out == 84 and m.hidden == 256
+    t = models.build({"kind": "transformer", "n_in": 12, "n_out": 164})
+    assert isinstance(t, TransformerNet) and (t.d_model, t.n_layers, t.n_heads) == (256, 4, 4)
+    with pytest.raises(ValueError, match="kind"):
+        models.build({"kind": "gru", "n_in": 12, "n_out": 84})
+    with pytest.raises(ValueError, match="n_out"):
+        models.build({"kind": "lstm", "n_in": 12})
+    with pytest.raises(ValueError, match="unknown keys.*hiden"):
+        models.build({"kind": "lstm", "n_in": 12, "n_out": 84, "hiden": 3})
+    with pytest.raises(ValueError, match="n_heads"):
+        models.build({"kind": "transformer", "n_in": 12, "n_out": 84, "d_model": 10, "n_heads": 4})
+    with pytest.raises(ValueError, match="activation"):
+        models.build({"kind": "lstm", "n_in": 12, "n_out": 84, "activation": "nope"})
