@@ -1,0 +1,512 @@
+"""Third-order Cartesian DMPs with smooth goal switching (handover paper, Eqs. 4-9, and DESIGN.md).
+
+Position part (in R³)::
+
+    τ ż = K (o − y) − D z + K f(x)        τ ẏ = z        τ ȯ = H (g − o)        τ ẋ = −α_x x
+
+Orientation part (unit quaternions, Eqs. 4-6)::
+
+    τ η̇ = K 2 log(o ∗ q̄) − D η + K f_o(x)     τ q̇ = ½ η ∗ q     τ ω_o = H 2 log(g ∗ ō)
+
+with D = 2√K, H = √K (critical damping: a triple pole at −√K/τ) and the forcing term of Eq. 7,
+``f(x) = x Σ ψ_i(x) w_i / Σ ψ_i(x)``, ψ_i = exp(−h_i (x − c_i)²). ``o`` is a filtered goal, so a goal jump moves
+y, ẏ and ÿ (q, ω, ω̇) continuously. ``log`` is always taken on the shortest-path representative.
+
+Integration: the phase and the filtered goal have closed forms and are propagated exactly; (y, z) and
+(q, η) use classical RK4 (a Runge-Kutta-Munthe-Kaas step on the quaternion group) with
+``ceil(dt / cfg.max_dt)`` sub-steps, so accuracy does not depend on the output step.
+
+Every function here is pure and un-jitted; the caller owns ``jit``/``vmap``. Public entry points validate
+concrete inputs and raise ``ValueError`` naming the argument; traced inputs (under ``jit``/``vmap``) are only
+shape-checked.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from jaxho import quat
+
+Array = jnp.ndarray
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Configuration, parameters, state
+# ----------------------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class DMPConfig:
+    """Static DMP configuration (hashable, so it can be a static ``jit`` argument).
+
+    Attributes:
+        n_basis: number N of Gaussian basis functions (25 in the paper).
+        K: spring gain; D = 2√K and H = √K follow (critical damping).
+        alpha_x: phase decay, τ ẋ = −α_x x.
+        width: basis width factor; h_i = width / (c_{i+1} − c_i)².
+        max_dt: largest integration sub-step in seconds.
+        ridge: relative Tikhonov regularisation of the weight fit.
+    """
+
+    n_basis: int = 25
+    K: float = 100.0
+    alpha_x: float = 3.0
+    width: float = 1.0
+    max_dt: float = 0.005
+    ridge: float = 1e-8
+
+    def __post_init__(self):
+        if int(self.n_basis) < 2:
+            raise ValueError(f"n_basis must be >= 2, got {self.n_basis}")
+        for name in ("K", "alpha_x", "width", "max_dt"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite positive number, got {v}")
+
+    @property
+    def D(self) -> float:
+        return 2.0 * math.sqrt(self.K)
+
+    @property
+    def H(self) -> float:
+        return math.sqrt(self.K)
+
+    def centers(self) -> np.ndarray:
+        """Basis centres c_i, equally spaced in time over [0, τ]: (n_basis,)."""
+        return np.exp(-self.alpha_x * np.linspace(0.0, 1.0, self.n_basis))
+
+    def widths(self) -> np.ndarray:
+        """Basis widths h_i: (n_basis,)."""
+        c = self.centers()
+        d = np.diff(c)
+        h = self.width / d**2
+        return np.append(h, h[-1])
+
+
+@struct.dataclass
+class PositionDMP:
+    """Parameters of a position DMP: start (3,), goal (3,), tau (), weights (n_basis, 3). Batch dims lead."""
+
+    start: Array
+    goal: Array
+    tau: Array
+    weights: Array
+
+
+@struct.dataclass
+class QuaternionDMP:
+    """Parameters of a unit-quaternion DMP: start (4,), goal (4,), tau (), weights (n_basis, 3)."""
+
+    start: Array
+    goal: Array
+    tau: Array
+    weights: Array
+
+
+@struct.dataclass
+class PositionState:
+    """Integration state: y (3,) position, z (3,) scaled velocity τẏ, o (3,) filtered goal, x () phase."""
+
+    y: Array
+    z: Array
+    o: Array
+    x: Array
+
+
+@struct.dataclass
+class QuaternionState:
+    """Integration state: q (4,) orientation, eta (3,) scaled angular velocity τω, o (4,) filtered goal, x ()."""
+
+    q: Array
+    eta: Array
+    o: Array
+    x: Array
+
+
+@struct.dataclass
+class Schedule:
+    """A switching schedule: ``params`` (a stacked DMP pytree, leading dim S) takes over at output step
+    ``steps`` (S,) int, ascending, each ≥ 1. Steps beyond the rollout never take over."""
+
+    params: object
+    steps: Array
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Validation (Python boundary)
+# ----------------------------------------------------------------------------------------------------------
+def _concrete(x) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+def _check_finite(name: str, x) -> None:
+    if _concrete(x) and not np.all(np.isfinite(np.asarray(x))):
+        raise ValueError(f"{name} contains NaN or inf")
+
+
+def _check_shape(name: str, x, tail: tuple[int, ...]) -> None:
+    shape = jnp.shape(x)
+    if len(shape) < len(tail) or tuple(shape[len(shape) - len(tail):]) != tail:
+        raise ValueError(f"{name} must have shape (..., {', '.join(map(str, tail))}), got {shape}")
+
+
+def _check_dt(dt) -> None:
+    if _concrete(dt):
+        v = np.asarray(dt)
+        if v.ndim != 0 or not np.isfinite(v) or v <= 0:
+            raise ValueError(f"dt must be a finite positive scalar, got {dt!r}")
+
+
+def _check_unit(name: str, q) -> None:
+    if _concrete(q):
+        n = np.linalg.norm(np.asarray(q, dtype=np.float64), axis=-1)
+        if not np.all(np.abs(n - 1.0) < 1e-3):
+            raise ValueError(f"{name} must hold unit quaternions (w, x, y, z); norms found {n}")
+
+
+def _check_params(cfg: DMPConfig, p, name: str, quaternion: bool) -> None:
+    n = 4 if quaternion else 3
+    _check_shape(f"{name}.start", p.start, (n,))
+    _check_shape(f"{name}.goal", p.goal, (n,))
+    _check_shape(f"{name}.weights", p.weights, (cfg.n_basis, 3))
+    for f in ("start", "goal", "tau", "weights"):
+        _check_finite(f"{name}.{f}", getattr(p, f))
+    if _concrete(p.tau) and not np.all(np.asarray(p.tau) > 0):
+        raise ValueError(f"{name}.tau must be > 0, got {p.tau}")
+    if quaternion:
+        _check_unit(f"{name}.start", p.start)
+        _check_unit(f"{name}.goal", p.goal)
+
+
+def _n_sub(cfg: DMPConfig, dt) -> int:
+    try:
+        return max(1, int(math.ceil(float(dt) / cfg.max_dt - 1e-9)))
+    except (TypeError, jax.errors.ConcretizationTypeError):
+        return 1
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Forcing term (Eq. 7)
+# ----------------------------------------------------------------------------------------------------------
+def basis(cfg: DMPConfig, x: Array) -> Array:
+    """Normalised, phase-scaled basis ``x ψ_i(x) / Σ ψ`` : (*batch,) -> (*batch, n_basis).
+
+    Computed as a softmax of log ψ, so it never underflows at small x.
+    """
+    x = jnp.asarray(x)
+    c = jnp.asarray(cfg.centers(), dtype=x.dtype)
+    h = jnp.asarray(cfg.widths(), dtype=x.dtype)
+    logpsi = -h * (x[..., None] - c) ** 2
+    return x[..., None] * jax.nn.softmax(logpsi, axis=-1)
+
+
+def forcing(cfg: DMPConfig, weights: Array, x: Array) -> Array:
+    """Forcing term f(x) of Eq. 7: weights (n_basis, 3), x () -> (3,)."""
+    return basis(cfg, x) @ weights
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Initial states
+# ----------------------------------------------------------------------------------------------------------
+def init_position(cfg: DMPConfig, p: PositionDMP) -> PositionState:
+    """State at rest on the start: y = o = start, z = 0, x = 1."""
+    _check_params(cfg, p, "p", quaternion=False)
+    y = jnp.asarray(p.start)
+    return PositionState(y=y, z=jnp.zeros_like(y), o=y, x=jnp.ones(y.shape[:-1], y.dtype))
+
+
+def init_quaternion(cfg: DMPConfig, p: QuaternionDMP) -> QuaternionState:
+    """State at rest on the start: q = o = start (normalised), η = 0, x = 1."""
+    _check_params(cfg, p, "p", quaternion=True)
+    q = quat.normalize(jnp.asarray(p.start))
+    return QuaternionState(q=q, eta=jnp.zeros(q.shape[:-1] + (3,), q.dtype), o=q, x=jnp.ones(q.shape[:-1], q.dtype))
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Integration
+# ----------------------------------------------------------------------------------------------------------
+def _pos_substep(cfg: DMPConfig, p: PositionDMP, s: PositionState, h) -> PositionState:
+    """One RK4 sub-step of length h; phase and filtered goal propagated in closed form."""
+    tau = p.tau
+    K, D, H = cfg.K, cfg.D, cfg.H
+    ax_half = jnp.exp(-cfg.alpha_x * 0.5 * h / tau)
+    eo_half = jnp.exp(-H * 0.5 * h / tau)
+    xs = (s.x, s.x * ax_half, s.x * ax_half * ax_half)
+    f0, f1, f2 = (forcing(cfg, p.weights, x) for x in xs)
+    g = p.goal
+    o0 = s.o
+    o1 = g + (o0 - g) * eo_half
+    o2 = g + (o0 - g) * (eo_half * eo_half)
+
+    def deriv(y, z, o, f):
+        return z / tau, (K * (o - y) - D * z + K * f) / tau
+
+    dy1, dz1 = deriv(s.y, s.z, o0, f0)
+    dy2, dz2 = deriv(s.y + 0.5 * h * dy1, s.z + 0.5 * h * dz1, o1, f1)
+    dy3, dz3 = deriv(s.y + 0.5 * h * dy2, s.z + 0.5 * h * dz2, o1, f1)
+    dy4, dz4 = deriv(s.y + h * dy3, s.z + h * dz3, o2, f2)
+    y = s.y + (h / 6.0) * (dy1 + 2 * dy2 + 2 * dy3 + dy4)
+    z = s.z + (h / 6.0) * (dz1 + 2 * dz2 + 2 * dz3 + dz4)
+    return PositionState(y=y, z=z, o=o2, x=xs[2])
+
+
+def _dexpinv(theta: Array, omega: Array) -> Array:
+    """Inverse right-trivialised differential of exp on so(3), to third order (enough for RK4)."""
+    c = jnp.cross(theta, omega)
+    return omega - 0.5 * c + (1.0 / 12.0) * jnp.cross(theta, c)
+
+
+def _quat_goal_filter(o: Array, g: Array, decay: Array) -> Array:
+    """Closed form of τ ω_o = H 2 log(g ∗ ō): o(t+s) = exp(e^{−Hs/τ} log(o ∗ ḡ)) ∗ g."""
+    return quat.mul(quat.exp(decay * quat.log(quat.canonical(quat.mul(o, quat.conj(g))))), g)
+
+
+def _quat_substep(cfg: DMPConfig, p: QuaternionDMP, s: QuaternionState, h) -> QuaternionState:
+    """One RKMK4 sub-step on S³ × R³; phase and filtered goal in closed form."""
+    tau = p.tau
+    K, D, H = cfg.K, cfg.D, cfg.H
+    ax_half = jnp.exp(-cfg.alpha_x * 0.5 * h / tau)
+    eo_half = jnp.exp(-H * 0.5 * h / tau)
+    xs = (s.x, s.x * ax_half, s.x * ax_half * ax_half)
+    f0, f1, f2 = (forcing(cfg, p.weights, x) for x in xs)
+    g = quat.normalize(p.goal)
+    o0 = s.o
+    o1 = _quat_goal_filter(o0, g, eo_half)
+    o2 = _quat_goal_filter(o0, g, eo_half * eo_half)
+    q0 = s.q
+
+    def deriv(theta, eta, o, f):
+        q = quat.mul(quat.from_rotvec(theta), q0)
+        err = 2.0 * quat.log(quat.canonical(quat.mul(o, quat.conj(q))))
+        return _dexpinv(theta, eta / tau), (K * err - D * eta + K * f) / tau
+
+    th0 = jnp.zeros_like(s.eta)
+    dt1, de1 = deriv(th0, s.eta, o0, f0)
+    dt2, de2 = deriv(th0 + 0.5 * h * dt1, s.eta + 0.5 * h * de1, o1, f1)
+    dt3, de3 = deriv(th0 + 0.5 * h * dt2, s.eta + 0.5 * h * de2, o1, f1)
+    dt4, de4 = deriv(th0 + h * dt3, s.eta + h * de3, o2, f2)
+    theta = (h / 6.0) * (dt1 + 2 * dt2 + 2 * dt3 + dt4)
+    eta = s.eta + (h / 6.0) * (de1 + 2 * de2 + 2 * de3 + de4)
+    q = quat.normalize(quat.mul(quat.from_rotvec(theta), q0))
+    return QuaternionState(q=q, eta=eta, o=quat.normalize(o2), x=xs[2])
+
+
+def _integrate(substep, cfg, p, state, dt):
+    n = _n_sub(cfg, dt)
+    h = dt / n
+    if n == 1:
+        return substep(cfg, p, state, h)
+    return jax.lax.fori_loop(0, n, lambda _, s: substep(cfg, p, s, h), state)
+
+
+def step_position(cfg: DMPConfig, p: PositionDMP, state: PositionState, dt) -> PositionState:
+    """Advance a position DMP by ``dt`` seconds (``ceil(dt / cfg.max_dt)`` RK4 sub-steps)."""
+    _check_dt(dt)
+    return _integrate(_pos_substep, cfg, p, state, dt)
+
+
+def step_quaternion(cfg: DMPConfig, p: QuaternionDMP, state: QuaternionState, dt) -> QuaternionState:
+    """Advance a quaternion DMP by ``dt`` seconds (RKMK4 sub-steps); q stays unit-norm."""
+    _check_dt(dt)
+    return _integrate(_quat_substep, cfg, p, state, dt)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Derivatives of the motion (for continuity checks and the controller)
+# ----------------------------------------------------------------------------------------------------------
+def position_derivatives(cfg: DMPConfig, p: PositionDMP, s: PositionState) -> tuple[Array, Array]:
+    """(ẏ, ÿ) of the position DMP at state ``s``: each (3,)."""
+    f = forcing(cfg, p.weights, s.x)
+    return s.z / p.tau, (cfg.K * (s.o - s.y) - cfg.D * s.z + cfg.K * f) / p.tau**2
+
+
+def quaternion_derivatives(cfg: DMPConfig, p: QuaternionDMP, s: QuaternionState) -> tuple[Array, Array]:
+    """(ω, ω̇) of the quaternion DMP at state ``s``: each (3,)."""
+    f = forcing(cfg, p.weights, s.x)
+    err = 2.0 * quat.log(quat.canonical(quat.mul(s.o, quat.conj(s.q))))
+    return s.eta / p.tau, (cfg.K * err - cfg.D * s.eta + cfg.K * f) / p.tau**2
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Goal switching (Eqs. 8-9 and the positional counterpart)
+# ----------------------------------------------------------------------------------------------------------
+def switch_position(cfg: DMPConfig, p_old: PositionDMP, p_new: PositionDMP, state: PositionState) -> PositionState:
+    """State for DMP ``p_new`` at the current phase so that y, ẏ, ÿ are continuous (DESIGN.md).
+
+    y_n = y, z_n = r z_p, o_n = y + r² (o_p − y + f_p) + (1 − r) r (D/K) z_p − f_n, r = τ_n/τ_p.
+    """
+    r = (p_new.tau / p_old.tau)[..., None]
+    f_p = forcing(cfg, p_old.weights, state.x)
+    f_n = forcing(cfg, p_new.weights, state.x)
+    y = state.y
+    o = y + r * r * (state.o - y + f_p) + (1.0 - r) * r * (cfg.D / cfg.K) * state.z - f_n
+    return PositionState(y=y, z=r * state.z, o=o, x=state.x)
+
+
+def switch_quaternion(cfg: DMPConfig, p_old: QuaternionDMP, p_new: QuaternionDMP, state: QuaternionState) -> QuaternionState:
+    """Eqs. 8-9: q_n = q_p, η_n = r η_p,
+    o_n = exp((1 − r) r D η_p / (2K) + r² (log(o_p ∗ q̄_p) + f_p/2) − f_n/2) ∗ q_n, r = τ_n/τ_p."""
+    r = (p_new.tau / p_old.tau)[..., None]
+    f_p = forcing(cfg, p_old.weights, state.x)
+    f_n = forcing(cfg, p_new.weights, state.x)
+    q = state.q
+    lo = quat.log(quat.canonical(quat.mul(state.o, quat.conj(q))))
+    v = (1.0 - r) * r * cfg.D * state.eta / (2.0 * cfg.K) + r * r * (lo + 0.5 * f_p) - 0.5 * f_n
+    return QuaternionState(q=q, eta=r * state.eta, o=quat.mul(quat.exp(v), q), x=state.x)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Rollouts (optionally with a switching schedule, inside one lax.scan)
+# ----------------------------------------------------------------------------------------------------------
+def _take(tree, i):
+    return jax.tree_util.tree_map(lambda a: a[i], tree)
+
+
+def _rollout(cfg, p, state0, dt, n_steps, schedule, substep, switch, out):
+    n_steps = int(n_steps)
+    if n_steps < 0:
+        raise ValueError(f"n_steps must be >= 0, got {n_steps}")
+    _check_dt(dt)
+
+    if schedule is None:
+
+        def body(s, _):
+            s = _integrate(substep, cfg, p, s, dt)
+            return s, out(s)
+
+        _, traj = jax.lax.scan(body, state0, None, length=n_steps)
+    else:
+        steps = jnp.asarray(schedule.steps)
+        if steps.ndim != 1:
+            raise ValueError(f"schedule.steps must be 1-D (S,), got shape {steps.shape}")
+
+        def body(carry, k):
+            s, cur, idx = carry
+            new_idx = jnp.sum(steps <= k).astype(jnp.int32)  # 0 = the initial DMP
+            cand = _take(schedule.params, jnp.maximum(new_idx - 1, 0))
+            do = new_idx != idx
+            s_sw = switch(cfg, cur, cand, s)
+            s = jax.tree_util.tree_map(lambda a, b: jnp.where(do, a, b), s_sw, s)
+            cur = jax.tree_util.tree_map(lambda a, b: jnp.where(do, a, b), cand, cur)
+            s = _integrate(substep, cfg, cur, s, dt)
+            return (s, cur, new_idx), out(s)
+
+        init = (state0, p, jnp.zeros((), jnp.int32))
+        _, traj = jax.lax.scan(body, init, jnp.arange(n_steps))
+    return jnp.concatenate([out(state0)[None], traj], axis=0)
+
+
+def rollout_position(cfg: DMPConfig, p: PositionDMP, dt, n_steps: int, schedule: Optional[Schedule] = None) -> Array:
+    """Positions at t = 0, dt, …, n_steps·dt: (n_steps + 1, 3).
+
+    With ``schedule``, the DMP ``schedule.params[j]`` takes over at output step ``schedule.steps[j]`` (the switch
+    is applied at time steps[j]·dt, before integrating on), all inside one ``lax.scan``.
+    """
+    _check_params(cfg, p, "p", quaternion=False)
+    return _rollout(cfg, p, init_position(cfg, p), dt, n_steps, schedule, _pos_substep, switch_position, lambda s: s.y)
+
+
+def rollout_quaternion(cfg: DMPConfig, p: QuaternionDMP, dt, n_steps: int, schedule: Optional[Schedule] = None) -> Array:
+    """Orientations at t = 0, dt, …, n_steps·dt: (n_steps + 1, 4), unit-norm; ``schedule`` as in
+    :func:`rollout_position`."""
+    _check_params(cfg, p, "p", quaternion=True)
+    return _rollout(cfg, p, init_quaternion(cfg, p), dt, n_steps, schedule, _quat_substep, switch_quaternion, lambda s: s.q)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Fitting (one linear least-squares solve)
+# ----------------------------------------------------------------------------------------------------------
+def _check_demo(name: str, a, n: int) -> None:
+    shape = jnp.shape(a)
+    if len(shape) != 2 or shape[1] != n:
+        raise ValueError(f"{name} must have shape (T, {n}), got {shape}")
+    if shape[0] < 3:
+        raise ValueError(f"{name} needs at least 3 samples, got {shape[0]}")
+    _check_finite(name, a)
+
+
+def _solve_weights(cfg: DMPConfig, x: Array, f_target: Array) -> Array:
+    phi = basis(cfg, x)  # (T, N)
+    A = phi.T @ phi
+    lam = cfg.ridge * (jnp.trace(A) / cfg.n_basis + 1e-12)
+    return jnp.linalg.solve(A + lam * jnp.eye(cfg.n_basis, dtype=A.dtype), phi.T @ f_target)
+
+
+def _time_grid(T: int, dt, dtype):
+    t = jnp.arange(T, dtype=dtype) * dt
+    tau = jnp.asarray((T - 1) * dt, dtype)
+    return t, tau
+
+
+def fit_position(cfg: DMPConfig, y: Array, dt) -> PositionDMP:
+    """Fit a position DMP to a demonstration y (T, 3) sampled every ``dt`` seconds; τ = (T−1)·dt.
+
+    Velocities/accelerations by central differences; the filtered goal o(t) = g + (y₀ − g) e^{−Ht/τ} is known in
+    closed form, so the forcing target is f = (τ² ÿ + D τ ẏ)/K − (o − y), fitted in one regularised solve.
+    Vmappable over demonstrations.
+    """
+    _check_demo("y", y, 3)
+    _check_dt(dt)
+    y = jnp.asarray(y)
+    if not jnp.issubdtype(y.dtype, jnp.floating):
+        y = y.astype(jnp.result_type(float))
+    T = y.shape[0]
+    t, tau = _time_grid(T, dt, y.dtype)
+    yd = jnp.gradient(y, dt, axis=0)
+    ydd = jnp.gradient(yd, dt, axis=0)
+    g, y0 = y[-1], y[0]
+    o = g + (y0 - g) * jnp.exp(-cfg.H * t / tau)[:, None]
+    f_target = (tau**2 * ydd + cfg.D * tau * yd) / cfg.K - (o - y)
+    x = jnp.exp(-cfg.alpha_x * t / tau)
+    w = _solve_weights(cfg, x, f_target)
+    return PositionDMP(start=y0, goal=g, tau=tau, weights=w)
+
+
+def angular_velocity(q: Array, dt) -> Array:
+    """Spatial angular velocity of a unit-quaternion trajectory q (T, 4) by central differences: (T, 3)."""
+    q = quat.normalize(q)
+    # make the sequence sign-continuous first
+    dots = jnp.sum(q[1:] * q[:-1], axis=-1)
+    flips = jnp.concatenate([jnp.ones((1,), q.dtype), jnp.cumprod(jnp.where(dots < 0, -1.0, 1.0).astype(q.dtype))])
+    q = q * flips[:, None]
+    inner = quat.to_rotvec(quat.mul(q[2:], quat.conj(q[:-2]))) / (2 * dt)
+    first = quat.to_rotvec(quat.mul(q[1:2], quat.conj(q[:1]))) / dt
+    last = quat.to_rotvec(quat.mul(q[-1:], quat.conj(q[-2:-1]))) / dt
+    return jnp.concatenate([first, inner, last], axis=0)
+
+
+def fit_quaternion(cfg: DMPConfig, q: Array, dt) -> QuaternionDMP:
+    """Fit a quaternion DMP (Eqs. 4-7) to q (T, 4) (w, x, y, z), unit norm, sampled every ``dt``; τ = (T−1)·dt."""
+    _check_demo("q", q, 4)
+    _check_dt(dt)
+    _check_unit("q", q)
+    q = jnp.asarray(q)
+    if not jnp.issubdtype(q.dtype, jnp.floating):
+        q = q.astype(jnp.result_type(float))
+    q = quat.normalize(q)
+    T = q.shape[0]
+    t, tau = _time_grid(T, dt, q.dtype)
+    omega = angular_velocity(q, dt)
+    eta = tau * omega
+    eta_d = jnp.gradient(eta, dt, axis=0)
+    g, q0 = q[-1], q[0]
+    decay = jnp.exp(-cfg.H * t / tau)[:, None]
+    o = quat.mul(quat.exp(decay * quat.log(quat.canonical(quat.mul(q0, quat.conj(g))))[None]), g)
+    err = 2.0 * quat.log(quat.canonical(quat.mul(o, quat.conj(q))))
+    f_target = (tau * eta_d + cfg.D * eta) / cfg.K - err
+    x = jnp.exp(-cfg.alpha_x * t / tau)
+    w = _solve_weights(cfg, x, f_target)
+    return QuaternionDMP(start=q0, goal=g, tau=tau, weights=w)
+
+
+__all__ = [
+    "DMPConfig", "PositionDMP", "QuaternionDMP", "PositionState", "QuaternionState", "Schedule",
+    "basis", "forcing", "init_position", "init_quaternion", "step_position", "step_quaternion",
+    "position_derivatives", "quaternion_derivatives", "switch_position", "switch_quaternion",
+    "rollout_position", "rollout_quaternion", "fit_position", "fit_quaternion", "angular_velocity",
+]
