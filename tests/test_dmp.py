@@ -1,0 +1,226 @@
+import functools
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, strategies as st
+
+from jaxho import dmp, quat
+from jaxho import trajectory as tr
+
+CFG = dmp.DMPConfig()
+DT = 0.01
+Y0 = np.array([0.3, 0.0, 1.0], np.float32)
+Y1 = np.array([0.6, 0.2, 0.9], np.float32)
+Q0 = np.asarray(quat.from_axis_angle(jnp.array([0.0, 0, 1]), 0.3))
+Q1 = np.asarray(quat.from_axis_angle(jnp.array([1.0, 1, 0]) / np.sqrt(2), 2.0))
+
+
+@functools.partial(jax.jit, static_argnums=(2,))
+def _fit_roll_pos(y0, y1, n_out):
+    demo = tr.minimum_jerk_at(y0, y1, 1.0, jnp.arange(101) * DT)
+    p = dmp.fit_position(CFG, demo, DT)
+    return p, dmp.rollout_position(CFG, p, 1.0 / (n_out - 1) * 1.0, 3 * (n_out - 1))
+
+
+@functools.partial(jax.jit, static_argnums=(2,))
+def _fit_roll_quat(q0, q1, n_out):
+    demo = tr.slerp_minimum_jerk_at(q0, q1, 1.0, jnp.arange(101) * DT)
+    p = dmp.fit_quaternion(CFG, demo, DT)
+    return p, dmp.rollout_quaternion(CFG, p, 1.0 / (n_out - 1), 3 * (n_out - 1))
+
+
+@pytest.mark.parametrize("n_out", [101, 16, 1001])
+def test_position_reproduces_min_jerk_demo_at_any_output_step(n_out):
+    p, r = _fit_roll_pos(Y0, Y1, n_out)
+    t = jnp.arange(n_out) / (n_out - 1)
+    ref = tr.minimum_jerk_at(Y0, Y1, 1.0, t)
+    rmse = float(jnp.sqrt(jnp.mean(jnp.sum((r[:n_out] - ref) ** 2, -1))))
+    assert rmse < 2e-3
+    assert float(jnp.linalg.norm(r[-1] - Y1)) < 1e-3  # within 1 mm of the goal after 3τ
+    assert p.weights.shape == (25, 3)
+
+
+@pytest.mark.parametrize("n_out", [101, 16])
+def test_quaternion_reproduces_slerp_demo_and_stays_unit(n_out):
+    p, r = _fit_roll_quat(Q0, Q1, n_out)
+    t = jnp.arange(n_out) / (n_out - 1)
+    ref = tr.slerp_minimum_jerk_at(jnp.asarray(Q0), jnp.asarray(Q1), 1.0, t)
+    ang = quat.angle_between(r[:n_out], ref)
+    assert float(jnp.sqrt(jnp.mean(ang**2))) < 5e-3
+    assert float(quat.angle_between(r[-1], jnp.asarray(Q1))) < 2e-3
+    assert float(jnp.max(jnp.abs(jnp.linalg.norm(r, axis=-1) - 1.0))) < 1e-6
+
+
+def test_fit_is_vmappable_over_demonstrations():
+    key = jax.random.PRNGKey(0)
+    goals = Y0 + 0.3 * jax.random.normal(key, (5, 3))
+    demos = jax.vmap(lambda g: tr.minimum_jerk_at(jnp.asarray(Y0), g, 1.0, jnp.arange(101) * DT))(goals)
+    ps = jax.vmap(lambda y: dmp.fit_position(CFG, y, DT))(demos)
+    rolls = jax.vmap(lambda p: dmp.rollout_position(CFG, p, DT, 300))(ps)
+    assert rolls.shape == (5, 301, 3)
+    np.testing.assert_allclose(rolls[:, -1], goals, atol=1e-3)
+
+
+# ---------------------------------------------------------------- switching continuity (Eqs. 8-9)
+def _rand_pos_dmp(key, tau):
+    k1, k2, k3 = jax.random.split(key, 3)
+    return dmp.PositionDMP(
+        start=jax.random.normal(k1, (3,)) * 0.3,
+        goal=jax.random.normal(k2, (3,)) * 0.5,
+        tau=jnp.asarray(tau, jnp.float32),
+        weights=jax.random.normal(k3, (CFG.n_basis, 3)) * 0.3,
+    )
+
+
+def _rand_quat_dmp(key, tau):
+    k1, k2, k3 = jax.random.split(key, 3)
+    return dmp.QuaternionDMP(
+        # goals within ~1 rad of each other: Eq. 9 needs |log(o_n * q̄)| < π/2 to be representable
+        start=quat.from_rotvec(jax.random.normal(k1, (3,)) * 0.4),
+        goal=quat.from_rotvec(jax.random.normal(k2, (3,)) * 0.4),
+        tau=jnp.asarray(tau, jnp.float32),
+        weights=jax.random.normal(k3, (CFG.n_basis, 3)) * 0.1,
+    )
+
+
+@jax.jit
+def _pos_switch_jumps(seed, t_switch, ratio):
+    ka, kb = jax.random.split(jax.random.PRNGKey(seed))
+    pa = _rand_pos_dmp(ka, 1.0)
+    pb = _rand_pos_dmp(kb, ratio)
+    s = dmp.init_position(CFG, pa)
+    n = (t_switch / DT).astype(jnp.int32)
+    s = jax.lax.fori_loop(0, n, lambda _, s: dmp.step_position(CFG, pa, s, DT), s)
+    v0, a0 = dmp.position_derivatives(CFG, pa, s)
+    sn = dmp.switch_position(CFG, pa, pb, s)
+    v1, a1 = dmp.position_derivatives(CFG, pb, sn)
+    vn, an = dmp.position_derivatives(CFG, pb, s)  # naive: parameters changed, state kept
+    scale = 1.0 + jnp.linalg.norm(a0)
+    return (jnp.linalg.norm(sn.y - s.y), jnp.linalg.norm(v1 - v0) / (1 + jnp.linalg.norm(v0)),
+            jnp.linalg.norm(a1 - a0) / scale, jnp.linalg.norm(vn - v0) + jnp.linalg.norm(an - a0) / scale)
+
+
+@jax.jit
+def _quat_switch_jumps(seed, t_switch, ratio):
+    ka, kb = jax.random.split(jax.random.PRNGKey(seed))
+    pa = _rand_quat_dmp(ka, 1.0)
+    pb = _rand_quat_dmp(kb, ratio)
+    s = dmp.init_quaternion(CFG, pa)
+    n = (t_switch / DT).astype(jnp.int32)
+    s = jax.lax.fori_loop(0, n, lambda _, s: dmp.step_quaternion(CFG, pa, s, DT), s)
+    w0, dw0 = dmp.quaternion_derivatives(CFG, pa, s)
+    sn = dmp.switch_quaternion(CFG, pa, pb, s)
+    w1, dw1 = dmp.quaternion_derivatives(CFG, pb, sn)
+    wn, dwn = dmp.quaternion_derivatives(CFG, pb, s)
+    scale = 1.0 + jnp.linalg.norm(dw0)
+    return (quat.angle_between(sn.q, s.q), jnp.linalg.norm(w1 - w0) / (1 + jnp.linalg.norm(w0)),
+            jnp.linalg.norm(dw1 - dw0) / scale, jnp.linalg.norm(wn - w0) + jnp.linalg.norm(dwn - dw0) / scale)
+
+
+switch_args = dict(seed=st.integers(0, 10_000), t_switch=st.floats(0.05, 1.5), ratio=st.floats(0.5, 2.0))
+
+
+@given(**switch_args)
+def test_position_switch_is_continuous_and_naive_is_not(seed, t_switch, ratio):
+    dy, dv, da, naive = map(float, _pos_switch_jumps(seed, t_switch, ratio))
+    assert dy == 0.0 and dv < 1e-5 and da < 1e-4
+    assert naive > 1e-2  # the test can fail: a plain parameter swap jumps
+
+
+@given(**switch_args)
+def test_quaternion_switch_is_continuous_and_naive_is_not(seed, t_switch, ratio):
+    dq, dw, ddw, naive = map(float, _quat_switch_jumps(seed, t_switch, ratio))
+    assert dq < 1e-6 and dw < 1e-5 and ddw < 5e-4
+    assert naive > 1e-2
+
+
+@jax.jit
+def _scheduled(seed):
+    keys = jax.random.split(jax.random.PRNGKey(seed), 4)
+    p0 = _rand_pos_dmp(keys[0], 1.0)
+    sched_params = jax.vmap(lambda k, t: _rand_pos_dmp(k, t))(keys[1:], jnp.array([0.8, 1.3, 1.0]))
+    sched_params = sched_params.replace(start=jnp.broadcast_to(p0.start, (3, 3)))
+    steps = jnp.array([30, 60, 90])
+    sch = dmp.Schedule(params=sched_params, steps=steps)
+    dt = 0.002
+    y = dmp.rollout_position(CFG, p0, dt, 200, sch)
+    naive = dmp.rollout_position(CFG, p0, dt, 200, None)
+    return y, naive
+
+
+def test_schedule_rollout_is_smooth_in_one_scan():
+    y, _ = _scheduled(3)
+    dt = 0.002
+    acc = np.diff(np.asarray(y, np.float64), 2, axis=0) / dt**2
+    jerk = np.linalg.norm(np.diff(acc, axis=0), axis=-1) / dt
+    # jerk may change at a switch (third order system), but acceleration may not jump: bounded jerk
+    typical = np.median(jerk) + 1e-6
+    assert jerk.max() < 50 * typical
+    # and the schedule really switched: the trajectory differs from the unswitched one
+    _, naive = _scheduled(3)
+    assert float(jnp.max(jnp.abs(y - naive))) > 1e-2
+
+
+def test_vmapped_schedule_batch():
+    ys, _ = jax.vmap(_scheduled)(jnp.arange(8))
+    assert ys.shape == (8, 201, 3) and bool(jnp.all(jnp.isfinite(ys)))
+
+
+# ---------------------------------------------------------------- bad input at the boundary
+def test_bad_input_raises_naming_the_argument():
+    good = np.asarray(tr.minimum_jerk(Y0, Y1, 1.0, DT))
+    with pytest.raises(ValueError, match="y"):
+        dmp.fit_position(CFG, good[:2], DT)
+    with pytest.raises(ValueError, match="y"):
+        dmp.fit_position(CFG, good[:, :2], DT)
+    bad = good.copy()
+    bad[5, 1] = np.nan
+    with pytest.raises(ValueError, match="y"):
+        dmp.fit_position(CFG, bad, DT)
+    with pytest.raises(ValueError, match="dt"):
+        dmp.fit_position(CFG, good, -0.01)
+    p = dmp.fit_position(CFG, good, DT)
+    with pytest.raises(ValueError, match="tau"):
+        dmp.rollout_position(CFG, p.replace(tau=jnp.asarray(0.0)), DT, 10)
+    with pytest.raises(ValueError, match="weights"):
+        dmp.rollout_position(CFG, p.replace(weights=p.weights[:3]), DT, 10)
+    with pytest.raises(ValueError, match="goal"):
+        dmp.rollout_position(CFG, p.replace(goal=jnp.array([np.inf, 0, 0])), DT, 10)
+    qd = np.asarray(tr.slerp_minimum_jerk(Q0, Q1, 1.0, DT))
+    with pytest.raises(ValueError, match="q"):
+        dmp.fit_quaternion(CFG, qd * 1.5, DT)
+    pq = dmp.fit_quaternion(CFG, qd, DT)
+    with pytest.raises(ValueError, match="start"):
+        dmp.rollout_quaternion(CFG, pq.replace(start=jnp.array([2.0, 0, 0, 0])), DT, 10)
+    with pytest.raises(ValueError, match="K"):
+        dmp.DMPConfig(K=-1.0)
+
+
+def test_float64_mode_in_subprocess():
+    code = textwrap.dedent(
+        """
+        import jax; jax.config.update("jax_enable_x64", True)
+        import jax.numpy as jnp, numpy as np
+        from jaxho import dmp, quat, trajectory as tr
+        cfg = dmp.DMPConfig()
+        y = tr.minimum_jerk(np.array([0.3, 0, 1.0]), np.array([0.6, 0.2, 0.9]), 1.0, 0.01)
+        assert y.dtype == jnp.float64
+        p = dmp.fit_position(cfg, y, 0.01)
+        r = dmp.rollout_position(cfg, p, 0.01, 300)
+        assert r.dtype == jnp.float64 and float(jnp.linalg.norm(r[-1] - y[-1])) < 1e-3
+        q = tr.slerp_minimum_jerk(quat.identity(), quat.from_yaw(1.0), 1.0, 0.01)
+        pq = dmp.fit_quaternion(cfg, q, 0.01)
+        rq = dmp.rollout_quaternion(cfg, pq, 0.01, 300)
+        assert rq.dtype == jnp.float64 and float(quat.angle_between(rq[-1], q[-1])) < 2e-3
+        s = dmp.switch_quaternion(cfg, pq, pq.replace(goal=quat.from_yaw(-0.5)), dmp.init_quaternion(cfg, pq))
+        assert s.o.dtype == jnp.float64
+        print("ok")
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and "ok" in out.stdout, out.stderr[-2000:]
