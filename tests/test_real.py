@@ -160,7 +160,7 @@ def test_split_is_deterministic_and_order_free():
     names = [f"motion_normal_{i}" for i in range(800)]
     tr, va = real.split_indices(names)
     assert len(set(tr) | set(va)) == 800 and not set(tr) & set(va)
-    assert 0.1 < len(va) / 800 < 0.2
+    assert 0.15 < len(va) / 800 < 0.25
     rev = names[::-1]
     _, va_rev = real.split_indices(rev)
     assert {rev[i] for i in va_rev} == {names[i] for i in va}

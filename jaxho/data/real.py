@@ -45,7 +45,7 @@ INPUT_DIM = 3 * len(INPUT_KEYPOINTS)  # 12
 FRACTIONS = (0.2, 0.4, 0.6, 0.8, 1.0)
 PICKLE_KEYS = ("pose_giver", "pose_receiver", "pose_object", "quat_object")
 DEFAULT_SPLIT_SALT = "jaxho-real-split-v1"
-DEFAULT_VAL_FRACTION = 0.15
+DEFAULT_VAL_FRACTION = 0.2
 
 
 # --------------------------------------------------------------------------------------------- containers

@@ -1,0 +1,305 @@
+"""Train and evaluate the real-data handover-point predictors (issue 5, "Real-data predictors").
+
+    python experiments/real_predictors.py --data ../shared/data/dynamic_handover/handovers_dev.npz
+
+Trains an ensemble of LSTMs and one of causal transformers (jaxho.models) on the training part of the
+deterministic split of jaxho.data.real, selects each member's stopping step on the validation part, evaluates
+both ensembles and the two reference baselines on the validation part at 20/40/60/80/100 % observed, writes
+experiments/results/real_predictors.json + real_predictors.png, and (with --ship) the checkpoints
+checkpoints/dynamic_handover_{lstm,transformer}/.
+
+The target after sample t is the handover point relative to the right hand at t (scaled by 0.1 m). The loss is
+the Euclidean error in metres, weighted per motion: half of a motion's weight spread evenly over all its
+prefixes, half on the five prefixes the task scores (ceil(f·(h+1)), f = 20..100 %), so the network sees every
+prefix but is not dominated by mid-motion ones. Augmentation keeps the scene physical: a small rotation about
+the vertical axis through the scene centre and a small translation of the whole scene (inputs and target
+together), plus smooth per-keypoint jitter like the tracker's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import jaxho  # noqa: F401  (XLA flags before jax)
+import jax
+import jax.numpy as jnp
+import optax
+
+from jaxho import models
+from jaxho import predict as P
+from jaxho.data import real
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "experiments" / "results"
+
+
+# ----------------------------------------------------------------------------------------------- data
+
+
+def pad_task(task: real.HandoverTask):
+    """Inputs padded at the end with the last sample: X (M, T, 12), lengths (M,), targets (M, 3)."""
+    lens = np.array([len(x) for x in task.inputs])
+    T = int(lens.max())
+    X = np.stack([np.concatenate([x, np.repeat(x[-1:], T - len(x), 0)]) for x in task.inputs]).astype(np.float32)
+    return X, lens, task.targets.astype(np.float32)
+
+
+def loss_weights(lens: np.ndarray, T: int, eval_share: float) -> np.ndarray:
+    """(M, T): per motion, (1 − eval_share) spread over its prefixes + eval_share over the scored ones."""
+    W = np.zeros((len(lens), T), np.float32)
+    for i, n in enumerate(lens):
+        W[i, :n] += (1.0 - eval_share) / n
+        for f in real.FRACTIONS:
+            W[i, real.prefix_length(f, n) - 1] += eval_share / len(real.FRACTIONS)
+    return W
+
+
+def eval_index(lens: np.ndarray) -> np.ndarray:
+    """(M, 5) row index of each scored prefix's last sample."""
+    return np.array([[real.prefix_length(f, n) - 1 for f in real.FRACTIONS] for n in lens])
+
+
+def feature_config(X: np.ndarray, lens: np.ndarray, Y: np.ndarray, vel_lag: int) -> P.FeatureConfig:
+    """Statistics from the training motions only."""
+    center = Y.mean(0)
+    fill = X[:, 0].mean(0)
+    time_scale = 2.5  # seconds: typical onset-to-handover time, so the time feature is O(1)
+    raw = np.concatenate([P.raw_features_np(X[i, : lens[i]], vel_lag) for i in range(len(lens))])
+    # the raw centre is 0 (features are computed with centre 0 there): positions need the centre removed
+    raw[:, :12] -= np.tile(center, 4)
+    raw[:, -1] /= time_scale
+    mean, std = raw.mean(0), raw.std(0) + 1e-3
+    return P.FeatureConfig(center=center.astype(np.float32), fill=fill.astype(np.float32),
+                           feat_mean=mean.astype(np.float32), feat_std=std.astype(np.float32),
+                           target_scale=0.1, vel_lag=vel_lag, time_scale=time_scale)
+
+
+def rotz(theta):
+    c, s = jnp.cos(theta), jnp.sin(theta)
+    z, o = jnp.zeros_like(c), jnp.ones_like(c)
+    return jnp.stack([jnp.stack([c, -s, z], -1), jnp.stack([s, c, z], -1), jnp.stack([z, z, o], -1)], -2)
+
+
+def augment(key, X, Y, center, rot_deg, trans_m, jitter_m):
+    """Whole-scene rotation about z through ``center`` + translation; smooth jitter per keypoint.
+
+    X: (B, T, 12), Y: (B, 3) → same shapes.
+    """
+    B, T, _ = X.shape
+    k1, k2, k3 = jax.random.split(key, 3)
+    th = jax.random.uniform(k1, (B,), minval=-1.0, maxval=1.0) * jnp.deg2rad(rot_deg)
+    R = rotz(th)  # (B, 3, 3)
+    d = jax.random.normal(k2, (B, 1, 3)) * trans_m * jnp.array([1.0, 1.0, 0.3])
+    kp = X.reshape(B, T, 4, 3) - center
+    kp = jnp.einsum("bij,btkj->btki", R, kp) + center + d[:, :, None]
+    Yn = jnp.einsum("bij,bj->bi", R, Y - center) + center + d[:, 0]
+    # smooth jitter: white noise low-passed over ~3 frames, same on wrist and hand of an arm
+    n = jax.random.normal(k3, (B, T + 4, 2, 3)) * jitter_m
+    n = (n[:, :-4] + n[:, 1:-3] + n[:, 2:-2] + n[:, 3:-1] + n[:, 4:]) / jnp.sqrt(5.0)
+    n = jnp.repeat(n, 2, axis=2)  # (B, T, 4, 3): [left wrist, left hand, right wrist, right hand]
+    return (kp + n).reshape(B, T, 12), Yn
+
+
+# ----------------------------------------------------------------------------------------------- training
+
+
+def make_fns(module, fc: P.FeatureConfig, args):
+    center = jnp.asarray(fc.center)
+
+    def feats(X):  # (B, T, 12) → (B, T, F)
+        return jax.vmap(lambda x: P.frame_features(x, fc))(X)
+
+    def predict_abs(params, X, rng=None):
+        if rng is None:
+            res = module.apply(params, feats(X))
+        else:
+            res = module.apply(params, feats(X), deterministic=False, rngs={"dropout": rng})
+        return X[..., P.RIGHT_HAND] + fc.target_scale * res  # (B, T, 3)
+
+    def loss_fn(params, X, Y, W, rng):
+        pred = predict_abs(params, X, rng)
+        err = jnp.sqrt(jnp.sum((pred - Y[:, None]) ** 2, -1) + 1e-6)  # (B, T) metres
+        return jnp.sum(err * W) / jnp.sum(W)
+
+    return feats, predict_abs, loss_fn
+
+
+def train_member(module, init_params, fc, data, args, seed, log):
+    Xtr, Ltr, Ytr, Wtr, Xva, Iva, Yva = data
+    _, predict_abs, loss_fn = make_fns(module, fc, args)
+    sched = optax.warmup_cosine_decay_schedule(0.0, args.lr, 50, args.steps, args.lr * 0.05)
+    opt = optax.chain(optax.clip_by_global_norm(1.0), optax.adamw(sched, weight_decay=args.wd))
+    opt_state = opt.init(init_params)
+    center = jnp.asarray(fc.center)
+
+    @jax.jit
+    def step(params, opt_state, key):
+        kb, ka, kd = jax.random.split(key, 3)
+        idx = jax.random.choice(kb, Xtr.shape[0], (args.batch,), replace=False)
+        X, Y = augment(ka, Xtr[idx], Ytr[idx], center, args.rot, args.trans, args.jitter)
+        loss, g = jax.value_and_grad(loss_fn)(params, X, Y, Wtr[idx], kd)
+        upd, opt_state = opt.update(g, opt_state, params)
+        return optax.apply_updates(params, upd), opt_state, loss
+
+    @jax.jit
+    def val_errors(params):
+        pred = predict_abs(params, Xva)  # (M, T, 3)
+        p = jnp.take_along_axis(pred, Iva[:, :, None], axis=1)  # (M, 5, 3)
+        return jnp.linalg.norm(p - Yva[:, None], axis=-1).mean(0)  # (5,)
+
+    params = init_params
+    key = jax.random.PRNGKey(seed + 1000)
+    best = (np.inf, params, 0, None)
+    t0 = time.time()
+    for it in range(1, args.steps + 1):
+        key, k = jax.random.split(key)
+        params, opt_state, loss = step(params, opt_state, k)
+        if it % args.eval_every == 0 or it == args.steps:
+            e = np.asarray(val_errors(params))
+            score = float(e.mean())
+            if score < best[0]:
+                best = (score, params, it, e)
+            log(f"  seed {seed} step {it:5d} loss {float(loss) * 100:5.2f} cm  val "
+                + " ".join(f"{v * 100:5.1f}" for v in e) + f"  mean {score * 100:5.2f}  ({time.time() - t0:.0f}s)")
+    return best
+
+
+def stack(trees):
+    return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *trees)
+
+
+def run_kind(kind, task_tr, task_va, args, log):
+    Xtr, Ltr, Ytr = pad_task(task_tr)
+    Xva, Lva, Yva = pad_task(task_va)
+    fc = feature_config(Xtr, Ltr, Ytr, args.vel_lag)
+    Wtr = loss_weights(Ltr, Xtr.shape[1], args.eval_share)
+    Iva = eval_index(Lva)
+    if kind == "lstm":
+        cfg = dict(kind="lstm", n_in=P.n_features(), n_out=3, hidden=args.hidden, n_layers=3,
+                   mlp=[args.hidden], activation="relu", dropout=args.dropout)
+    else:
+        cfg = dict(kind="transformer", n_in=P.n_features(), n_out=3, d_model=args.hidden, n_layers=4,
+                   n_heads=4, ff_dim=2 * args.hidden, mlp=[args.hidden], activation="relu", dropout=args.dropout)
+    cfg = models.normalize_config(cfg)
+    module = models.build(cfg)
+    data = tuple(map(jnp.asarray, (Xtr, Ltr, Ytr, Wtr, Xva, Iva, Yva)))
+    members, info = [], []
+    for m in range(args.members):
+        init = module.init(jax.random.PRNGKey(args.seed * 100 + m), jnp.zeros((1, 2, P.n_features())))
+        score, params, it, e = train_member(module, init, fc, data, args, args.seed * 100 + m, log)
+        log(f"{kind} member {m}: best step {it}, val mean {score * 100:.2f} cm")
+        members.append(params)
+        info.append({"seed": args.seed * 100 + m, "best_step": it, "val": [float(v) for v in e]})
+    params = stack(members)
+    return cfg, params, fc, info
+
+
+def evaluate_predictor(pred: P.HandoverPredictor, task: real.HandoverTask):
+    """Errors through the public predictor API, exactly as the scorer calls it (one predict_all per motion)."""
+    errs = np.zeros((len(real.FRACTIONS), len(task)))
+    for i, (x, t) in enumerate(zip(task.inputs, task.targets)):
+        allp = pred.predict_all(x)
+        for j, f in enumerate(real.FRACTIONS):
+            errs[j, i] = np.linalg.norm(allp[real.prefix_length(f, len(x)) - 1] - t)
+    return errs
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--data", default=os.environ.get(
+        "JAXHO_HANDOVER_DATA", str(ROOT.parent / "shared/data/dynamic_handover/handovers_dev.npz")))
+    ap.add_argument("--kinds", default="lstm,transformer")
+    ap.add_argument("--members", type=int, default=3)
+    ap.add_argument("--hidden", type=int, default=64)
+    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--lr", type=float, default=2e-3)
+    ap.add_argument("--wd", type=float, default=1e-3)
+    ap.add_argument("--dropout", type=float, default=0.1)
+    ap.add_argument("--rot", type=float, default=5.0, help="degrees, uniform ±")
+    ap.add_argument("--trans", type=float, default=0.03, help="metres, std (z: 0.3×)")
+    ap.add_argument("--jitter", type=float, default=0.003, help="metres, std per keypoint (smooth)")
+    ap.add_argument("--vel-lag", type=int, default=2)
+    ap.add_argument("--eval-share", type=float, default=0.5)
+    ap.add_argument("--eval-every", type=int, default=100)
+    ap.add_argument("--val-fraction", type=float, default=real.DEFAULT_VAL_FRACTION)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--ship", action="store_true", help="write checkpoints/dynamic_handover_<kind>/")
+    ap.add_argument("--tag", default="real_predictors")
+    args = ap.parse_args(argv)
+
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    logf = open(RESULTS / f"{args.tag}.log", "w")
+
+    def log(s):
+        print(s, flush=True)
+        logf.write(s + "\n")
+        logf.flush()
+
+    task = real.load_task(args.data)
+    tr, va = real.split_indices(task.names, args.val_fraction)
+    task_tr, task_va = task.subset(tr), task.subset(va)
+    log(f"{len(tr)} training / {len(va)} validation motions; args {vars(args)}")
+
+    mean_pt = task_tr.targets.mean(0)
+    base = {
+        "mean_point": real.evaluate(task_va, lambda x: mean_pt)["mean"],
+        "most_moved_hand": real.evaluate(task_va, real.most_moved_hand)["mean"],
+    }
+    log("baselines on validation: " + json.dumps({k: [round(v * 100, 1) for v in b] for k, b in base.items()}))
+    results = {"fractions": list(real.FRACTIONS), "n_train": len(tr), "n_val": len(va),
+               "split": {"val_fraction": args.val_fraction, "salt": real.DEFAULT_SPLIT_SALT},
+               "baselines_val_mean_m": base, "args": vars(args), "models": {},
+               "machine": {"platform": platform.platform(), "python": sys.version.split()[0],
+                           "jax": jax.__version__, "cpus": os.cpu_count()}}
+    for kind in args.kinds.split(","):
+        t0 = time.time()
+        cfg, params, fc, info = run_kind(kind, task_tr, task_va, args, log)
+        train_s = time.time() - t0
+        out = ROOT / "checkpoints" / f"dynamic_handover_{kind}" if args.ship else RESULTS / f"_tmp_{kind}"
+        extra = {"trained_on": f"{len(tr)} motions of handovers_dev.npz (split salt {real.DEFAULT_SPLIT_SALT})",
+                 "members": info, "script": "experiments/real_predictors.py", "args": vars(args)}
+        P.save_predictor(out, cfg, params, fc, extra)
+        pred = P.load_predictor(out)
+        errs = evaluate_predictor(pred, task_va)
+        size = sum(f.stat().st_size for f in out.iterdir())
+        results["models"][kind] = {"val_mean_m": errs.mean(1).tolist(), "val_median_m": np.median(errs, 1).tolist(),
+                                   "members": info, "train_seconds": train_s, "checkpoint_bytes": size,
+                                   "config": cfg, "checkpoint": str(out.relative_to(ROOT))}
+        log(f"{kind} ensemble on validation: " + " ".join(f"{v * 100:5.1f}" for v in errs.mean(1))
+            + f"  (train {train_s:.0f}s, checkpoint {size / 1e6:.2f} MB)")
+    (RESULTS / f"{args.tag}.json").write_text(json.dumps(results, indent=1))
+    plot(results, RESULTS / f"{args.tag}.png")
+
+
+def plot(results, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    f = np.array(results["fractions"]) * 100
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, v in results["baselines_val_mean_m"].items():
+        ax.plot(f, np.array(v) * 100, "--o", label=f"baseline: {name.replace('_', ' ')}")
+    for name, m in results["models"].items():
+        ax.plot(f, np.array(m["val_mean_m"]) * 100, "-s", label=f"{name} ensemble")
+    ax.set_xlabel("observed share of the motion (%)")
+    ax.set_ylabel("mean handover-point error (cm)")
+    ax.set_title(f"Validation ({results['n_val']} motions)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+if __name__ == "__main__":
+    main()

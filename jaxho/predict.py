@@ -1,0 +1,350 @@
+"""Real-data handover-point predictors: feature pipeline, checkpoint format, batch and streaming inference.
+
+A predictor maps the giver's observed landmarks (n, 12) — keypoints 7, 8, 14, 15 (left wrist, left hand, right
+wrist, right hand; see :mod:`jaxho.data.real`), 15 Hz, world frame, metres — to the predicted handover point
+(3,), the goal of the absolute receiving trajectory.
+
+Pipeline (all of it stored in the checkpoint's ``config.json``, so :func:`load_predictor` needs nothing else):
+
+1. **Dropouts** (NaN or inf): each keypoint holds its last finite value; a keypoint never seen yet takes its
+   training-set mean at frame 0 (``fill``). Causal, so batch and streaming agree.
+2. **Features** per frame t (:func:`frame_features`): positions relative to a scene centre; velocities over
+   ``vel_lag`` frames; displacement since frame 0; the two forearm directions (hand − wrist); elapsed time.
+   Standardised with the training statistics ``feat_mean``/``feat_std``.
+3. **Network**: an ensemble of ``jaxho.models`` sequence models (LSTM or causal transformer) predicting, after
+   every sample, the handover point *relative to the current right hand* in units of ``target_scale``.
+4. **Output** = current right hand + mean over the ensemble of the scaled residuals.
+
+Checkpoint folder: ``config.json`` (``{"format": ..., "model": <jaxho.models config>, "n_members": K,
+"features": {...}}``) and ``params.npz`` (every leaf of the stacked ensemble parameters under its '/'-joined
+path). Parameters are small float32 arrays; no pickles are used anywhere.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxho import models as _models
+
+FORMAT = "jaxho-handover-predictor-v1"
+INPUT_DIM = 12
+RIGHT_HAND = slice(9, 12)  # keypoint 15 within the 12-vector
+DT = 1.0 / 15.0
+
+
+# ----------------------------------------------------------------------------------------------- features
+
+
+@flax.struct.dataclass
+class FeatureConfig:
+    """Static feature pipeline and its statistics (JSON round trip via :meth:`to_json` / :meth:`from_json`).
+
+    center: (3,) scene centre; fill: (12,) value of a never-seen keypoint; feat_mean, feat_std: (F,);
+    target_scale: metres per network output unit; vel_lag: frames of the velocity difference.
+    """
+
+    center: Any
+    fill: Any
+    feat_mean: Any
+    feat_std: Any
+    target_scale: float = flax.struct.field(pytree_node=False, default=0.1)
+    vel_lag: int = flax.struct.field(pytree_node=False, default=2)
+    time_scale: float = flax.struct.field(pytree_node=False, default=1.0)
+
+    def to_json(self) -> dict:
+        return {
+            "center": np.asarray(self.center, np.float64).tolist(),
+            "fill": np.asarray(self.fill, np.float64).tolist(),
+            "feat_mean": np.asarray(self.feat_mean, np.float64).tolist(),
+            "feat_std": np.asarray(self.feat_std, np.float64).tolist(),
+            "target_scale": float(self.target_scale),
+            "vel_lag": int(self.vel_lag),
+            "time_scale": float(self.time_scale),
+        }
+
+    @staticmethod
+    def from_json(d: dict) -> "FeatureConfig":
+        arr = lambda k, n=None: np.asarray(d[k], np.float32).reshape(-1 if n is None else n)  # noqa: E731
+        fc = FeatureConfig(
+            center=arr("center", 3),
+            fill=arr("fill", INPUT_DIM),
+            feat_mean=arr("feat_mean"),
+            feat_std=arr("feat_std"),
+            target_scale=float(d["target_scale"]),
+            vel_lag=int(d["vel_lag"]),
+            time_scale=float(d.get("time_scale", 1.0)),
+        )
+        if fc.feat_mean.shape != fc.feat_std.shape or fc.feat_mean.shape[0] != n_features():
+            raise ValueError(f"config features: feat_mean/feat_std must be ({n_features()},)")
+        if not np.all(np.asarray(fc.feat_std) > 0):
+            raise ValueError("config features: feat_std must be positive")
+        return fc
+
+
+def n_features() -> int:
+    """Width F of :func:`frame_features`: 12 positions + 12 velocities + 12 displacements + 6 forearms + 1 time."""
+    return 43
+
+
+def fill_dropouts(x: jax.Array, fill: jax.Array) -> jax.Array:
+    """Hold the last finite value of each keypoint; ``fill`` before the first one.
+
+    x: (T, 12) possibly with NaN/inf; fill: (12,) → (T, 12) finite (when fill is).
+    """
+    kp = x.reshape(x.shape[0], 4, 3)
+    ok = jnp.all(jnp.isfinite(kp), axis=-1, keepdims=True)  # (T, 4, 1): a keypoint is good when all 3 are
+
+    def body(last, inp):
+        v, good = inp
+        new = jnp.where(good, v, last)
+        return new, new
+
+    _, out = jax.lax.scan(body, jnp.asarray(fill, x.dtype).reshape(4, 3), (jnp.where(ok, kp, 0.0), ok))
+    return out.reshape(x.shape)
+
+
+def frame_features(x: jax.Array, fc: FeatureConfig, t0: jax.Array | int = 0) -> jax.Array:
+    """Features of a finite (dropout-filled) sequence, causal in t.
+
+    x: (T, 12) → (T, F) standardised. Row t uses samples max(0, t − vel_lag)..t and sample 0 only; ``t0`` is
+    the absolute index of row 0 (streaming windows), which must then be preceded by ``first`` — see
+    :func:`_features_from_parts`.
+    """
+    T = x.shape[0]
+    lag = fc.vel_lag
+    idx = jnp.arange(T)
+    prev = x[jnp.maximum(idx - lag, 0)]
+    steps = jnp.minimum(idx, lag)
+    return _features_from_parts(x, prev, steps, x[0], idx + t0, fc)
+
+
+def _features_from_parts(x, prev, steps, first, t_index, fc: FeatureConfig):
+    """x, prev: (..., 12); steps, t_index: (...,) ints; first: (12,) → (..., F)."""
+    dtype = x.dtype
+    center = jnp.tile(jnp.asarray(fc.center, dtype), 4)
+    denom = jnp.maximum(steps, 1).astype(dtype)[..., None] * DT
+    vel = jnp.where((steps > 0)[..., None], (x - prev) / denom, 0.0)
+    disp = x - first
+    fore = jnp.concatenate([x[..., 3:6] - x[..., 0:3], x[..., 9:12] - x[..., 6:9]], axis=-1) * 5.0
+    t = (t_index.astype(dtype) * DT / fc.time_scale)[..., None]
+    f = jnp.concatenate([x - center, vel, disp, fore, t], axis=-1)
+    return (f - jnp.asarray(fc.feat_mean, dtype)) / jnp.asarray(fc.feat_std, dtype)
+
+
+def raw_features_np(x: np.ndarray, vel_lag: int) -> np.ndarray:
+    """Unstandardised features of a finite sequence (for computing statistics), x: (T, 12) → (T, F)."""
+    fc = FeatureConfig(
+        center=np.zeros(3, np.float32), fill=np.zeros(12, np.float32),
+        feat_mean=np.zeros(n_features(), np.float32), feat_std=np.ones(n_features(), np.float32),
+        vel_lag=vel_lag,
+    )
+    return np.asarray(frame_features(jnp.asarray(x, jnp.float32), fc))
+
+
+# ----------------------------------------------------------------------------------------------- checkpoints
+
+
+def _flatten(tree, prefix=""):
+    out = {}
+    for k, v in tree.items():
+        key = f"{prefix}/{k}" if prefix else str(k)
+        if isinstance(v, dict):
+            out.update(_flatten(v, key))
+        else:
+            out[key] = np.asarray(v, np.float32)
+    return out
+
+
+def _unflatten(flat: dict) -> dict:
+    tree: dict = {}
+    for key, v in flat.items():
+        node = tree
+        parts = key.split("/")
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = v
+    return tree
+
+
+def save_predictor(path: str | Path, model_config: dict, params, features: FeatureConfig, extra: dict | None = None):
+    """Write a predictor checkpoint folder: ``config.json`` + ``params.npz``.
+
+    params: ensemble parameters, every leaf stacked along a leading member axis (K, ...).
+    """
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    model_config = _models.normalize_config(model_config)
+    flat = _flatten(jax.tree_util.tree_map(np.asarray, flax.core.unfreeze(params)))
+    k = {v.shape[0] for v in flat.values()}
+    if len(k) != 1:
+        raise ValueError("params: every leaf must carry the same leading ensemble axis")
+    cfg = {"format": FORMAT, "model": model_config, "n_members": int(k.pop()), "features": features.to_json()}
+    if extra:
+        cfg["info"] = extra
+    (path / "config.json").write_text(json.dumps(cfg, indent=1))
+    np.savez(path / "params.npz", **flat)
+
+
+# ----------------------------------------------------------------------------------------------- predictor
+
+
+@dataclass(frozen=True)
+class HandoverPredictor:
+    """Predicts the handover point from the giver's landmarks; see the module docstring.
+
+    Call ``predictor(prefix)`` with prefix (n, 12) → (3,) numpy float64; ``predictor.predict_all(x)`` → (n, 3)
+    (the prediction after every sample); ``predictor.stream()`` → a :class:`PredictorStream`.
+    """
+
+    model_config: dict
+    params: Any  # stacked over members (K, ...)
+    features: FeatureConfig
+    n_members: int
+    info: dict
+
+    @property
+    def kind(self) -> str:
+        return self.model_config["kind"]
+
+    def _module(self):
+        return _models.build(self.model_config)
+
+    def predict_all(self, prefix) -> np.ndarray:
+        """Predictions after every sample: prefix (n, 12) → (n, 3)."""
+        x = _check_prefix(prefix)
+        return np.asarray(_predict_all(self._module(), self.params, self.features, jnp.asarray(x)), np.float64)
+
+    def __call__(self, prefix) -> np.ndarray:
+        """prefix (n, 12), n ≥ 1, NaN allowed (dropouts) → predicted handover point (3,)."""
+        return self.predict_all(prefix)[-1]
+
+    def stream(self) -> "PredictorStream":
+        """A fresh per-sample stepper (carried state) for the real-time loop."""
+        return PredictorStream(self)
+
+
+def _check_prefix(prefix) -> np.ndarray:
+    x = np.asarray(prefix, np.float32)
+    if x.ndim != 2 or x.shape[1] != INPUT_DIM or x.shape[0] < 1:
+        raise ValueError(f"prefix must be (n, {INPUT_DIM}) with n >= 1, got {np.shape(prefix)}")
+    return x
+
+
+def _member_apply(module, params, feats):
+    """feats: (T, F) → (T, 3) for one member."""
+    return module.apply(params, feats[None])[0]
+
+
+@partial(jax.jit, static_argnums=(0,))
+def _predict_all(module, params, fc: FeatureConfig, x):
+    x = x.astype(jnp.float32)
+    xf = fill_dropouts(x, jnp.asarray(fc.fill, jnp.float32))
+    feats = frame_features(xf, fc)
+    res = jax.vmap(lambda p: _member_apply(module, p, feats))(params)  # (K, T, 3)
+    return xf[:, RIGHT_HAND] + fc.target_scale * res.mean(0)
+
+
+class PredictorStream:
+    """Per-sample stepper: ``update(sample (12,))`` → (3,) handover point after that sample.
+
+    Carries the dropout-filled last sample, frame 0, the last ``vel_lag`` samples, the sample count and the
+    network state (LSTM: its carry, O(1) per sample; transformer: the feature rows so far, one causal pass).
+    ``update`` after samples s_0..s_t equals ``predictor(s_0..s_t)``.
+    """
+
+    def __init__(self, predictor: HandoverPredictor):
+        self._p = predictor
+        self._module = predictor._module()
+        self._lag = predictor.features.vel_lag
+        self._last = np.asarray(predictor.features.fill, np.float32).reshape(4, 3).copy()
+        self._hist: list[np.ndarray] = []  # last vel_lag + 1 filled samples
+        self._first: np.ndarray | None = None
+        self._t = 0
+        self._feats: list[np.ndarray] = []
+        if predictor.kind == "lstm":
+            self._carry = jax.vmap(lambda _: self._module.init_carry(1))(jnp.arange(predictor.n_members))
+        else:
+            self._carry = None
+
+    def update(self, sample) -> np.ndarray:
+        s = np.asarray(sample, np.float32).reshape(-1)
+        if s.shape != (INPUT_DIM,):
+            raise ValueError(f"sample must be ({INPUT_DIM},), got {np.shape(sample)}")
+        kp = s.reshape(4, 3)
+        good = np.all(np.isfinite(kp), axis=-1)
+        self._last = np.where(good[:, None], kp, self._last).astype(np.float32)
+        x = self._last.reshape(-1).copy()
+        if self._first is None:
+            self._first = x
+        self._hist = (self._hist + [x])[-(self._lag + 1) :]
+        steps = min(self._t, self._lag)
+        prev = self._hist[-1 - steps]
+        fc = self._p.features
+        feat = _stream_feature(fc, jnp.asarray(x), jnp.asarray(prev), steps, jnp.asarray(self._first), self._t)
+        self._t += 1
+        if self._carry is not None:
+            self._carry, res = _lstm_step(self._module, self._p.params, self._carry, feat)
+        else:
+            self._feats.append(np.asarray(feat))
+            res = _tf_last(self._module, self._p.params, jnp.asarray(np.stack(self._feats)))
+        return np.asarray(x[RIGHT_HAND] + fc.target_scale * np.asarray(res), np.float64)
+
+
+@jax.jit
+def _stream_feature(fc, x, prev, steps, first, t):
+    return _features_from_parts(x, prev, jnp.asarray(steps), first, jnp.asarray(t), fc)
+
+
+@partial(jax.jit, static_argnums=(0,))
+def _lstm_step(module, params, carry, feat):
+    def one(p, c):
+        c, y = module.apply(p, c, feat[None], method=type(module).step)
+        return c, y[0]
+
+    carry, ys = jax.vmap(one)(params, carry)
+    return carry, ys.mean(0)
+
+
+@partial(jax.jit, static_argnums=(0,))
+def _tf_last(module, params, feats):
+    return jax.vmap(lambda p: _member_apply(module, p, feats)[-1])(params).mean(0)
+
+
+def load_predictor(path: str | Path) -> HandoverPredictor:
+    """Load a predictor checkpoint folder written by :func:`save_predictor`."""
+    path = Path(path)
+    cfg_path, par_path = path / "config.json", path / "params.npz"
+    if not cfg_path.is_file() or not par_path.is_file():
+        raise ValueError(f"path: {path} must be a folder with config.json and params.npz")
+    cfg = json.loads(cfg_path.read_text())
+    if cfg.get("format") != FORMAT:
+        raise ValueError(f"path: {cfg_path} is not a {FORMAT} checkpoint (format={cfg.get('format')!r})")
+    model_config = _models.normalize_config(cfg["model"])
+    if model_config["n_in"] != n_features() or model_config["n_out"] != 3:
+        raise ValueError(f"path: model config must have n_in={n_features()} and n_out=3")
+    with np.load(par_path, allow_pickle=False) as d:
+        flat = {k: np.asarray(d[k], np.float32) for k in d.files}
+    params = jax.tree_util.tree_map(jnp.asarray, _unflatten(flat))
+    k = int(cfg["n_members"])
+    # check the tree against a freshly initialised member
+    _, ref = _models.init(model_config, jax.random.PRNGKey(0))
+    ref_shapes = jax.tree_util.tree_map(lambda a: (k,) + tuple(a.shape), flax.core.unfreeze(ref))
+    got_shapes = jax.tree_util.tree_map(lambda a: tuple(a.shape), params)
+    if ref_shapes != got_shapes:
+        raise ValueError(f"path: {par_path} parameters do not match the model config")
+    return HandoverPredictor(
+        model_config=model_config,
+        params=params,
+        features=FeatureConfig.from_json(cfg["features"]),
+        n_members=k,
+        info=cfg.get("info", {}),
+    )
