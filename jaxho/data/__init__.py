@@ -1,0 +1,13 @@
+"""Handover data: synthetic recordings, the tracker noise model, training targets, prefix batching.
+
+Submodules: :mod:`~jaxho.data.synthetic`, :mod:`~jaxho.data.sensor`, :mod:`~jaxho.data.targets`,
+:mod:`~jaxho.data.batching` (and :mod:`~jaxho.data.real`, imported on its own).
+"""
+
+from jaxho.data.sensor import LANDMARK_ORDER, SensorConfig, hold_last_valid
+from jaxho.data.synthetic import HandoverDataset, SceneConfig, generate, to_camera_frame, to_robot_frame
+
+__all__ = [
+    "LANDMARK_ORDER", "SensorConfig", "hold_last_valid",
+    "HandoverDataset", "SceneConfig", "generate", "to_camera_frame", "to_robot_frame",
+]

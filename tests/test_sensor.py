@@ -1,0 +1,252 @@
+"""Tracker noise model: measured the way shared/data/sensor_noise.md measures real trackers.
+
+Jitter = raw position minus a Savitzky–Golay fit over 13 frames (quadratic) at 30 Hz, 3-D = √(Σ axis var),
+speed classes by the keypoint's own speed averaged over 0.5 s: still < 2, slow 2–10, mid 10–50, fast ≥ 50 cm/s.
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from jaxho.data import sensor, synthetic
+
+# Measured 3-D jitter (cm) from sensor_noise.md, hand and wrist rows of both trackers: (min, max) per class.
+MEASURED = {"still": (0.03, 0.26), "slow": (0.30, 0.35), "mid": (0.57, 0.90), "fast": (0.87, 1.54)}
+CLASSES = {"still": (0.0, 0.02), "slow": (0.02, 0.10), "mid": (0.10, 0.50), "fast": (0.50, np.inf)}
+TOL = 0.15  # relative slack for the finite sample
+WINDOW, HALF = 13, 6
+
+QUIET = sensor.SensorConfig(glitch_rate=0.0, dropout_rate=0.0, empty_start_max=0)
+
+
+def sg_residual(x: np.ndarray) -> np.ndarray:
+    """x (..., T, d) minus its 13-frame quadratic Savitzky–Golay fit, valid part: (..., T − 12, d)."""
+    A = np.vander(np.arange(-HALF, HALF + 1), 3, increasing=True).astype(np.float64)
+    c = np.linalg.pinv(A)[0]  # fitted value at the window centre
+    T = x.shape[-2]
+    smooth = sum(c[i] * x[..., i:T - WINDOW + 1 + i, :] for i in range(WINDOW))
+    return x[..., HALF:T - HALF, :] - smooth
+
+
+def _camera(x, R, t):
+    return synthetic.to_camera_frame(x.reshape(x.shape[0], 6), R, t).reshape(x.shape)
+
+
+@jax.jit
+def _simulate(key):
+    """64 synthetic handovers at 30 Hz: clean and tracked camera-frame landmarks, (64, T, 4, 3) each."""
+    cfg = synthetic.SceneConfig(sensor=QUIET)
+    k_scene, k_sensor = jax.random.split(key)
+    sp = jax.vmap(lambda k: synthetic.scene_paths(k, cfg))(jax.random.split(k_scene, 64))
+    w, e, h = (jax.vmap(_camera)(a, sp.R, sp.t) for a in (sp.wrists, sp.elbows, sp.hands))
+    obs = jax.vmap(lambda k, w_, e_: sensor.observe(k, QUIET, w_, e_))(jax.random.split(k_sensor, 64), w, e)
+    clean = jnp.stack([w[:, :, 0], h[:, :, 0], w[:, :, 1], h[:, :, 1]], axis=2)
+    return clean, obs.landmarks.reshape(clean.shape)
+
+
+@pytest.fixture(scope="module")
+def measured():
+    clean, noisy = (np.asarray(a, np.float64) for a in _simulate(jax.random.key(7)))
+    res = sg_residual(noisy.reshape(*noisy.shape[:2], 12)).reshape(noisy.shape[0], -1, 4, 3)
+    speed = np.linalg.norm(np.gradient(clean, 1 / 30, axis=1), axis=-1)  # (n, T, 4)
+    k = np.ones(15) / 15  # 0.5 s average
+    speed = np.apply_along_axis(lambda a: np.convolve(a, k, mode="same"), 1, speed)[:, HALF:-HALF]
+    return dict(clean=clean, noisy=noisy, res=res, speed=speed)
+
+
+def jitter_3d(res: np.ndarray) -> float:
+    """res (m, 3) in m → 3-D jitter in cm."""
+    return float(np.sqrt(np.sum(np.mean(res**2, axis=0))) * 100)
+
+
+@pytest.mark.parametrize("cls", list(CLASSES))
+def test_jitter_matches_measured_table(measured, cls):
+    lo, hi = CLASSES[cls]
+    m_lo, m_hi = MEASURED[cls]
+    for j, name in enumerate(sensor.LANDMARK_ORDER):
+        sel = (measured["speed"][:, :, j] >= lo) & (measured["speed"][:, :, j] < hi)
+        assert sel.sum() > 200, f"too few {cls} frames for {name}"
+        value = jitter_3d(measured["res"][:, :, j][sel])
+        assert m_lo * (1 - TOL) <= value <= m_hi * (1 + TOL), f"{name} {cls}: {value:.3f} cm"
+
+
+def test_jitter_grows_with_speed(measured):
+    values = []
+    for lo, hi in CLASSES.values():
+        sel = (measured["speed"][:, :, 0] >= lo) & (measured["speed"][:, :, 0] < hi)
+        values.append(jitter_3d(measured["res"][:, :, 0][sel]))
+    assert np.all(np.diff(values) > 0), values
+
+
+def test_noise_is_smooth_not_white(measured):
+    noise = measured["noisy"] - measured["clean"]  # (n, T, 4, 3)
+    d = np.diff(noise, axis=1)
+    lag1 = np.mean([np.corrcoef(d[:, :-1, j, a].ravel(), d[:, 1:, j, a].ravel())[0, 1]
+                    for j in range(4) for a in range(3)])
+    assert 0.3 < lag1 < 0.85  # measured +0.4 … +0.8; white noise would give −0.5
+    # Savitzky–Golay residual autocorrelation: positive at lag 1, clearly negative at lag 3.
+    r = measured["res"][:, :, 0, :]
+
+    def ac(k):
+        return np.mean([np.corrcoef(r[:, :-k, a].ravel(), r[:, k:, a].ravel())[0, 1] for a in range(3)])
+
+    assert 0.2 < ac(1) < 0.7
+    assert ac(3) < -0.3
+
+
+def test_hand_noise_is_wrist_noise_and_arms_independent(measured):
+    res = measured["res"]
+    for wrist, hand in ((0, 1), (2, 3)):
+        c = np.mean([np.corrcoef(res[:, :, wrist, a].ravel(), res[:, :, hand, a].ravel())[0, 1] for a in range(3)])
+        assert c > 0.98  # measured 0.98–0.998
+    c_lr = np.mean([np.corrcoef(res[:, :, 1, a].ravel(), res[:, :, 3, a].ravel())[0, 1] for a in range(3)])
+    assert abs(c_lr) < 0.1
+
+
+def test_noise_larger_along_line_of_sight_when_slow(measured):
+    noisy, clean, speed = measured["noisy"], measured["clean"], measured["speed"]
+    res = measured["res"][:, :, 0]  # left wrist, (n, T', 3), camera frame
+    sight = clean[:, HALF:-HALF, 0]
+    sight = sight / np.linalg.norm(sight, axis=-1, keepdims=True)
+    sel = speed[:, :, 0] < 0.10
+    along = np.sum(res * sight, -1)[sel]
+    across = np.linalg.norm(res - np.sum(res * sight, -1, keepdims=True) * sight, axis=-1)[sel]
+    ratio = along.std() / np.sqrt(np.mean(across**2) / 2)
+    assert 1.5 < ratio < 3.0  # ZED: 2–2.5x
+
+
+# --------------------------------------------------------------------------------------------------------
+# Glitches, dropouts, empty start
+# --------------------------------------------------------------------------------------------------------
+T_LONG = 4000
+BUSY = sensor.SensorConfig(glitch_rate=0.01, glitch_frames=(1, 4), dropout_rate=0.01, dropout_frames=(2, 6),
+                           empty_start_max=5)
+
+
+@jax.jit
+def _static_arm(key):
+    """A still pair of arms 1.5 m in front of the camera, tracked for T_LONG frames under BUSY."""
+    w = jnp.broadcast_to(jnp.array([[-0.15, 0.1, 1.5], [0.15, 0.1, 1.5]]), (T_LONG, 2, 3))
+    e = w + jnp.array([0.0, 0.05, 0.26])
+    return w, e, sensor.observe(key, BUSY, w, e)
+
+
+@jax.jit
+def _static_arm_jump(key):
+    w, e, _ = _static_arm(key)
+    return sensor.observe(key, dataclasses.replace(BUSY, dropout_nan=False), w, e)
+
+
+def _expected_fraction(rate, frames):
+    mean = 0.5 * (frames[0] + frames[1])
+    return rate * mean / (1 + rate * (mean - 1))  # renewal: an event can start only when none is running
+
+
+def test_dropouts_are_nan_and_glitches_jump():
+    w, e, obs = _static_arm(jax.random.key(1))
+    lm = np.asarray(obs.landmarks).reshape(T_LONG, 2, 2, 3)
+    lost, glitch = np.asarray(obs.lost), np.asarray(obs.glitch)
+    assert np.array_equal(np.isnan(lm).any(axis=(-1, -2)), lost)
+    frac = lost[10:].mean()
+    assert abs(frac - _expected_fraction(BUSY.dropout_rate, BUSY.dropout_frames)) < 0.015
+    g_frac = glitch[10:].mean()
+    assert abs(g_frac - _expected_fraction(BUSY.glitch_rate, BUSY.glitch_frames)) < 0.01
+    # glitch frames are displaced by 10–34 cm (plus small noise), other frames stay within a few cm
+    err = np.linalg.norm(lm[:, :, 0] - np.asarray(w), axis=-1)
+    ok = ~lost
+    assert np.all(err[glitch & ok] > BUSY.glitch_jump[0] - 0.05)
+    assert np.all(err[glitch & ok] < BUSY.glitch_jump[1] + 0.05)
+    assert np.all(err[~glitch & ok] < 0.05)
+
+
+def test_tracker_jump_mode_is_finite_and_moves_hand():
+    obs = _static_arm_jump(jax.random.key(1))
+    _, _, nan_obs = _static_arm(jax.random.key(1))
+    lm = np.asarray(obs.landmarks).reshape(T_LONG, 2, 2, 3)
+    lost = np.asarray(obs.lost)
+    n_empty = int(np.isnan(lm[:, 0, 0, 0]).sum())
+    assert np.all(np.isfinite(lm[n_empty:]))
+    assert np.array_equal(lost, np.asarray(nan_obs.lost))  # same events for the same key
+    wrist_hand = np.linalg.norm(lm[n_empty:, :, 1] - lm[n_empty:, :, 0], axis=-1)
+    lost_only = lost[n_empty:]
+    # forearm ≈ 0.265 m: 0.2 × forearm normally, 0.41 × forearm while lost
+    assert np.all(np.abs(wrist_hand[~lost_only] - 0.2 * 0.265) < 0.03)
+    assert np.all(np.abs(wrist_hand[lost_only] - 0.41 * 0.265) < 0.04)
+
+
+def test_empty_start_frames():
+    counts = []
+    for seed in range(4):
+        _, _, obs = _static_arm(jax.random.key(seed))
+        all_nan = np.isnan(np.asarray(obs.landmarks)).all(-1)
+        counts.append(int(np.argmin(all_nan)))  # leading frames with nothing tracked
+        assert np.asarray(obs.lost)[: counts[-1]].all()
+    assert max(counts) <= BUSY.empty_start_max and max(counts) > 0
+
+
+# --------------------------------------------------------------------------------------------------------
+# hold_last_valid
+# --------------------------------------------------------------------------------------------------------
+_hold = jax.jit(sensor.hold_last_valid)
+
+
+def _hold_reference(x):
+    pts = x.reshape(x.shape[0], -1, 3).copy()
+    for k in range(pts.shape[1]):
+        good = np.where(np.isfinite(pts[:, k]).all(-1))[0]
+        if len(good) == 0:
+            continue
+        last = pts[good[0], k].copy()
+        for i in range(pts.shape[0]):
+            if np.isfinite(pts[i, k]).all():
+                last = pts[i, k].copy()
+            pts[i, k] = last
+    return pts.reshape(x.shape)
+
+
+@given(st.lists(st.tuples(st.booleans(), st.booleans(), st.booleans(), st.booleans()), min_size=12, max_size=12),
+       st.integers(0, 2**31 - 1))
+def test_hold_last_valid_matches_reference(mask, seed):
+    x = np.random.default_rng(seed).normal(size=(12, 12)).astype(np.float32)
+    bad = np.repeat(np.array(mask), 3, axis=1)
+    x[bad] = np.nan
+    x[3, 4] = np.nan  # one bad coordinate makes its whole point bad
+    out = np.asarray(_hold(jnp.asarray(x)))
+    np.testing.assert_array_equal(out, _hold_reference(x))
+
+
+def test_hold_last_valid_respects_valid_mask():
+    x = jnp.arange(36.0).reshape(3, 12).at[1].set(jnp.nan)
+    valid = jnp.array([True, True, False])
+    out = sensor.hold_last_valid(x, valid)
+    np.testing.assert_array_equal(np.asarray(out[1]), np.asarray(x[0]))
+    np.testing.assert_array_equal(np.asarray(out[2]), np.asarray(x[2]))
+
+
+# --------------------------------------------------------------------------------------------------------
+# Validation
+# --------------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("field,value", [
+    ("ar_radius", 1.0), ("sigma_max", 0.0), ("glitch_rate", 1.5), ("dropout_frames", (0, 3)),
+    ("glitch_jump", (0.3, 0.1)), ("depth_ratio", -1.0), ("empty_start_max", -1), ("knee_speed", 0.0),
+])
+def test_config_validation_names_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        sensor.SensorConfig(**{field: value})
+
+
+def test_observe_validates_shapes():
+    with pytest.raises(ValueError, match="wrists"):
+        sensor.observe(jax.random.key(0), QUIET, jnp.zeros((5, 3)), jnp.zeros((5, 3)))
+    with pytest.raises(ValueError, match="elbows"):
+        sensor.observe(jax.random.key(0), QUIET, jnp.zeros((5, 2, 3)), jnp.zeros((4, 2, 3)))
+
+
+def test_ar2_noise_unit_variance():
+    z = np.asarray(jax.jit(lambda k: sensor.ar2_noise(k, QUIET, (8,), 2000))(jax.random.key(0)))
+    assert abs(z.std() - 1.0) < 0.08
