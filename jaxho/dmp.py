@@ -299,8 +299,10 @@ def _quat_substep(cfg: DMPConfig, p: QuaternionDMP, s: QuaternionState, h) -> Qu
 def _integrate(substep, cfg, p, state, dt):
     n = _n_sub(cfg, dt)
     h = dt / n
-    if n == 1:
-        return substep(cfg, p, state, h)
+    if n <= 4:  # unrolled: no loop to re-trace when called eagerly
+        for _ in range(n):
+            state = substep(cfg, p, state, h)
+        return state
     return jax.lax.fori_loop(0, n, lambda _, s: substep(cfg, p, s, h), state)
 
 
@@ -399,6 +401,16 @@ def _rollout(cfg, p, state0, dt, n_steps, schedule, substep, switch, out):
         init = (state0, p, jnp.zeros((), jnp.int32))
         _, traj = jax.lax.scan(body, init, jnp.arange(n_steps))
     return jnp.concatenate([out(state0)[None], traj], axis=0)
+
+
+def integrate_position(cfg: DMPConfig, p: PositionDMP, state: PositionState, dt, n_steps: int) -> Array:
+    """Positions from an arbitrary state (e.g. right after a switch): (n_steps + 1, 3)."""
+    return _rollout(cfg, p, state, dt, n_steps, None, _pos_substep, switch_position, lambda s: s.y)
+
+
+def integrate_quaternion(cfg: DMPConfig, p: QuaternionDMP, state: QuaternionState, dt, n_steps: int) -> Array:
+    """Orientations from an arbitrary state: (n_steps + 1, 4)."""
+    return _rollout(cfg, p, state, dt, n_steps, None, _quat_substep, switch_quaternion, lambda s: s.q)
 
 
 def rollout_position(cfg: DMPConfig, p: PositionDMP, dt, n_steps: int, schedule: Optional[Schedule] = None) -> Array:
@@ -508,5 +520,5 @@ __all__ = [
     "DMPConfig", "PositionDMP", "QuaternionDMP", "PositionState", "QuaternionState", "Schedule",
     "basis", "forcing", "init_position", "init_quaternion", "step_position", "step_quaternion",
     "position_derivatives", "quaternion_derivatives", "switch_position", "switch_quaternion",
-    "rollout_position", "rollout_quaternion", "fit_position", "fit_quaternion", "angular_velocity",
+    "rollout_position", "rollout_quaternion", "integrate_position", "integrate_quaternion", "fit_position", "fit_quaternion", "angular_velocity",
 ]
