@@ -230,14 +230,20 @@ def init_quaternion(cfg: DMPConfig, p: QuaternionDMP) -> QuaternionState:
 # ----------------------------------------------------------------------------------------------------------
 # Integration
 # ----------------------------------------------------------------------------------------------------------
-def _pos_substep(cfg: DMPConfig, p: PositionDMP, s: PositionState, h) -> PositionState:
+def _stage_phases(cfg: DMPConfig, x, tau, h):
+    """Phases at t, t + h/2, t + h (closed form) and their basis rows, shared by position and orientation."""
+    ax_half = jnp.exp(-cfg.alpha_x * 0.5 * h / tau)
+    xs = (x, x * ax_half, x * ax_half * ax_half)
+    return xs, tuple(basis(cfg, xi) for xi in xs)
+
+
+def _pos_substep(cfg: DMPConfig, p: PositionDMP, s: PositionState, h, stages=None) -> PositionState:
     """One RK4 sub-step of length h; phase and filtered goal propagated in closed form."""
     tau = p.tau
     K, D, H = cfg.K, cfg.D, cfg.H
-    ax_half = jnp.exp(-cfg.alpha_x * 0.5 * h / tau)
+    xs, bs = stages if stages is not None else _stage_phases(cfg, s.x, tau, h)
     eo_half = jnp.exp(-H * 0.5 * h / tau)
-    xs = (s.x, s.x * ax_half, s.x * ax_half * ax_half)
-    f0, f1, f2 = (forcing(cfg, p.weights, x) for x in xs)
+    f0, f1, f2 = (b @ p.weights for b in bs)
     g = p.goal
     o0 = s.o
     o1 = g + (o0 - g) * eo_half
@@ -266,14 +272,13 @@ def _quat_goal_filter(o: Array, g: Array, decay: Array) -> Array:
     return quat.mul(quat.exp(decay * quat.log(quat.canonical(quat.mul(o, quat.conj(g))))), g)
 
 
-def _quat_substep(cfg: DMPConfig, p: QuaternionDMP, s: QuaternionState, h) -> QuaternionState:
+def _quat_substep(cfg: DMPConfig, p: QuaternionDMP, s: QuaternionState, h, stages=None) -> QuaternionState:
     """One RKMK4 sub-step on S³ × R³; phase and filtered goal in closed form."""
     tau = p.tau
     K, D, H = cfg.K, cfg.D, cfg.H
-    ax_half = jnp.exp(-cfg.alpha_x * 0.5 * h / tau)
+    xs, bs = stages if stages is not None else _stage_phases(cfg, s.x, tau, h)
     eo_half = jnp.exp(-H * 0.5 * h / tau)
-    xs = (s.x, s.x * ax_half, s.x * ax_half * ax_half)
-    f0, f1, f2 = (forcing(cfg, p.weights, x) for x in xs)
+    f0, f1, f2 = (b @ p.weights for b in bs)
     g = quat.normalize(p.goal)
     o0 = s.o
     o1 = _quat_goal_filter(o0, g, eo_half)
@@ -400,7 +405,40 @@ def _rollout(cfg, p, state0, dt, n_steps, schedule, substep, switch, out):
 
         init = (state0, p, jnp.zeros((), jnp.int32))
         _, traj = jax.lax.scan(body, init, jnp.arange(n_steps))
-    return jnp.concatenate([out(state0)[None], traj], axis=0)
+    return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b], axis=0), out(state0), traj)
+
+
+@struct.dataclass
+class CartesianDMP:
+    """A Cartesian DMP: position and orientation parts sharing one phase (their ``tau`` must be equal)."""
+
+    pos: PositionDMP
+    rot: QuaternionDMP
+
+
+@struct.dataclass
+class CartesianState:
+    pos: PositionState
+    rot: QuaternionState
+
+
+def _cart_substep(cfg: DMPConfig, p: CartesianDMP, s: CartesianState, h) -> CartesianState:
+    stages = _stage_phases(cfg, s.pos.x, p.pos.tau, h)  # one phase and basis for all six dimensions
+    return CartesianState(pos=_pos_substep(cfg, p.pos, s.pos, h, stages), rot=_quat_substep(cfg, p.rot, s.rot, h, stages))
+
+
+def _cart_switch(cfg: DMPConfig, a: CartesianDMP, b: CartesianDMP, s: CartesianState) -> CartesianState:
+    return CartesianState(pos=switch_position(cfg, a.pos, b.pos, s.pos), rot=switch_quaternion(cfg, a.rot, b.rot, s.rot))
+
+
+def rollout_cartesian(cfg: DMPConfig, p: CartesianDMP, dt, n_steps: int, schedule: Optional[Schedule] = None):
+    """Position (n_steps + 1, 3) and orientation (n_steps + 1, 4) of a Cartesian DMP with one shared phase and
+    basis evaluation; ``schedule.params`` is a stacked :class:`CartesianDMP`."""
+    _check_params(cfg, p.pos, "p.pos", quaternion=False)
+    _check_params(cfg, p.rot, "p.rot", quaternion=True)
+    s0 = CartesianState(pos=init_position(cfg, p.pos), rot=init_quaternion(cfg, p.rot))
+    out = _rollout(cfg, p, s0, dt, n_steps, schedule, _cart_substep, _cart_switch, lambda s: (s.pos.y, s.rot.q))
+    return out
 
 
 def integrate_position(cfg: DMPConfig, p: PositionDMP, state: PositionState, dt, n_steps: int) -> Array:
@@ -517,7 +555,7 @@ def fit_quaternion(cfg: DMPConfig, q: Array, dt) -> QuaternionDMP:
 
 
 __all__ = [
-    "DMPConfig", "PositionDMP", "QuaternionDMP", "PositionState", "QuaternionState", "Schedule",
+    "DMPConfig", "CartesianDMP", "CartesianState", "rollout_cartesian", "PositionDMP", "QuaternionDMP", "PositionState", "QuaternionState", "Schedule",
     "basis", "forcing", "init_position", "init_quaternion", "step_position", "step_quaternion",
     "position_derivatives", "quaternion_derivatives", "switch_position", "switch_quaternion",
     "rollout_position", "rollout_quaternion", "integrate_position", "integrate_quaternion", "fit_position", "fit_quaternion", "angular_velocity",

@@ -1,0 +1,141 @@
+"""Cartesian DMP rollouts: jaxho (vmapped, switching schedule) vs movement_primitives' CartesianDMP.
+
+Side by side in one run: movement_primitives ``CartesianDMP.open_loop`` (its Cython RK4 position step and
+Cython quaternion step, 1 s, 25 weights per dimension, 1 ms integration step) against our vmapped Cartesian
+(position + quaternion) third-order rollouts of 1 s with a random 3-switch schedule, outputs at 100 Hz, at
+integration steps of 1 ms (same as the reference) and 10 ms (our default accuracy class: RK4/RKMK4 with the phase
+and filtered goal in closed form). Compile time is reported apart; medians of repeats.
+
+    python experiments/bench_dmp.py                      # CPU, batches 1 64 1024 4096
+    python experiments/bench_dmp.py --batch 65536 262144 --int-dt 0.01   # on a GPU
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import jaxho  # noqa: F401  (XLA flags)
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import machine_info  # noqa: E402
+
+from jaxho import dmp, quat  # noqa: E402
+from jaxho import trajectory as tr  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def _rand_cart(key, tau=1.0):
+    k = jax.random.split(key, 4)
+    pos = dmp.PositionDMP(start=jnp.zeros(3), goal=jax.random.normal(k[0], (3,)) * 0.3, tau=jnp.asarray(tau),
+                          weights=jax.random.normal(k[1], (25, 3)) * 0.1)
+    rot = dmp.QuaternionDMP(start=quat.identity(), goal=quat.from_rotvec(jax.random.normal(k[2], (3,)) * 0.5),
+                            tau=jnp.asarray(tau), weights=jax.random.normal(k[3], (25, 3)) * 0.1)
+    return dmp.CartesianDMP(pos=pos, rot=rot)
+
+
+def make_rollout(cfg):
+    def one(key):
+        ks = jax.random.split(key, 4)
+        p0 = _rand_cart(ks[0])
+        sched = dmp.Schedule(params=jax.vmap(_rand_cart)(ks[1:]), steps=jnp.array([20, 40, 60]))
+        return dmp.rollout_cartesian(cfg, p0, 0.01, 100, sched)
+
+    return jax.jit(jax.vmap(one))
+
+
+def time_fn(fn, *args, repeats=5, min_time=1.0):
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    compile_s = time.perf_counter() - t0
+    ts = []
+    t_start = time.perf_counter()
+    while len(ts) < repeats or (time.perf_counter() - t_start < min_time and len(ts) < 200):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        ts.append(time.perf_counter() - t0)
+    return compile_s, float(np.median(ts))
+
+
+def bench_movement_primitives(repeats=20):
+    try:
+        from movement_primitives.dmp import CartesianDMP
+    except Exception as e:  # pragma: no cover
+        return {"error": f"movement_primitives not importable: {e}"}
+    T = np.linspace(0, 1, 101)
+    y = np.asarray(tr.minimum_jerk(np.zeros(3), np.array([0.3, 0.2, -0.1]), 1.0, 0.01), np.float64)
+    q = np.asarray(tr.slerp_minimum_jerk(quat.identity(), quat.from_yaw(1.0), 1.0, 0.01), np.float64)
+    Y = np.hstack([y, q])
+    d = CartesianDMP(execution_time=1.0, dt=0.01, n_weights_per_dim=25, int_dt=0.001)
+    d.imitate(T, Y)
+    d.configure(start_y=Y[0], goal_y=Y[-1])
+    d.open_loop()
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        _, Yr = d.open_loop()
+        ts.append(time.perf_counter() - t0)
+    med = float(np.median(ts))
+    err = float(np.sqrt(np.mean(np.sum((Yr[:101, :3] - y) ** 2, -1))))
+    return {"median_s_per_rollout": med, "rollouts_per_s": 1.0 / med, "repro_rmse_mm": err * 1e3}
+
+
+def accuracy(cfg):
+    y = tr.minimum_jerk(jnp.zeros(3), jnp.array([0.3, 0.2, -0.1]), 1.0, 0.01)
+    q = tr.slerp_minimum_jerk(quat.identity(), quat.from_yaw(1.0), 1.0, 0.01)
+    p = dmp.CartesianDMP(pos=dmp.fit_position(cfg, y, 0.01), rot=dmp.fit_quaternion(cfg, q, 0.01))
+    yr, qr = dmp.rollout_cartesian(cfg, p, 0.01, 300)
+    return {
+        "repro_rmse_mm": float(jnp.sqrt(jnp.mean(jnp.sum((yr[:101] - y) ** 2, -1)))) * 1e3,
+        "repro_rms_mrad": float(jnp.sqrt(jnp.mean(quat.angle_between(qr[:101], q) ** 2))) * 1e3,
+        "goal_err_mm_at_3tau": float(jnp.linalg.norm(yr[-1] - y[-1])) * 1e3,
+    }
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--batch", type=int, nargs="+", default=[1, 64, 1024, 4096])
+    ap.add_argument("--int-dt", type=float, nargs="+", default=[0.001, 0.01])
+    ap.add_argument("--no-reference", action="store_true")
+    ap.add_argument("--out", default=str(RESULTS / "bench_dmp.json"))
+    args = ap.parse_args(argv)
+    info = machine_info()
+    print("machine:", json.dumps(info))
+    res = {"machine": info, "ours": [], "accuracy": {}}
+    if not args.no_reference:
+        res["movement_primitives"] = bench_movement_primitives()
+        print("movement_primitives:", res["movement_primitives"], flush=True)
+    for int_dt in args.int_dt:
+        cfg = dataclasses.replace(dmp.DMPConfig(), max_dt=int_dt)
+        res["accuracy"][str(int_dt)] = accuracy(cfg)
+        fn = make_rollout(cfg)
+        for B in args.batch:
+            keys = jax.random.split(jax.random.PRNGKey(0), B)
+            c, med = time_fn(fn, keys)
+            row = {"int_dt": int_dt, "batch": B, "compile_s": c, "median_s": med, "rollouts_per_s": B / med}
+            res["ours"].append(row)
+            print(json.dumps(row), flush=True)
+    mp = res.get("movement_primitives", {}).get("rollouts_per_s")
+    print("\n| integration step | batch | compile s | median ms | rollouts/s | × movement_primitives |")
+    print("|---|---|---|---|---|---|")
+    for r in res["ours"]:
+        ratio = f"{r['rollouts_per_s'] / mp:.0f}×" if mp else "–"
+        print(f"| {r['int_dt'] * 1e3:g} ms | {r['batch']} | {r['compile_s']:.1f} | {r['median_s'] * 1e3:.2f} | "
+              f"{r['rollouts_per_s']:.0f} | {ratio} |")
+    if mp:
+        print(f"| movement_primitives (Cython, 1 ms) | 1 | – | {1e3 / mp:.2f} | {mp:.0f} | 1× |")
+    print("accuracy:", json.dumps(res["accuracy"]))
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(res, indent=2))
+
+
+if __name__ == "__main__":
+    main()
