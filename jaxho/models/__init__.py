@@ -81,6 +81,6 @@ def build(config: dict) -> LSTMNet | TransformerNet:
 def init(config: dict, key: jax.Array) -> tuple[LSTMNet | TransformerNet, Any]:
     """(module, params) for ``config``; params initialised from ``key`` for inputs of width ``n_in``."""
     model = build(config)
-    x = jnp.zeros((1, 2, config["n_in"]), jnp.float32)
-    params = model.init(key, x)
+    x = jnp.zeros((1, 1, config["n_in"]), jnp.float32)
+    params = jax.jit(model.init)(key, x)  # jitted: eager init compiles every op separately
     return model, params

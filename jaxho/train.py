@@ -1,0 +1,662 @@
+"""Training of the prediction networks: Eq. 14 loss, train state, one jitted data-parallel step, ``fit``.
+
+    batch = {"x": (B, T, n_in), "y": (B, m), "mask": (B, T), "gamma": (B, T), ...}   (every leaf batch-leading)
+    step(state, batch) -> (state, metrics)        jitted, state donated, batch sharded over a "data" mesh axis
+
+The target ``y`` is constant over a sequence; the network predicts after every sample, and the prediction after
+every prefix is compared to it (Eq. 14), weighted by the logistic frame weights γ and masked by ``mask``.
+
+``fit`` adds the loop: minibatches drawn deterministically from the step number (so a resumed run sees the
+same data as an uninterrupted one), a progress line, ``metrics.jsonl``, periodic orbax checkpoints under
+``<run_dir>/checkpoints`` with resume after a kill, ``<run_dir>/config.json`` (model + train config) and the
+final model as a small shipped checkpoint ``<run_dir>/model`` (``jaxho.checkpoint.save_model``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import inspect
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+
+from jaxho import models
+from jaxho.checkpoint import CheckpointError, load_model, open_manager, restore_latest, save_model
+
+__all__ = [
+    "TrainConfig",
+    "TrainState",
+    "CheckpointError",
+    "weighted_loss",
+    "make_loss",
+    "make_schedule",
+    "make_optimizer",
+    "data_mesh",
+    "shard_batch",
+    "init_state",
+    "make_train_step",
+    "make_eval_step",
+    "sample_batch",
+    "fit",
+    "save_model",
+    "load_model",
+    "main",
+]
+
+Batch = Mapping[str, jax.Array]
+LossFn = Callable[[jax.Array, Batch], "jax.Array | tuple[jax.Array, dict]"]
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Config and state
+# ----------------------------------------------------------------------------------------------------------
+
+SCHEDULES = ("constant", "cosine", "warmup_cosine", "linear")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Everything ``fit`` needs besides model and data (JSON round trip: ``to_dict`` / ``from_dict``).
+
+    lr: peak learning rate; schedule: one of SCHEDULES (cosine decays to ``lr * final_lr_factor``);
+    warmup_steps: linear warm-up (used by warmup_cosine and linear); weight_decay: AdamW decay (0 = Adam);
+    grad_clip: global-norm clip (None/0 = off); batch_size: sequences per step (divisible by the number of
+    devices); steps: total optimiser steps; seed: init, data order and dropout; checkpoint_every: steps between
+    orbax saves (0 = only at the end); keep_checkpoints: how many to keep; log_every: steps between metric
+    lines; eval_every: steps between ``eval_fn`` calls (0 = only at the end).
+    """
+
+    lr: float = 1e-3
+    schedule: str = "warmup_cosine"
+    warmup_steps: int = 100
+    final_lr_factor: float = 0.01
+    weight_decay: float = 0.0
+    grad_clip: float | None = 1.0
+    batch_size: int = 256
+    steps: int = 2000
+    seed: int = 0
+    checkpoint_every: int = 500
+    keep_checkpoints: int = 3
+    log_every: int = 10
+    eval_every: int = 0
+
+    def __post_init__(self):
+        if not (self.lr > 0 and math.isfinite(self.lr)):
+            raise ValueError(f"lr must be positive and finite, got {self.lr}")
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"schedule must be one of {SCHEDULES}, got {self.schedule!r}")
+        for name in ("batch_size", "steps", "log_every", "keep_checkpoints"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("warmup_steps", "checkpoint_every", "eval_every", "seed"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.weight_decay < 0:
+            raise ValueError(f"weight_decay must be >= 0, got {self.weight_decay}")
+        if self.grad_clip is not None and self.grad_clip < 0:
+            raise ValueError(f"grad_clip must be >= 0 or None, got {self.grad_clip}")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "TrainConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown TrainConfig keys {unknown}; allowed: {sorted(names)}")
+        return cls(**d)
+
+
+@flax.struct.dataclass
+class TrainState:
+    """step: () int32 optimiser steps taken; params, opt_state: pytrees; rng: (2,) uint32 raw key data."""
+
+    step: jax.Array
+    params: Any
+    opt_state: Any
+    rng: jax.Array
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Loss (Eq. 14)
+# ----------------------------------------------------------------------------------------------------------
+
+
+def weighted_loss(
+    pred: jax.Array,
+    target: jax.Array,
+    mask: jax.Array | None = None,
+    gamma: jax.Array | None = None,
+    alpha: jax.Array | None = None,
+) -> jax.Array:
+    """Eq. 14, averaged over the sequences of a batch.
+
+    L_j = (1/L_j) Σ_i mask_ji γ_ji Σ_k α_k (y_jk − ŷ_jik)²,  loss = mean of L_j over sequences with L_j ≥ 1.
+
+    pred: (B, T, m) predictions after every sample; target: (B, m) (constant over the sequence) or (B, T, m);
+    mask: (B, T) valid samples (None = all); gamma: (B, T) or (T,) frame weights (None = 1); alpha: (m,)
+    per-output weights — the α_g, α_y, α_τ, α_s of Eq. 14 spread over their outputs, 1 on the basis weights,
+    for either layout (84 abs/rel outputs or 164 separate-arm outputs). Returns a scalar in pred's dtype.
+    """
+    if pred.ndim != 3:
+        raise ValueError(f"pred must be (B, T, m), got shape {pred.shape}")
+    B, T, m = pred.shape
+    dt = pred.dtype
+    if target.shape == (B, m):
+        target = target[:, None, :]
+    elif target.shape != (B, T, m):
+        raise ValueError(f"target must be (B, m) = {(B, m)} or (B, T, m), got shape {target.shape}")
+    mask = jnp.ones((B, T), dt) if mask is None else jnp.asarray(mask).astype(dt)
+    if mask.shape != (B, T):
+        raise ValueError(f"mask must be (B, T) = {(B, T)}, got shape {mask.shape}")
+    gamma = jnp.ones((B, T), dt) if gamma is None else jnp.asarray(gamma, dt)
+    if gamma.shape not in ((B, T), (T,)):
+        raise ValueError(f"gamma must be (B, T) = {(B, T)} or (T,), got shape {gamma.shape}")
+    alpha = jnp.ones((m,), dt) if alpha is None else jnp.asarray(alpha, dt)
+    if alpha.shape != (m,):
+        raise ValueError(f"alpha must be (m,) = {(m,)}, got shape {alpha.shape}")
+    err = jnp.sum(alpha * jnp.square(pred - jnp.asarray(target, dt)), axis=-1)  # (B, T)
+    n_valid = jnp.sum(mask, axis=-1)  # (B,) = L_j
+    per_seq = jnp.sum(mask * gamma * err, axis=-1) / jnp.maximum(n_valid, 1.0)
+    has = (n_valid > 0).astype(dt)
+    return jnp.sum(per_seq * has) / jnp.maximum(jnp.sum(has), 1.0)
+
+
+def make_loss(alpha: jax.Array | np.ndarray | None = None, extra: LossFn | None = None, extra_weight: float = 1.0):
+    """loss_fn(pred, batch) for ``make_train_step``: Eq. 14 with fixed ``alpha`` (m,), plus an optional
+    ``extra(pred, batch)`` term (e.g. a loss through the DMP rollout) times ``extra_weight``.
+
+    Uses batch["y"], batch.get("mask"), batch.get("gamma"). Returns (loss, {"loss_eq14", "loss_extra"}).
+    """
+    alpha = None if alpha is None else np.asarray(alpha, np.float32)
+    if alpha is not None and (alpha.ndim != 1 or not np.all(np.isfinite(alpha)) or np.any(alpha < 0)):
+        raise ValueError(f"alpha must be a finite non-negative (m,) vector, got shape {alpha.shape}")
+
+    def loss_fn(pred, batch):
+        base = weighted_loss(pred, batch["y"], batch.get("mask"), batch.get("gamma"), alpha)
+        if extra is None:
+            return base, {"loss_eq14": base}
+        out = extra(pred, batch)
+        ex, aux = out if isinstance(out, tuple) else (out, {})
+        return base + extra_weight * ex, {"loss_eq14": base, "loss_extra": ex, **aux}
+
+    return loss_fn
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Optimiser
+# ----------------------------------------------------------------------------------------------------------
+
+
+def make_schedule(cfg: TrainConfig) -> optax.Schedule:
+    """Learning-rate schedule of ``cfg`` (step → lr)."""
+    end = cfg.lr * cfg.final_lr_factor
+    if cfg.schedule == "constant":
+        return optax.constant_schedule(cfg.lr)
+    if cfg.schedule == "cosine":
+        return optax.cosine_decay_schedule(cfg.lr, max(cfg.steps, 1), alpha=cfg.final_lr_factor)
+    warm = min(cfg.warmup_steps, max(cfg.steps - 1, 0))
+    if cfg.schedule == "linear":
+        return optax.join_schedules(
+            [optax.linear_schedule(0.0, cfg.lr, max(warm, 1)), optax.linear_schedule(cfg.lr, end, cfg.steps - warm)],
+            [warm],
+        )
+    return optax.warmup_cosine_decay_schedule(0.0, cfg.lr, max(warm, 1), max(cfg.steps, warm + 1), end_value=end)
+
+
+@functools.lru_cache(maxsize=16)
+def make_optimizer(cfg: TrainConfig) -> optax.GradientTransformation:
+    """Global-norm clipping (optional) → Adam / AdamW with ``make_schedule(cfg)``.
+
+    Cached: equal configs give the same object, so compiled steps and inits are reused.
+    """
+    sched = make_schedule(cfg)
+    opt = optax.adamw(sched, weight_decay=cfg.weight_decay) if cfg.weight_decay > 0 else optax.adam(sched)
+    if cfg.grad_clip:
+        opt = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), opt)
+    return opt
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Devices
+# ----------------------------------------------------------------------------------------------------------
+
+
+def data_mesh(devices: Iterable[jax.Device] | None = None) -> Mesh:
+    """1-D mesh over a "data" axis: all devices by default (all hosts' under jax.distributed)."""
+    devs = np.asarray(list(jax.devices() if devices is None else devices))
+    return Mesh(devs, ("data",))
+
+
+def _shardings(mesh: Mesh) -> tuple[NamedSharding, NamedSharding]:
+    return NamedSharding(mesh, P()), NamedSharding(mesh, P("data"))
+
+
+def _check_batch(batch: Mapping[str, Any], n_dev: int) -> int:
+    if "x" not in batch:
+        raise ValueError(f"batch must contain 'x' (B, T, n_in); got keys {sorted(batch)}")
+    x = batch["x"]
+    if np.ndim(x) != 3:
+        raise ValueError(f"batch['x'] must be (B, T, n_in), got shape {np.shape(x)}")
+    B, T = np.shape(x)[:2]
+    for k, v in batch.items():
+        if np.shape(v)[:1] != (B,):
+            raise ValueError(f"batch[{k!r}] must lead with the batch size {B}, got shape {np.shape(v)}")
+        if k in ("mask", "gamma") and np.shape(v) != (B, T):
+            raise ValueError(f"batch[{k!r}] must be (B, T) = {(B, T)}, got shape {np.shape(v)}")
+    if B % n_dev:
+        raise ValueError(f"batch size {B} must be divisible by the number of devices ({n_dev})")
+    return B
+
+
+def shard_batch(batch: Mapping[str, Any], mesh: Mesh) -> dict:
+    """Put every leaf of ``batch`` on ``mesh``, split along its leading (batch) axis."""
+    _, data = _shardings(mesh)
+    if jax.process_count() > 1:  # each host passes its own slice of the global batch
+        return {k: jax.make_array_from_process_local_data(data, np.asarray(v)) for k, v in batch.items()}
+    return {k: jax.device_put(v, data) for k, v in batch.items()}
+
+
+def init_state(model, optimizer: optax.GradientTransformation, key: jax.Array, n_in: int,
+               mesh: Mesh | None = None, params: Any = None) -> TrainState:
+    """Fresh TrainState (params from ``key`` unless given), replicated over ``mesh`` (default: all devices)."""
+    mesh = mesh or data_mesh()
+    repl, _ = _shardings(mesh)
+    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        key = jax.random.key_data(key)
+    state = _make_state(model, optimizer, int(n_in), key, params)
+    return jax.device_put(state, repl)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2))
+def _make_state(model, optimizer, n_in, key_data, params):
+    """Jitted (cached per model/optimiser): eager flax init would compile every op separately (seconds)."""
+    k_init, k_rng = jax.random.split(jax.random.wrap_key_data(key_data))
+    if params is None:
+        params = model.init(k_init, jnp.zeros((1, 1, n_in), jnp.float32))
+    return TrainState(step=jnp.zeros((), jnp.int32), params=params, opt_state=optimizer.init(params),
+                      rng=jax.random.key_data(k_rng))
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Steps
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _apply_kwargs(model) -> set[str]:
+    try:
+        sig = inspect.signature(type(model).__call__)
+    except (TypeError, ValueError):
+        return set()
+    return {n for n in ("mask", "deterministic") if n in sig.parameters}
+
+
+def _forward(model, params, batch, rng, train: bool):
+    kw = {}
+    names = _apply_kwargs(model)
+    if "mask" in names and "mask" in batch:
+        kw["mask"] = batch["mask"]
+    if "deterministic" in names:
+        kw["deterministic"] = not train
+    rngs = {"dropout": rng} if train else {}
+    return model.apply(params, batch["x"], rngs=rngs, **kw)
+
+
+def _split_loss(out):
+    if isinstance(out, tuple):
+        loss, aux = out
+        return loss, dict(aux)
+    return out, {}
+
+
+def make_train_step(model, optimizer: optax.GradientTransformation, loss_fn: LossFn | None = None, *,
+                    mesh: Mesh | None = None, donate: bool = True):
+    """One jitted optimiser step: ``step(state, batch) -> (state, metrics)``.
+
+    loss_fn(pred (B, T, m), batch) → scalar or (scalar, dict of scalars); default ``make_loss()`` (Eq. 14 with
+    α = 1, γ and mask from the batch). The batch is sharded over the "data" axis of ``mesh`` (default: all
+    devices), parameters and optimiser state are replicated; gradients are averaged by XLA's collectives since
+    the loss is a global mean. ``state`` is donated (do not reuse the argument). metrics: loss, grad_norm, lr
+    and whatever loss_fn returns, as replicated scalars.
+    """
+    loss_fn = loss_fn or make_loss()
+    mesh = mesh or data_mesh()
+    repl, data = _shardings(mesh)
+    n_dev = mesh.devices.size
+
+    def step(state: TrainState, batch: Batch):
+        rng = jax.random.fold_in(jax.random.wrap_key_data(state.rng), state.step)
+
+        def objective(params):
+            pred = _forward(model, params, batch, rng, train=True)
+            return _split_loss(loss_fn(pred, batch))
+
+        (loss, aux), grads = jax.value_and_grad(objective, has_aux=True)(state.params)
+        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        metrics = {"loss": loss, "grad_norm": optax.tree.norm(grads), **aux}
+        return state.replace(step=state.step + 1, params=params, opt_state=opt_state), metrics
+
+    jitted = jax.jit(step, in_shardings=(repl, data), out_shardings=(repl, repl),
+                     donate_argnums=(0,) if donate else ())
+
+    def train_step(state: TrainState, batch: Batch):
+        _check_batch(batch, n_dev)
+        return jitted(state, shard_batch(batch, mesh))
+
+    train_step.jitted = jitted
+    train_step.mesh = mesh
+    return train_step
+
+
+def make_eval_step(model, loss_fn: LossFn | None = None, *, mesh: Mesh | None = None):
+    """Jitted ``eval_step(params, batch) -> (pred (B, T, m), metrics)`` without dropout, batch sharded."""
+    loss_fn = loss_fn or make_loss()
+    mesh = mesh or data_mesh()
+    repl, data = _shardings(mesh)
+
+    def ev(params, batch):
+        pred = _forward(model, params, batch, None, train=False)
+        loss, aux = _split_loss(loss_fn(pred, batch))
+        return pred, {"loss": loss, **aux}
+
+    jitted = jax.jit(ev, in_shardings=(repl, data), out_shardings=(data, repl))
+
+    def eval_step(params, batch):
+        _check_batch(batch, mesh.devices.size)
+        return jitted(params, shard_batch(batch, mesh))
+
+    return eval_step
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Data
+# ----------------------------------------------------------------------------------------------------------
+
+
+def sample_batch(data: Mapping[str, np.ndarray], batch_size: int, seed: int, step: int) -> dict:
+    """Minibatch ``step`` of an epoch-wise shuffle of ``data`` (dict of (N, ...) arrays), a pure function
+    of (seed, step): a resumed run draws exactly the batches an uninterrupted one would."""
+    n = len(next(iter(data.values())))
+    per_epoch = max(n // batch_size, 1)
+    epoch, k = divmod(int(step), per_epoch)
+    perm = np.random.default_rng([int(seed), int(epoch)]).permutation(n)
+    if n >= batch_size:
+        idx = perm[k * batch_size : (k + 1) * batch_size]
+    else:  # fewer sequences than a batch: sample with replacement
+        idx = np.random.default_rng([int(seed), int(epoch), 1]).choice(n, batch_size)
+    return {key: np.asarray(v)[idx] for key, v in data.items()}
+
+
+def _validate_data(data: Mapping[str, Any], n_in: int, n_out: int) -> dict:
+    if not isinstance(data, Mapping):
+        raise ValueError(f"data must be a dict of arrays or a callable step -> batch, got {type(data).__name__}")
+    data = {k: np.asarray(v) for k, v in data.items()}
+    for k in ("x", "y"):
+        if k not in data:
+            raise ValueError(f"data must contain {k!r}; got keys {sorted(data)}")
+    N, T, d = data["x"].shape if data["x"].ndim == 3 else (None,) * 3
+    if N is None or d != n_in:
+        raise ValueError(f"data['x'] must be (N, T, n_in={n_in}), got shape {data['x'].shape}")
+    if data["y"].shape != (N, n_out):
+        raise ValueError(f"data['y'] must be (N, n_out) = {(N, n_out)}, got shape {data['y'].shape}")
+    for k, v in data.items():
+        if v.shape[:1] != (N,):
+            raise ValueError(f"data[{k!r}] must lead with N = {N}, got shape {v.shape}")
+    if not np.all(np.isfinite(data["y"])):
+        raise ValueError("data['y'] contains non-finite targets")
+    return data
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Loop
+# ----------------------------------------------------------------------------------------------------------
+
+
+class _Progress:
+    """A tqdm-free progress line on stderr (\\r-updated on a terminal, a plain line per update otherwise)."""
+
+    def __init__(self, total: int, start: int, enabled: bool):
+        self.total, self.start, self.enabled = total, start, enabled
+        self.t0 = time.perf_counter()
+        self.tty = enabled and sys.stderr.isatty()
+
+    def update(self, step: int, metrics: Mapping[str, float]) -> None:
+        if not self.enabled:
+            return
+        done = step - self.start
+        el = time.perf_counter() - self.t0
+        rate = done / el if el > 0 else 0.0
+        eta = (self.total - step) / rate if rate > 0 else float("nan")
+        width = 24
+        fill = int(width * step / max(self.total, 1))
+        items = " ".join(f"{k}={v:.4g}" for k, v in metrics.items() if k in ("loss", "val_loss", "lr"))
+        line = f"[{'#' * fill}{'.' * (width - fill)}] {step}/{self.total} {rate:.1f} it/s eta {eta:.0f}s {items}"
+        sys.stderr.write(("\r" + line) if self.tty else (line + "\n"))
+        sys.stderr.flush()
+
+    def close(self):
+        if self.tty:
+            sys.stderr.write("\n")
+
+
+def _truncate_log(path: Path, after_step: int) -> None:
+    """Drop metric lines logged after ``after_step`` (written after the last checkpoint of a killed run)."""
+    if not path.exists():
+        return
+    keep = []
+    for line in path.read_text().splitlines():
+        try:
+            if json.loads(line).get("step", 0) <= after_step:
+                keep.append(line)
+        except json.JSONDecodeError:  # a line cut by the kill
+            continue
+    path.write_text("".join(l + "\n" for l in keep))
+
+
+_STEP_CACHE: dict = {}  # the last compiled step, reused by a fit with identical model/optimiser (resume, tests)
+
+
+def fit(
+    model_config: dict,
+    cfg: TrainConfig,
+    data: Mapping[str, np.ndarray] | Callable[[int], Batch],
+    run_dir: str | os.PathLike,
+    *,
+    loss_fn: LossFn | None = None,
+    eval_fn: Callable[[Any], Mapping[str, float]] | None = None,
+    resume: bool = True,
+    mesh: Mesh | None = None,
+    progress: bool = True,
+    init_params: Any = None,
+) -> tuple[TrainState, list[dict]]:
+    """Train ``models.build(model_config)`` for ``cfg.steps`` steps; returns (final state, metric records).
+
+    data: dict of (N, ...) arrays ("x" (N, T, n_in), "y" (N, m), optional "mask", "gamma" (N, T), anything
+    else loss_fn needs), sampled by :func:`sample_batch`; or a callable ``step -> batch`` (must be a pure
+    function of the step for exact resumption). eval_fn(params) → dict of floats, logged with a "val_" prefix.
+    run_dir gets config.json, metrics.jsonl, checkpoints/ and, at the end, model/ (see ``save_model``).
+    With ``resume`` and checkpoints present, training continues from the newest one; the stored model config
+    must match (CheckpointError otherwise).
+    """
+    mcfg = models.normalize_config(model_config)
+    if not isinstance(cfg, TrainConfig):
+        raise ValueError(f"cfg must be a TrainConfig, got {type(cfg).__name__}")
+    if callable(data):
+        batch_fn = data
+    else:
+        arrays = _validate_data(data, mcfg["n_in"], mcfg["n_out"])
+        batch_fn = lambda step: sample_batch(arrays, cfg.batch_size, cfg.seed, step)  # noqa: E731
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    cfg_path, log_path = run_dir / "config.json", run_dir / "metrics.jsonl"
+    meta = {"model": mcfg, "train": cfg.to_dict(), "jaxho_version": _version()}
+    if cfg_path.exists() and resume:
+        try:
+            old = json.loads(cfg_path.read_text())
+        except json.JSONDecodeError as e:
+            raise CheckpointError(f"corrupt {cfg_path}: {e}") from e
+        if old.get("model") != mcfg:
+            raise CheckpointError(
+                f"{run_dir} holds a run of another model: stored {old.get('model')}, requested {mcfg}; "
+                "use another run_dir or resume=False"
+            )
+    cfg_path.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+
+    model = models.build(mcfg)
+    optimizer = make_optimizer(cfg)
+    schedule = make_schedule(cfg)
+    mesh = mesh or data_mesh()
+    state = init_state(model, optimizer, jax.random.key(cfg.seed), mcfg["n_in"], mesh, params=init_params)
+    manager = open_manager(run_dir / "checkpoints", cfg.keep_checkpoints)
+    start = 0
+    if resume:
+        restored_step, state = restore_latest(manager, state)
+        if restored_step is not None:
+            start = int(state.step)
+            print(f"jaxho.train: resuming {run_dir} from step {start}", file=sys.stderr)
+            _truncate_log(log_path, start)
+    elif manager.latest_step() is not None:
+        raise CheckpointError(f"{run_dir / 'checkpoints'} already holds checkpoints; pass resume=True or clear it")
+    if start == 0 and log_path.exists():
+        log_path.unlink()
+
+    key = (json.dumps(mcfg, sort_keys=True), cfg.lr, cfg.schedule, cfg.warmup_steps, cfg.final_lr_factor,
+           cfg.weight_decay, cfg.grad_clip, cfg.steps, id(loss_fn), mesh)
+    train_step = _STEP_CACHE.get(key)
+    if train_step is None or train_step.loss_fn is not loss_fn:
+        train_step = make_train_step(model, optimizer, loss_fn, mesh=mesh)
+        train_step.loss_fn = loss_fn
+        _STEP_CACHE.clear()  # keep one: compiled steps hold memory
+        _STEP_CACHE[key] = train_step
+    bar = _Progress(cfg.steps, start, progress)
+    history: list[dict] = []
+    t_last = time.perf_counter()
+    with open(log_path, "a") as log:
+
+        def record(rec):
+            history.append(rec)
+            log.write(json.dumps(rec) + "\n")
+            log.flush()
+
+        for step in range(start, cfg.steps):
+            state, metrics = train_step(state, batch_fn(step))
+            done = step + 1
+            last = done == cfg.steps
+            if done % cfg.log_every == 0 or last or done == start + 1:
+                m = {k: float(v) for k, v in jax.device_get(metrics).items()}
+                now = time.perf_counter()
+                rec = {"step": done, **m, "lr": float(schedule(step)), "time": time.time(),
+                       "sec_per_step": (now - t_last) / (done - (history[-1]["step"] if history else start))}
+                t_last = now
+                if not math.isfinite(m["loss"]):
+                    record(rec)
+                    raise FloatingPointError(f"loss became {m['loss']} at step {done}; see {log_path}")
+                if eval_fn is not None and ((cfg.eval_every and done % cfg.eval_every == 0) or last):
+                    rec.update({f"val_{k}": float(v) for k, v in eval_fn(state.params).items()})
+                record(rec)
+                bar.update(done, rec)
+            if (cfg.checkpoint_every and done % cfg.checkpoint_every == 0) or last:
+                import orbax.checkpoint as ocp
+
+                manager.save(done, args=ocp.args.StandardSave(state), force=True)
+    bar.close()
+    manager.wait_until_finished()
+    manager.close()
+    save_model(run_dir / "model", state.params, mcfg,
+               extra={"train": cfg.to_dict(), "steps": int(state.step),
+                      "final_loss": history[-1]["loss"] if history else None})
+    return state, history
+
+
+def _version() -> str:
+    try:
+        import jaxho
+
+        return jaxho.__version__
+    except Exception:  # pragma: no cover
+        return "unknown"
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Command line: `jaxho train ...`
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _json_arg(text: str | None) -> dict:
+    if not text:
+        return {}
+    p = Path(text)
+    raw = p.read_text() if p.is_file() else text
+    try:
+        out = json.loads(raw)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"not a JSON object or JSON file: {text!r} ({e})") from e
+    if not isinstance(out, dict):
+        raise ValueError(f"expected a JSON object, got {type(out).__name__}")
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="jaxho train", description="Train a handover prediction network (Eq. 14).")
+    p.add_argument("--data", required=True,
+                   help="npz with x (N, T, n_in), y (N, m), optional mask, gamma (N, T) and alpha (m,)")
+    p.add_argument("--out", required=True, help="run directory (config.json, metrics.jsonl, checkpoints/, model/)")
+    p.add_argument("--model", default="lstm", choices=sorted(models.KINDS), help="model kind")
+    p.add_argument("--model-config", default=None, help="JSON object or file: model attributes (hidden, ...)")
+    p.add_argument("--train-config", default=None, help="JSON object or file: TrainConfig fields")
+    for f in dataclasses.fields(TrainConfig):
+        flag = "--" + f.name.replace("_", "-")
+        if f.name == "schedule":
+            p.add_argument(flag, dest=f.name, default=None, choices=SCHEDULES, help="learning-rate schedule")
+        else:
+            typ = float if str(f.type).startswith("float") else int
+            p.add_argument(flag, dest=f.name, default=None, type=typ, help=f"TrainConfig.{f.name} (default {f.default})")
+    p.add_argument("--no-resume", action="store_true", help="fail instead of resuming existing checkpoints")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``jaxho train``: train on an npz dataset and write a run directory; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        with np.load(args.data) as z:
+            arrays = {k: z[k] for k in z.files}
+        alpha = arrays.pop("alpha", None)
+        tcfg = _json_arg(args.train_config)
+        for f in dataclasses.fields(TrainConfig):
+            v = getattr(args, f.name, None)
+            if v is not None:
+                tcfg[f.name] = v
+        cfg = TrainConfig.from_dict(tcfg)
+        mcfg = {"kind": args.model, **_json_arg(args.model_config)}
+        mcfg.setdefault("n_in", int(arrays["x"].shape[-1]))
+        mcfg.setdefault("n_out", int(arrays["y"].shape[-1]))
+        state, hist = fit(mcfg, cfg, arrays, args.out, loss_fn=make_loss(alpha), resume=not args.no_resume,
+                          progress=not args.quiet)
+    except (ValueError, FileNotFoundError, KeyError) as e:
+        print(f"jaxho train: error: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps({"run_dir": str(args.out), "step": int(state.step),
+                      "loss": hist[-1]["loss"] if hist else None}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
