@@ -267,9 +267,10 @@ def _dexpinv(theta: Array, omega: Array) -> Array:
     return omega - 0.5 * c + (1.0 / 12.0) * jnp.cross(theta, c)
 
 
-def _quat_goal_filter(o: Array, g: Array, decay: Array) -> Array:
-    """Closed form of τ ω_o = H 2 log(g ∗ ō): o(t+s) = exp(e^{−Hs/τ} log(o ∗ ḡ)) ∗ g."""
-    return quat.mul(quat.exp(decay * quat.log(quat.canonical(quat.mul(o, quat.conj(g))))), g)
+def _quat_goal_filter(o: Array, g: Array, decays) -> tuple:
+    """Closed form of τ ω_o = H 2 log(g ∗ ō): o(t+s) = exp(e^{−Hs/τ} log(o ∗ ḡ)) ∗ g, for several decays."""
+    lg = quat.log(quat.canonical(quat.mul(o, quat.conj(g))))
+    return tuple(quat.mul(quat.exp(d * lg), g) for d in decays)
 
 
 def _quat_substep(cfg: DMPConfig, p: QuaternionDMP, s: QuaternionState, h, stages=None) -> QuaternionState:
@@ -281,8 +282,7 @@ def _quat_substep(cfg: DMPConfig, p: QuaternionDMP, s: QuaternionState, h, stage
     f0, f1, f2 = (b @ p.weights for b in bs)
     g = quat.normalize(p.goal)
     o0 = s.o
-    o1 = _quat_goal_filter(o0, g, eo_half)
-    o2 = _quat_goal_filter(o0, g, eo_half * eo_half)
+    o1, o2 = _quat_goal_filter(o0, g, (eo_half, eo_half * eo_half))
     q0 = s.q
 
     def deriv(theta, eta, o, f):
@@ -291,7 +291,8 @@ def _quat_substep(cfg: DMPConfig, p: QuaternionDMP, s: QuaternionState, h, stage
         return _dexpinv(theta, eta / tau), (K * err - D * eta + K * f) / tau
 
     th0 = jnp.zeros_like(s.eta)
-    dt1, de1 = deriv(th0, s.eta, o0, f0)
+    err0 = 2.0 * quat.log(quat.canonical(quat.mul(o0, quat.conj(q0))))  # first stage: θ = 0, q = q0
+    dt1, de1 = s.eta / tau, (K * err0 - D * s.eta + K * f0) / tau
     dt2, de2 = deriv(th0 + 0.5 * h * dt1, s.eta + 0.5 * h * de1, o1, f1)
     dt3, de3 = deriv(th0 + 0.5 * h * dt2, s.eta + 0.5 * h * de2, o1, f1)
     dt4, de4 = deriv(th0 + h * dt3, s.eta + h * de3, o2, f2)
