@@ -200,7 +200,7 @@ def test_generic_absolute_orientation_reaches_yaw_goal():
 
 def test_generic_relative_position_and_orientation():
     s, tau = 0.45, 2.0
-    p = T.relative_position_dmp(CFG, s, tau)
+    p = jax.jit(lambda a, b: T.relative_position_dmp(CFG, a, b))(s, tau)
     y = np.asarray(_rollout(jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (N,) + a.shape), p)))[0]
     np.testing.assert_allclose(y[0], T.ROBOT_INIT.rel_pos, atol=1e-6)
     np.testing.assert_allclose(y[-1], [0.0, -s, 0.0], atol=1e-3)

@@ -17,10 +17,13 @@ Structure of the model (all sizes in metres, rates per tracker frame):
   +0.3…+0.5, −0.2, −0.5, −0.4, −0.1).
 * **Size grows with speed.** 3-D standard deviation of the process
   ``σ(v) = min(sigma_still + sigma_knee · min(v / knee_speed, 1) + sigma_gain · v, sigma_max)`` with v the
-  keypoint's true speed (the knee reproduces the still → slow step of both trackers). Only part of this
-  low-frequency error shows up in the Savitzky–Golay residual ("jitter"; 13 frames, quadratic, as in
-  sensor_noise.md): on the synthetic handovers the defaults measure ≈ 0.22 cm still, 0.31 slow, 0.66 mid,
-  1.3 fast (3-D; measured 0.03–0.26, 0.30–0.35, 0.57–0.90, 0.87–1.54; ``tests/test_sensor.py`` checks it).
+  keypoint's true speed. The knee reproduces NuiTrack's behaviour (the handover paper's tracker): nearly frozen
+  when still, 0.3 cm as soon as the hand moves. Only part of this low-frequency error shows up in the
+  Savitzky–Golay residual ("jitter"; 13 frames, quadratic, as in sensor_noise.md): on the synthetic handovers
+  the defaults measure ≈ 0.04 cm still, 0.30 slow, 0.63 mid, 1.3 fast (3-D; measured on real trackers
+  0.03–0.26, 0.30–0.35, 0.57–0.90, 0.87–1.54; ``tests/test_sensor.py`` checks it). At rest the tracked 15 Hz
+  speed is ≈ 0.01 m/s (median), under the paper's 0.02 m/s motion gate. For ZED-like still noise (0.22 cm)
+  move ≈ 0.004 from ``sigma_knee`` to ``sigma_still``.
 * **Anisotropic.** The component along the camera's line of sight is ``depth_ratio`` times the other two.
 * **White floor.** A small independent per-frame noise (``white_sigma``, 3-D).
 * **Glitches** (ZED-like): per arm, events start with probability ``glitch_rate`` per frame and last
@@ -66,15 +69,15 @@ class SensorConfig:
     """
 
     rate_hz: float = 30.0  #: tracker frame rate; the AR(2) filter is defined per tracker frame
-    sigma_still: float = 0.0045  #: 3-D std of the smooth noise at zero speed
-    sigma_knee: float = 0.003  #: extra 3-D std reached (linearly) at ``knee_speed``: still → slow step
-    knee_speed: float = 0.04  #: m/s
+    sigma_still: float = 0.0006  #: 3-D std of the smooth noise at zero speed
+    sigma_knee: float = 0.0062  #: extra 3-D std reached (linearly) at ``knee_speed``: still → slow step
+    knee_speed: float = 0.02  #: m/s
     sigma_gain: float = 0.022  #: growth of the 3-D std per m/s of keypoint speed
     sigma_max: float = 0.035  #: cap on the 3-D std
     ar_radius: float = 0.76  #: ρ, pole radius of the AR(2) noise (0 ≤ ρ < 1)
     ar_angle: float = 0.5  #: ω, pole angle of the AR(2) noise in rad/frame
     depth_ratio: float = 2.3  #: std along the camera line of sight / std across it
-    white_sigma: float = 0.0003  #: 3-D std of the white per-frame floor
+    white_sigma: float = 0.0002  #: 3-D std of the white per-frame floor
     elbow_coupling: float = 0.75  #: elbow noise = coupling · wrist noise + ...
     elbow_extra: float = 0.3  #: ... + independent noise of this relative size
     glitch_rate: float = 0.001  #: glitch starts per frame and arm
