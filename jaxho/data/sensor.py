@@ -48,6 +48,9 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
+__all__ = ["LANDMARK_ORDER", "HAND_RATIO", "SensorConfig", "Observation", "observe", "ar2_noise", "noise_scale",
+           "keypoint_speed", "hold_last_valid"]
+
 #: The 12-d landmark vector of one frame (Eq. 1): four 3-D points in this order.
 LANDMARK_ORDER = ("left_wrist", "left_hand", "right_wrist", "right_hand")
 #: Trackers place the hand point at wrist + HAND_RATIO · (wrist − elbow).
