@@ -219,9 +219,16 @@ class HandoverPredictor:
         return _models.build(self.model_config)
 
     def predict_all(self, prefix) -> np.ndarray:
-        """Predictions after every sample: prefix (n, 12) → (n, 3)."""
+        """Predictions after every sample: prefix (n, 12) → (n, 3).
+
+        The prefix is padded at the end to a power-of-two length (both networks are causal, so padding never
+        changes the rows that are returned) to bound the number of compilations.
+        """
         x = _check_prefix(prefix)
-        return np.asarray(_predict_all(self._module(), self.params, self.features, jnp.asarray(x)), np.float64)
+        n = len(x)
+        xp = np.concatenate([x, np.repeat(x[-1:], _bucket(n) - n, 0)])
+        out = _predict_all(self._module(), self.params, self.features, jnp.asarray(xp))
+        return np.asarray(out, np.float64)[:n]
 
     def __call__(self, prefix) -> np.ndarray:
         """prefix (n, 12), n ≥ 1, NaN allowed (dropouts) → predicted handover point (3,)."""
@@ -230,6 +237,10 @@ class HandoverPredictor:
     def stream(self) -> "PredictorStream":
         """A fresh per-sample stepper (carried state) for the real-time loop."""
         return PredictorStream(self)
+
+
+def _bucket(n: int) -> int:
+    return max(16, 1 << (int(n) - 1).bit_length())
 
 
 def _check_prefix(prefix) -> np.ndarray:
@@ -295,7 +306,10 @@ class PredictorStream:
             self._carry, res = _lstm_step(self._module, self._p.params, self._carry, feat)
         else:
             self._feats.append(np.asarray(feat))
-            res = _tf_last(self._module, self._p.params, jnp.asarray(np.stack(self._feats)))
+            n = len(self._feats)
+            feats = np.zeros((_bucket(n), feat.shape[-1]), np.float32)
+            feats[:n] = np.stack(self._feats)
+            res = _tf_row(self._module, self._p.params, jnp.asarray(feats), n - 1)
         return np.asarray(x[RIGHT_HAND] + fc.target_scale * np.asarray(res), np.float64)
 
 
@@ -315,8 +329,8 @@ def _lstm_step(module, params, carry, feat):
 
 
 @partial(jax.jit, static_argnums=(0,))
-def _tf_last(module, params, feats):
-    return jax.vmap(lambda p: _member_apply(module, p, feats)[-1])(params).mean(0)
+def _tf_row(module, params, feats, row):
+    return jax.vmap(lambda p: _member_apply(module, p, feats)[row])(params).mean(0)
 
 
 def load_predictor(path: str | Path) -> HandoverPredictor:

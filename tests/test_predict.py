@@ -1,0 +1,141 @@
+"""Real-data predictors (jaxho.predict): shapes, NaN robustness, streaming = batch, checkpoint round trip."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from jaxho import models
+from jaxho import predict as P
+
+ROOT = Path(__file__).parents[1]
+SHIPPED = [ROOT / "checkpoints" / f"dynamic_handover_{k}" for k in ("lstm", "transformer")]
+
+
+def motion(n=23, seed=0):
+    """A plausible (n, 12) giver prefix: both arms, the right hand sweeping toward the receiver."""
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0, 1, n)[:, None]
+    lw, rw = np.array([0.15, 0.1, 1.0]), np.array([0.25, -0.3, 1.05])
+    lw = lw + 0.01 * rng.normal(size=(n, 3))
+    rw = rw + t * np.array([-0.1, -0.25, 0.08]) + 0.005 * rng.normal(size=(n, 3))
+    fore = np.array([0.0, -0.05, 0.0])
+    return np.concatenate([lw, lw + fore, rw, rw + fore], -1).astype(np.float32)
+
+
+def tiny_predictor(tmp_path, kind, members=2):
+    if kind == "lstm":
+        cfg = dict(kind="lstm", n_in=P.n_features(), n_out=3, hidden=8, n_layers=3, mlp=[8])
+    else:
+        cfg = dict(kind="transformer", n_in=P.n_features(), n_out=3, d_model=8, n_layers=2, n_heads=2,
+                   ff_dim=16, mlp=[8])
+    cfg = models.normalize_config(cfg)
+    module = models.build(cfg)
+    ps = [module.init(jax.random.PRNGKey(k), np.zeros((1, 2, P.n_features()), np.float32)) for k in range(members)]
+    params = jax.tree_util.tree_map(lambda *a: np.stack(a), *ps)
+    x = motion(40)
+    raw = P.raw_features_np(x, 2)
+    fc = P.FeatureConfig(center=np.array([0.24, -0.6, 1.14], np.float32), fill=x[0],
+                         feat_mean=raw.mean(0).astype(np.float32), feat_std=(raw.std(0) + 0.01).astype(np.float32))
+    path = tmp_path / f"pred_{kind}"
+    P.save_predictor(path, cfg, params, fc, {"note": "test"})
+    return path
+
+
+@pytest.fixture(scope="module", params=["lstm", "transformer"])
+def tiny(request, tmp_path_factory):
+    return P.load_predictor(tiny_predictor(tmp_path_factory.mktemp("ckpt"), request.param))
+
+
+def test_shape_and_finite(tiny):
+    y = tiny(motion(17))
+    assert y.shape == (3,) and np.all(np.isfinite(y))
+    allp = tiny.predict_all(motion(17))
+    assert allp.shape == (17, 3)
+    np.testing.assert_allclose(allp[-1], y, atol=1e-6)
+    assert tiny(motion(1)).shape == (3,)
+
+
+def test_nan_dropouts_give_finite_predictions(tiny):
+    x = motion(20)
+    x[3:6, 9:12] = np.nan  # right hand lost for 3 frames
+    x[10, :] = np.nan  # whole sample lost
+    x[0, 0:3] = np.inf  # first sample: a keypoint never seen yet
+    assert np.all(np.isfinite(tiny(x)))
+    assert np.all(np.isfinite(tiny.predict_all(x)))
+    assert np.all(np.isfinite(tiny(np.full((4, 12), np.nan))))
+    # a held sample equals repeating the last good one
+    clean = motion(20)
+    held = clean.copy()
+    held[12:15, 9:12] = np.nan
+    rep = clean.copy()
+    rep[12:15, 9:12] = clean[11, 9:12]
+    np.testing.assert_allclose(tiny.predict_all(held), tiny.predict_all(rep), atol=1e-6)
+
+
+def test_stream_equals_batch(tiny):
+    x = motion(21, seed=3)
+    x[5, 9:12] = np.nan
+    s = tiny.stream()
+    ys = np.stack([s.update(v) for v in x])
+    np.testing.assert_allclose(ys, tiny.predict_all(x), atol=2e-5)
+
+
+def test_bad_input(tiny):
+    with pytest.raises(ValueError, match="prefix"):
+        tiny(np.zeros((5, 11)))
+    with pytest.raises(ValueError, match="prefix"):
+        tiny(np.zeros((0, 12)))
+    with pytest.raises(ValueError, match="sample"):
+        tiny.stream().update(np.zeros(13))
+
+
+def test_round_trip_and_bad_checkpoints(tmp_path):
+    path = tiny_predictor(tmp_path, "lstm")
+    a, b = P.load_predictor(path), P.load_predictor(path)
+    np.testing.assert_array_equal(a(motion(9)), b(motion(9)))
+    assert a.n_members == 2 and a.info["note"] == "test"
+    cfg = json.loads((path / "config.json").read_text())
+    cfg["model"]["hidden"] = 16
+    (path / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(ValueError, match="do not match"):
+        P.load_predictor(path)
+    cfg["format"] = "something-else"
+    (path / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(ValueError, match="format"):
+        P.load_predictor(path)
+    with pytest.raises(ValueError, match="path"):
+        P.load_predictor(tmp_path / "missing")
+
+
+def test_x64_mode(tmp_path):
+    path = tiny_predictor(tmp_path, "lstm", members=1)
+    y32 = P.load_predictor(path)(motion(12))
+    with jax.enable_x64(True):
+        pred = P.load_predictor(path)
+        y64 = pred(motion(12))
+        s = pred.stream()
+        ys = [s.update(v) for v in motion(12)]
+    np.testing.assert_allclose(y64, y32, atol=1e-5)
+    np.testing.assert_allclose(ys[-1], y32, atol=1e-5)
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+def test_shipped_checkpoint(path):
+    if not (path / "config.json").exists():
+        pytest.skip(f"{path.name} not shipped yet")
+    size = sum(f.stat().st_size for f in path.iterdir())
+    assert size < 3_000_000
+    pred = P.load_predictor(path)
+    x = motion(30, seed=5)
+    x[7, 9:12] = np.nan
+    y = pred(x)
+    assert y.shape == (3,) and np.all(np.isfinite(y))
+    assert np.linalg.norm(y - np.array([0.24, -0.6, 1.14])) < 1.0  # a point in the scene, not far off
+    s = pred.stream()
+    ys = np.stack([s.update(v) for v in x[:12]])
+    np.testing.assert_allclose(ys, pred.predict_all(x[:12]), atol=5e-5)
