@@ -1,0 +1,602 @@
+"""Damped-least-squares (Levenberg–Marquardt) inverse kinematics: one arm, and two arms in absolute/relative
+coordinates (handover paper, Eqs. 2-3).
+
+Unknowns are the arm joints only (``robot.arm_qpos``); the other joints (Nextage chest and head) keep the values
+of ``q0``. Each iteration linearises the stacked error e = [e_a; e_r] (bimanual) or e = [e_pos; e_rot] (one arm)
+
+    e_pos = y* − y,   e_rot = rotvec(q* ∗ q̄)   (world frame; relative: R_1 rotvec(q_r* ∗ q̄_r))
+
+with the exact Eq. 3 Jacobian (:func:`jaxho.bimanual.task_jacobian`), weights orientation rows by
+``cfg.rot_weight`` (metres per radian) and takes the Levenberg–Marquardt step
+
+    (Jᵀ J + λ I) Δ = Jᵀ e,   λ = μ · ½|e|² + λ_0
+
+(error-scaled damping, Sugihara 2011, times an adaptive factor μ: divided by ``mu_down`` after a step that lowers
+the cost, multiplied by ``mu_up`` and the step rejected otherwise). Joint limits are always respected: joints at a
+limit whose step points outwards are frozen for that step (their column is removed and the step recomputed) and
+the result is clipped into [q_low, q_high]. A fixed iteration budget with early exit runs under
+``lax.while_loop``; under ``vmap`` each lane stops changing once it has converged (per-lane convergence mask) and
+the loop ends when every lane is done. Lanes that stall restart from the next configuration of a fixed seed list
+(``cfg.restarts``); the best configuration seen is returned, so an unreachable target yields the closest
+reachable pose and its residual. Steps are guarded against non-finite values: the result is never NaN.
+
+``track_bimanual`` / ``track_arm``: a few undamped-restart-free iterations from a warm start, for a control tick.
+
+All functions are pure and un-jitted (callers jit). Inputs may carry matching/broadcastable leading batch
+dimensions; the solver is vmapped over them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Callable
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from jax import lax
+
+from jaxho import bimanual, kinematics, quat
+from jaxho.robots import Robot
+
+Array = jnp.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class IKConfig:
+    """Solver settings (static; hashable, so it can be a ``static_argnames`` of ``jax.jit``).
+
+    max_iters:     iteration budget of :func:`solve_bimanual` / :func:`solve_arm` (one FK + Jacobian each).
+    pos_tol:       convergence threshold on every position residual (m).
+    rot_tol:       convergence threshold on every orientation residual (rad).
+    rot_weight:    weight of orientation rows relative to position rows (m/rad).
+    mu0, mu_down, mu_up, mu_min, mu_max: adaptive damping factor μ (see module docstring).
+    lambda0:       constant damping floor λ_0 (m²), keeps the step bounded at singularities.
+    max_step:      largest joint change per iteration (rad, ∞-norm).
+    restarts:      seed configurations tried per arm after stalls (0 disables restarts): the arm configurations
+                   of a fixed table (``table_size`` uniform samples in the limits) whose end-effector poses
+                   are nearest the arm's target, nearest first.
+    stall_iters:   an arm restarts when it has not converged this many iterations after its last start.
+    table_size:    size of that table per arm.
+    """
+
+    max_iters: int = 60
+    pos_tol: float = 1e-4
+    rot_tol: float = 1e-3
+    rot_weight: float = 0.2
+    mu0: float = 1.0
+    mu_down: float = 3.0
+    mu_up: float = 6.0
+    mu_min: float = 1e-3
+    mu_max: float = 1e6
+    lambda0: float = 1e-7
+    max_step: float = 0.6
+    restarts: int = 4
+    stall_iters: int = 10
+    table_size: int = 4096
+
+
+@flax.struct.dataclass
+class IKInfo:
+    """Residuals of an IK result (per lane under vmap).
+
+    pos_err:    ``(k,)`` position residual norms (m); bimanual k = 2: [absolute, relative]; one arm k = 1.
+    rot_err:    ``(k,)`` orientation residual angles (rad), same order.
+    converged:  ``()`` bool, every residual within tolerance.
+    iterations: ``()`` int32, iterations used (FK + Jacobian evaluations after the initial one).
+    """
+
+    pos_err: Array
+    rot_err: Array
+    converged: Array
+    iterations: Array
+
+
+# ----------------------------------------------------------------------------------------------- residuals
+
+
+def _weights(k: int, rot_weight: float, dtype) -> Array:
+    """Row weights ``(6k,)``: [1, 1, 1, w, w, w] per task."""
+    return jnp.tile(jnp.array([1.0, 1.0, 1.0, rot_weight, rot_weight, rot_weight], dtype), k)
+
+
+def _pose_err(target: Array, pose: Array) -> tuple[Array, Array]:
+    """Position (m) and orientation (rad) error norms between 7-vector poses."""
+    return jnp.linalg.norm(target[:3] - pose[:3]), quat.angle_between(pose[3:], target[3:])
+
+
+def _bimanual_residual(robot: Robot, q_fixed: Array, target: tuple[Array, ...], cfg: IKConfig):
+    """x (12,) → (e (12,), J (12, 12), pos_err (2,), rot_err (2,), arm_ok (2,))."""
+    abs_pos, abs_quat, rel_pos, rel_quat = target
+    arm_targets = bimanual.per_arm(abs_pos, abs_quat, rel_pos, rel_quat)
+    idx = jnp.array(robot.arm_qpos_flat)
+
+    def fn(x):
+        q = q_fixed.at[idx].set(x)
+        poses, jacs = kinematics.ee_poses_and_jacobians(robot, q)
+        p1, p2 = poses[0], poses[1]
+        ya, qa, yr, qr = bimanual.absolute_relative(p1, p2)
+        e_ap = abs_pos - ya
+        e_ar = quat.to_rotvec(quat.mul(abs_quat, quat.conj(qa)))
+        e_rp = rel_pos - yr
+        e_rr = bimanual.relative_error_world(p1[3:], qr, rel_quat)
+        e = jnp.concatenate([e_ap, e_ar, e_rp, e_rr])
+        J = bimanual.task_jacobian(p1, p2, jacs[0], jacs[1])
+        pos_err = jnp.stack([jnp.linalg.norm(e_ap), jnp.linalg.norm(e_rp)])
+        rot_err = jnp.stack([_norm(e_ar), _norm(e_rr)])
+        arm_ok = jnp.stack([_within(cfg, *_pose_err(t, p)) for t, p in zip(arm_targets, (p1, p2))])
+        return e, J, pos_err, rot_err, arm_ok
+
+    return fn
+
+
+def _arm_residual(robot: Robot, arm: int, q_fixed: Array, target: tuple[Array, ...], cfg: IKConfig):
+    """x (n,) → (e (6,), J (6, n), pos_err (1,), rot_err (1,), arm_ok (1,))."""
+    pos, rot = target
+    idx = jnp.array(robot.arm_qpos[arm])
+
+    def fn(x):
+        q = q_fixed.at[idx].set(x)
+        poses, jacs = kinematics.ee_poses_and_jacobians(robot, q)
+        e_p = pos - poses[arm, :3]
+        e_r = quat.to_rotvec(quat.mul(rot, quat.conj(poses[arm, 3:])))
+        pe, re = jnp.linalg.norm(e_p)[None], _norm(e_r)[None]
+        return jnp.concatenate([e_p, e_r]), jacs[arm], pe, re, _within(cfg, pe, re)
+
+    return fn
+
+
+def _norm(v: Array) -> Array:
+    """Euclidean norm with a finite gradient at 0."""
+    sq = jnp.sum(v * v, axis=-1)
+    return jnp.where(sq > 0, jnp.sqrt(jnp.where(sq > 0, sq, 1.0)), 0.0)
+
+
+def _within(cfg: IKConfig, pos_err: Array, rot_err: Array) -> Array:
+    return jnp.all(pos_err <= cfg.pos_tol) & jnp.all(rot_err <= cfg.rot_tol)
+
+
+# ----------------------------------------------------------------------------------------------- seeds
+
+
+_TABLE_SEED = 0
+
+
+@functools.lru_cache(maxsize=None)
+def _table_np(robot_name: str, arm: int, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """(configs (size, n), poses (size, 7)): uniform configurations of one arm and its end-effector poses.
+
+    C MuJoCo forward kinematics at the Python boundary (numpy constants for the traced solver), cached per
+    (robot, arm, size); the same fixed-seed table on every call.
+    """
+    from jaxho import robots
+
+    r = robots.load(robot_name)
+    m = r.mj_model
+    d = mujoco.MjData(m)
+    idx = list(r.arm_qpos[arm])
+    site = r.ee_sites[arm]
+    rng = np.random.default_rng(_TABLE_SEED)
+    qs = rng.uniform(r.q_low[idx], r.q_high[idx], size=(size, len(idx)))
+    poses = np.empty((size, 7))
+    for k, qa in enumerate(qs):
+        d.qpos[:] = r.q_home
+        d.qpos[idx] = qa
+        mujoco.mj_kinematics(m, d)
+        poses[k, :3] = d.site_xpos[site]
+        mujoco.mju_mat2Quat(poses[k, 3:], d.site_xmat[site])
+    return qs, poses
+
+
+def _table(robot: Robot, arm: int, size: int, dtype) -> tuple[Array, Array]:
+    qs, poses = _table_np(robot.name, arm, size)
+    return jnp.asarray(qs, dtype), jnp.asarray(poses, dtype)
+
+
+def _nearest_seeds(cfg: IKConfig, table: tuple[Array, Array], target: Array, n: int) -> Array:
+    """The ``n`` table configurations whose poses are nearest to ``target`` (7,): ``(n, arm_dof)``.
+
+    Distance |Δy|² + w² θ², with θ² ≈ 8 (1 − |⟨q, q*⟩|) (w = ``cfg.rot_weight``).
+    """
+    qs, poses = table
+    t = quat.normalize(target[3:])
+    dp = jnp.sum(poses[:, :3] ** 2, axis=-1) - 2.0 * poses[:, :3] @ target[:3] + jnp.sum(target[:3] ** 2)
+    dist = dp + cfg.rot_weight**2 * 8.0 * (1.0 - jnp.abs(poses[:, 3:] @ t))
+    picks = []
+    for _ in range(n):  # n argmin passes: much cheaper than lax.top_k on CPU
+        i = jnp.argmin(dist)
+        picks.append(i)
+        dist = dist.at[i].set(jnp.inf)
+    best = jnp.stack(picks)
+    return qs[best]
+
+
+# ----------------------------------------------------------------------------------------------- LM core
+
+
+class _State(flax.struct.PyTreeNode):
+    x: Array  # current iterate (n,)
+    e: Array  # weighted error at x
+    J: Array  # weighted Jacobian at x
+    cost: Array
+    pos_err: Array
+    rot_err: Array
+    arm_ok: Array  # (n_arms,) per-arm pose within tolerance
+    mu: Array
+    it: Array  # iterations done
+    since_start: Array  # (n_arms,) iterations since the arm's last (re)start
+    n_restarts: Array  # (n_arms,)
+    best_x: Array
+    best_cost: Array
+    best_pos: Array
+    best_rot: Array
+    done: Array
+
+
+def _lm_step(cfg: IKConfig, x, e, J, cost, mu, lo, hi):
+    """One limit-aware damped least-squares step (no FK); returns the clipped trial point."""
+    n = x.shape[-1]
+    eye = jnp.eye(n, dtype=x.dtype)
+    lam = mu * cost + cfg.lambda0
+
+    # Joints at a limit whose descent direction (Jᵀe) points outwards are frozen for this step.
+    g = J.T @ e
+    blocked = ((x <= lo) & (g < 0)) | ((x >= hi) & (g > 0))
+    Jm = J * (~blocked)[None, :].astype(J.dtype)
+    A = Jm.T @ Jm + lam * eye
+    d = _chol_solve(A, Jm.T @ e)
+    d = jnp.where(blocked, 0.0, d)
+    d = jnp.where(jnp.all(jnp.isfinite(d)), d, 0.0)
+    scale = jnp.minimum(1.0, cfg.max_step / jnp.maximum(jnp.max(jnp.abs(d)), 1e-12))
+    return jnp.clip(x + scale * d, lo, hi)
+
+
+def _chol_solve(A: Array, b: Array) -> Array:
+    """Solve the SPD system A x = b (n ≤ ~16), unrolled Cholesky; ``(n, n), (n,) -> (n,)``.
+
+    Written out because batched LAPACK calls on tiny matrices dominate the IK step on CPU; unrolled, the
+    factorisation vectorises across vmapped lanes.
+    """
+    n = A.shape[-1]
+    cols = []
+    L = A
+    for k in range(n):
+        dk = jnp.sqrt(jnp.maximum(L[k, k], 1e-30))
+        col = L[k:, k] / dk
+        cols.append(col)
+        rest = col[1:]
+        L = L.at[k + 1 :, k + 1 :].add(-rest[:, None] * rest[None, :])
+    y = []
+    for i in range(n):
+        acc = b[i]
+        for k in range(i):
+            acc = acc - cols[k][i - k] * y[k]
+        y.append(acc / cols[i][0])
+    x = [None] * n
+    for i in reversed(range(n)):
+        acc = y[i]
+        for k in range(i + 1, n):
+            acc = acc - cols[i][k - i] * x[k]
+        x[i] = acc / cols[i][0]
+    return jnp.stack(x)
+
+
+def _solve(cfg: IKConfig, residual: Callable, x0: Array, lo: Array, hi: Array, seeds: Array, segments, k: int):
+    """LM with per-arm restarts. seeds: ``(S, n)``; on its r-th restart arm a's joints (``segments[a]``, a
+    (start, stop) pair) are set to ``seeds[r, start:stop]``."""
+    w = _weights(k, cfg.rot_weight, x0.dtype)
+    n_arms = len(segments)
+    n_seeds = seeds.shape[0]
+    seg_mask = np.zeros((n_arms, x0.shape[-1]), bool)
+    for a, (i0, i1) in enumerate(segments):
+        seg_mask[a, i0:i1] = True
+    seg_mask = jnp.asarray(seg_mask)
+
+    def evaluate(x):
+        e, J, pe, re, ok = residual(x)
+        e = e * w
+        J = J * w[:, None]
+        good = jnp.all(jnp.isfinite(e)) & jnp.all(jnp.isfinite(J))
+        e = jnp.where(good, e, 0.0)
+        J = jnp.where(good, J, 0.0)
+        cost = jnp.where(good, 0.5 * jnp.sum(e * e), jnp.inf)
+        pe = jnp.where(good, pe, jnp.inf)
+        re = jnp.where(good, re, jnp.inf)
+        return e, J, cost, pe, re, ok & good
+
+    # The first loop iteration evaluates x0 itself (e = 0, J = 0 give a zero step; cost = inf accepts it), so
+    # the kinematics is traced once.
+    x0 = jnp.clip(x0, lo, hi)
+    m = k * 6
+    zero = jnp.zeros((), x0.dtype)
+    inf_k = jnp.full((k,), jnp.inf, x0.dtype)
+    zi = jnp.zeros((n_arms,), jnp.int32)
+    s = _State(
+        x=x0, e=jnp.zeros((m,), x0.dtype), J=jnp.zeros((m, x0.shape[-1]), x0.dtype), cost=zero + jnp.inf,
+        pos_err=inf_k, rot_err=inf_k, arm_ok=jnp.zeros((n_arms,), bool), mu=zero + cfg.mu0,
+        it=jnp.zeros((), jnp.int32), since_start=zi, n_restarts=zi,
+        best_x=x0, best_cost=zero + jnp.inf, best_pos=inf_k, best_rot=inf_k, done=jnp.zeros((), bool),
+    )
+
+    def cond(s):
+        return (~s.done) & (s.it < cfg.max_iters + 1)
+
+    def body(s):
+        restart = (s.since_start >= cfg.stall_iters) & (s.n_restarts < min(cfg.restarts, n_seeds)) & ~s.arm_ok  # (n_arms,)
+        any_restart = jnp.any(restart)
+        x_trial = _lm_step(cfg, s.x, s.e, s.J, s.cost, s.mu, lo, hi)
+        seed_rows = seeds[jnp.minimum(s.n_restarts, n_seeds - 1)]  # (n_arms, n)
+        seed_x = jnp.sum(jnp.where(seg_mask, seed_rows, 0.0), axis=0)
+        reset = jnp.any(seg_mask & restart[:, None], axis=0)  # (n,)
+        x_trial = jnp.where(reset, seed_x, x_trial)
+        e, J, cost, pe, re, ok = evaluate(x_trial)
+        accept = (cost < s.cost) | any_restart
+        sel = lambda a, b: jnp.where(accept, a, b)
+        mu = jnp.where(any_restart, cfg.mu0, jnp.where(accept, s.mu / cfg.mu_down, s.mu * cfg.mu_up))
+        mu = jnp.clip(mu, cfg.mu_min, cfg.mu_max)
+        better = cost < s.best_cost
+        selb = lambda a, b: jnp.where(better, a, b)
+        conv = _within(cfg, pe, re) & accept
+        return _State(
+            x=sel(x_trial, s.x), e=sel(e, s.e), J=sel(J, s.J), cost=sel(cost, s.cost),
+            pos_err=sel(pe, s.pos_err), rot_err=sel(re, s.rot_err), arm_ok=sel(ok, s.arm_ok), mu=mu,
+            it=s.it + 1,
+            since_start=jnp.where(restart, 0, s.since_start + 1),
+            n_restarts=s.n_restarts + restart.astype(jnp.int32),
+            best_x=selb(x_trial, s.best_x), best_cost=selb(cost, s.best_cost),
+            best_pos=selb(pe, s.best_pos), best_rot=selb(re, s.best_rot),
+            done=conv | s.done,
+        )
+
+    s = lax.while_loop(cond, body, s)
+    info = IKInfo(
+        pos_err=s.best_pos, rot_err=s.best_rot, converged=_within(cfg, s.best_pos, s.best_rot),
+        iterations=s.it - 1,
+    )
+    return s.best_x, info
+
+
+def _track(cfg: IKConfig, residual: Callable, x0: Array, lo: Array, hi: Array, k: int, n_iters: int, mu: float):
+    """``n_iters`` damped steps from a warm start, no FK on trial points (each step is accepted)."""
+    w = _weights(k, cfg.rot_weight, x0.dtype)
+    x = jnp.clip(x0, lo, hi)
+    for _ in range(n_iters):
+        e, J, _, _, _ = residual(x)
+        e = e * w
+        J = J * w[:, None]
+        good = jnp.all(jnp.isfinite(e)) & jnp.all(jnp.isfinite(J))
+        x_new = _lm_step(cfg, x, jnp.where(good, e, 0.0), jnp.where(good, J, 0.0), 0.5 * jnp.sum(e * e), mu, lo, hi)
+        x = jnp.where(good, x_new, x)
+    _, _, pe, re, _ = residual(x)
+    pe = jnp.where(jnp.isfinite(pe), pe, jnp.inf)
+    re = jnp.where(jnp.isfinite(re), re, jnp.inf)
+    return x, IKInfo(pos_err=pe, rot_err=re, converged=_within(cfg, pe, re), iterations=jnp.int32(n_iters))
+
+
+# ----------------------------------------------------------------------------------------------- validation
+
+
+def _is_tracer(x) -> bool:
+    return isinstance(x, jax.core.Tracer)
+
+
+def _check(name: str, x, last: int) -> Array:
+    """Shape ``(*batch, last)`` check; finiteness check when ``x`` is concrete. Raises ValueError naming ``name``."""
+    if x is None:
+        raise ValueError(f"{name}: required")
+    if not _is_tracer(x):
+        x = np.asarray(x) if not isinstance(x, jax.Array) else x
+    if x.ndim < 1 or x.shape[-1] != last:
+        raise ValueError(f"{name}: expected shape (*batch, {last}), got {tuple(x.shape)}")
+    if not _is_tracer(x) and not bool(np.all(np.isfinite(np.asarray(x)))):
+        raise ValueError(f"{name}: contains non-finite values")
+    return x
+
+
+def _broadcast_batch(named: dict[str, Array]) -> tuple[int, ...]:
+    try:
+        return jnp.broadcast_shapes(*(v.shape[:-1] for v in named.values()))
+    except ValueError as err:
+        shapes = {k: tuple(v.shape) for k, v in named.items()}
+        raise ValueError(f"batch dimensions of {', '.join(named)} do not broadcast: {shapes}") from err
+
+
+def _vmap_over_batch(fn, batch: tuple[int, ...], args: tuple[Array, ...]):
+    """Broadcast args to ``batch`` leading dims, flatten, vmap ``fn``, and unflatten the outputs."""
+    if not batch:
+        return fn(*args)
+    n = int(np.prod(batch))
+    flat = [jnp.broadcast_to(a, batch + a.shape[-1:]).reshape((n,) + a.shape[-1:]) for a in args]
+    out = jax.vmap(fn)(*flat)
+    return jax.tree_util.tree_map(lambda y: y.reshape(batch + y.shape[1:]), out)
+
+
+def _dtype(robot: Robot):
+    return robot.mjx_data.qpos.dtype
+
+
+def _limits(robot: Robot, dtype) -> tuple[Array, Array]:
+    """Joint limits in ``dtype``, rounded inwards so clipped values satisfy the float64 limits exactly."""
+    dt = np.dtype(dtype)
+    lo = robot.q_low.astype(dt)
+    hi = robot.q_high.astype(dt)
+    lo = np.where(lo.astype(np.float64) < robot.q_low, np.nextafter(lo, dt.type(np.inf)), lo)
+    hi = np.where(hi.astype(np.float64) > robot.q_high, np.nextafter(hi, dt.type(-np.inf)), hi)
+    return jnp.asarray(lo), jnp.asarray(hi)
+
+
+def _prepare(robot: Robot, named: dict[str, Array]):
+    batch = _broadcast_batch(named)
+    dtype = _dtype(robot)
+    return batch, dtype, tuple(jnp.asarray(v, dtype) for v in named.values())
+
+
+def _bimanual_args(robot: Robot, q, abs_pos, abs_quat, rel_pos, rel_quat, q_name: str):
+    if robot.n_arms != 2:
+        raise ValueError(f"robot: bimanual IK needs a two-arm robot, {robot.name!r} has {robot.n_arms}")
+    return _prepare(
+        robot,
+        {
+            q_name: _check(q_name, q, robot.nq),
+            "abs_pos": _check("abs_pos", abs_pos, 3),
+            "abs_quat": _check("abs_quat", abs_quat, 4),
+            "rel_pos": _check("rel_pos", rel_pos, 3),
+            "rel_quat": _check("rel_quat", rel_quat, 4),
+        },
+    )
+
+
+def _arm_args(robot: Robot, q, pos, rot, arm, q_name: str):
+    if not (isinstance(arm, (int, np.integer)) and 0 <= arm < robot.n_arms):
+        raise ValueError(f"arm: {arm!r} is not an arm index of {robot.name!r} ({robot.n_arms} arm(s))")
+    return _prepare(
+        robot, {q_name: _check(q_name, q, robot.nq), "pos": _check("pos", pos, 3), "rot": _check("rot", rot, 4)}
+    )
+
+
+def _segments(robot: Robot, arms: tuple[int, ...]) -> tuple[tuple[int, int], ...]:
+    out, i = [], 0
+    for a in arms:
+        n = len(robot.arm_qpos[a])
+        out.append((i, i + n))
+        i += n
+    return tuple(out)
+
+
+# ----------------------------------------------------------------------------------------------- public API
+
+
+def solve_bimanual(
+    robot: Robot,
+    q0: Array,
+    abs_pos: Array,
+    abs_quat: Array,
+    rel_pos: Array,
+    rel_quat: Array,
+    cfg: IKConfig = IKConfig(),
+) -> tuple[Array, IKInfo]:
+    """Dual-arm IK to absolute/relative targets (Eq. 2 coordinates, Eq. 3 Jacobian).
+
+    q0: ``(*batch, nq)`` start configuration (non-arm joints are kept). abs_pos, rel_pos: ``(*batch, 3)`` (world
+    frame; rel_pos = y_2 − y_1); abs_quat, rel_quat: ``(*batch, 4)`` (w, x, y, z), renormalised; rel_quat = q̄_1 ∗ q_2.
+    Batch dimensions broadcast. Returns q ``(*batch, nq)`` within the joint limits and :class:`IKInfo`
+    (residuals ``(*batch, 2)``: [absolute, relative]).
+    """
+    batch, dtype, args = _bimanual_args(robot, q0, abs_pos, abs_quat, rel_pos, rel_quat, "q0")
+    idx = robot.arm_qpos_flat
+    lo, hi = _limits(robot, dtype)
+    tables = [_table(robot, a, cfg.table_size, dtype) for a in range(2)] if cfg.restarts else None
+    segments = _segments(robot, (0, 1))
+
+    def one(q0, ap, aq, rp, rq):
+        q0 = jnp.clip(q0, lo, hi)
+        target = (ap, quat.normalize(aq), rp, quat.normalize(rq))
+        res = _bimanual_residual(robot, q0, target, cfg)
+        ix = jnp.array(idx)
+        if cfg.restarts:
+            arm_targets = bimanual.per_arm(*target)
+            seeds = jnp.concatenate(
+                [_nearest_seeds(cfg, tables[a], arm_targets[a], cfg.restarts) for a in range(2)], axis=-1
+            )
+        else:
+            seeds = q0[ix][None]
+        x, info = _solve(cfg, res, q0[ix], lo[ix], hi[ix], seeds, segments, 2)
+        return q0.at[ix].set(x), info
+
+    return _vmap_over_batch(one, batch, args)
+
+
+def track_bimanual(
+    robot: Robot,
+    q: Array,
+    abs_pos: Array,
+    abs_quat: Array,
+    rel_pos: Array,
+    rel_quat: Array,
+    n_iters: int = 1,
+    cfg: IKConfig = IKConfig(),
+    mu: float = 0.05,
+) -> tuple[Array, IKInfo]:
+    """Warm-started dual-arm IK update for a control tick: ``n_iters`` (static, 1-3) damped steps from ``q``.
+
+    Same arguments and outputs as :func:`solve_bimanual`; residuals are those at the returned configuration.
+    No step rejection and no restarts: one FK + Jacobian per iteration plus one for the residual.
+    ``mu`` is the fixed damping factor (λ = mu · ½|e|² + λ_0).
+    """
+    batch, dtype, args = _bimanual_args(robot, q, abs_pos, abs_quat, rel_pos, rel_quat, "q")
+    idx = robot.arm_qpos_flat
+    lo, hi = _limits(robot, dtype)
+
+    def one(q, ap, aq, rp, rq):
+        q = jnp.clip(q, lo, hi)
+        res = _bimanual_residual(robot, q, (ap, quat.normalize(aq), rp, quat.normalize(rq)), cfg)
+        ix = jnp.array(idx)
+        x, info = _track(cfg, res, q[ix], lo[ix], hi[ix], 2, int(n_iters), mu)
+        return q.at[ix].set(x), info
+
+    return _vmap_over_batch(one, batch, args)
+
+
+def solve_arm(
+    robot: Robot,
+    q0: Array,
+    pos: Array,
+    rot: Array,
+    arm: int = 0,
+    cfg: IKConfig = IKConfig(),
+) -> tuple[Array, IKInfo]:
+    """Single-arm IK of arm ``arm`` (Baxter: its only arm) to a world-frame pose.
+
+    q0: ``(*batch, nq)``; pos ``(*batch, 3)``; rot ``(*batch, 4)`` (w, x, y, z), renormalised. Returns q
+    ``(*batch, nq)`` (only that arm's joints change) and :class:`IKInfo` with residuals ``(*batch, 1)``.
+    """
+    batch, dtype, args = _arm_args(robot, q0, pos, rot, arm, "q0")
+    idx = robot.arm_qpos[arm]
+    lo, hi = _limits(robot, dtype)
+    table = _table(robot, arm, cfg.table_size, dtype) if cfg.restarts else None
+    segments = _segments(robot, (arm,))
+
+    def one(q0, p, r):
+        q0 = jnp.clip(q0, lo, hi)
+        r = quat.normalize(r)
+        res = _arm_residual(robot, arm, q0, (p, r), cfg)
+        ix = jnp.array(idx)
+        if cfg.restarts:
+            seeds = _nearest_seeds(cfg, table, jnp.concatenate([p, r]), cfg.restarts)
+        else:
+            seeds = q0[ix][None]
+        x, info = _solve(cfg, res, q0[ix], lo[ix], hi[ix], seeds, segments, 1)
+        return q0.at[ix].set(x), info
+
+    return _vmap_over_batch(one, batch, args)
+
+
+def track_arm(
+    robot: Robot,
+    q: Array,
+    pos: Array,
+    rot: Array,
+    arm: int = 0,
+    n_iters: int = 1,
+    cfg: IKConfig = IKConfig(),
+    mu: float = 0.05,
+) -> tuple[Array, IKInfo]:
+    """Warm-started single-arm update for a control tick (see :func:`track_bimanual`)."""
+    batch, dtype, args = _arm_args(robot, q, pos, rot, arm, "q")
+    idx = robot.arm_qpos[arm]
+    lo, hi = _limits(robot, dtype)
+
+    def one(q, p, r):
+        q = jnp.clip(q, lo, hi)
+        res = _arm_residual(robot, arm, q, (p, quat.normalize(r)), cfg)
+        ix = jnp.array(idx)
+        x, info = _track(cfg, res, q[ix], lo[ix], hi[ix], 1, int(n_iters), mu)
+        return q.at[ix].set(x), info
+
+    return _vmap_over_batch(one, batch, args)
+
+
+__all__ = ["IKConfig", "IKInfo", "solve_bimanual", "track_bimanual", "solve_arm", "track_arm"]
