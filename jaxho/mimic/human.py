@@ -40,7 +40,7 @@ from jaxho import quat
 
 __all__ = [
     "POSE_NAMES", "N_POSE", "IDX", "RIGHT_ARM", "LEFT_ARM", "POSE_LOW", "POSE_HIGH", "RATIOS",
-    "Body", "Frames", "make_body", "forward", "clip_pose", "rot_x", "rot_y", "rot_z",
+    "Body", "Frames", "make_body", "scaled_body", "forward", "clip_pose", "rot_x", "rot_y", "rot_z",
 ]
 
 _ARM = ("sh_flex", "sh_abd", "sh_rot", "el_flex", "pro", "wr_flex", "wr_dev")
@@ -114,39 +114,51 @@ class Frames:
 
 
 #: Where a person stands virtually: on the robot's floor (world z = 0, Baxter's base is 0.93 m up), the right
-#: shoulder of the nominal 1.72 m person at x = 0.30, y = -0.33 (1.41 m high), i.e. about 0.2 m in front of
-#: Baxter's right shoulder joint s1 (0.11, -0.31, 1.33).
+#: shoulder of the nominal 1.72 m person at x = 0.22, y = -0.31 (1.41 m high), i.e. 11 cm in front of and
+#: 8 cm above Baxter's right shoulder joint s1 (0.11, -0.31, 1.33).
 NOMINAL_STATURE = 1.72
-NOMINAL_SHOULDER_XY = (0.30, -0.33)
+NOMINAL_SHOULDER_XY = (0.22, -0.31)
 
 
-def make_body(stature, base=None, base_yaw=0.0, dtype=None) -> Body:
-    """Body of a person of height ``stature`` (m), segment lengths from :data:`RATIOS`.
+def scaled_body(stature, base=None, base_yaw=0.0) -> Body:
+    """Pure (traceable, vmappable) :class:`Body` of height ``stature`` (m); no validation (see :func:`make_body`).
 
     base: (3,) feet position in the world; default: on the floor (z = 0) with the right shoulder of a
     1.72 m person above :data:`NOMINAL_SHOULDER_XY` (taller people's shoulders sit slightly further out).
-    Validates at the boundary: stature must be a finite scalar in [1.0, 2.3] m.
     """
-    s = np.asarray(stature, dtype=np.float64)
-    if s.shape != () or not np.isfinite(s) or not 1.0 <= float(s) <= 2.3:
-        raise ValueError(f"stature must be a finite scalar in [1.0, 2.3] m, got {stature!r}")
-    dtype = dtype or jnp.result_type(float)
+    H = jnp.asarray(stature)
+    if not jnp.issubdtype(H.dtype, jnp.floating):
+        H = H.astype(jnp.result_type(float))
     if base is None:
         hw = RATIOS["shoulder_width"] * NOMINAL_STATURE / 2
         x, y = NOMINAL_SHOULDER_XY
         base = (x, y + hw, 0.0)
-    base = np.asarray(base, np.float64)
-    if base.shape != (3,) or not np.all(np.isfinite(base)):
-        raise ValueError(f"base must be a finite (3,) position, got shape {base.shape}")
-    H = float(s)
-    f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+    base = jnp.asarray(base, H.dtype)
+    r = RATIOS
     return Body(
-        stature=f(H), hip_h=f(RATIOS["hip"] * H), shoulder_h=f(RATIOS["shoulder"] * H),
-        neck_h=f(RATIOS["neck"] * H), half_width=f(RATIOS["shoulder_width"] * H / 2),
-        upper_arm=f(RATIOS["upper_arm"] * H), forearm=f(RATIOS["forearm"] * H), hand=f(RATIOS["hand"] * H),
-        eye_up=f((RATIOS["eye"] - RATIOS["neck"]) * H), eye_fwd=f(_EYE_FORWARD * H),
-        base=f(base), base_yaw=f(base_yaw),
+        stature=H, hip_h=r["hip"] * H, shoulder_h=r["shoulder"] * H, neck_h=r["neck"] * H,
+        half_width=r["shoulder_width"] * H / 2, upper_arm=r["upper_arm"] * H, forearm=r["forearm"] * H,
+        hand=r["hand"] * H, eye_up=(r["eye"] - r["neck"]) * H, eye_fwd=_EYE_FORWARD * H,
+        base=base, base_yaw=jnp.asarray(base_yaw, H.dtype),
     )
+
+
+def make_body(stature, base=None, base_yaw=0.0, dtype=None) -> Body:
+    """Validated :func:`scaled_body`: stature a finite scalar in [1.0, 2.3] m, base a finite (3,) or None.
+
+    Raises ValueError naming the argument.
+    """
+    s = np.asarray(stature, dtype=np.float64)
+    if s.shape != () or not np.isfinite(s) or not 1.0 <= float(s) <= 2.3:
+        raise ValueError(f"stature must be a finite scalar in [1.0, 2.3] m, got {stature!r}")
+    if base is not None:
+        b = np.asarray(base, np.float64)
+        if b.shape != (3,) or not np.all(np.isfinite(b)):
+            raise ValueError(f"base must be a finite (3,) position, got shape {b.shape}")
+    if not np.isfinite(base_yaw):
+        raise ValueError(f"base_yaw must be finite, got {base_yaw!r}")
+    dtype = dtype or jnp.result_type(float)
+    return scaled_body(jnp.asarray(float(s), dtype), base, base_yaw)
 
 
 def rot_x(a: jax.Array) -> jax.Array:
