@@ -1,11 +1,13 @@
-"""Human-to-robot pose mapping (the second seed paper): a kinematic human tracked by a simulated HTC Vive,
-LfD / LfDr / hybrid demonstration pairs for a Baxter arm, the hierarchical RNN-LSTM architectures A and B
-and their single-RNN / single-ANN baselines, hierarchical training and the paper's metrics.
+"""Human-to-robot pose mapping (the second seed paper) on Baxter's right arm.
 
-Modules: :mod:`human` (kinematic human), :mod:`tracking` (Vive devices → 28-value inputs), :mod:`networks`
-(components and architectures).
+A kinematic human (:mod:`human`) performs table-tennis strokes and free motions (:mod:`motions`) tracked by a
+simulated HTC Vive (:mod:`tracking`: headset, two controllers, a wrist tracker → 28-value inputs); the hand
+pose is retargeted to Baxter with a human-like elbow (:mod:`retarget`); demonstration pairs are collected by
+LfD, LfDr and hybrid, each with its simulated errors (:mod:`demos`); the hierarchical RNN-LSTM architectures
+A and B and the single RNN / ANN baselines (:mod:`networks`) are trained hierarchically, vmapped over networks
+(:mod:`train`), and scored with the paper's Eqs. 12-14 and task metrics (:mod:`metrics`).
 """
 
-from jaxho.mimic import human, networks, tracking
+from jaxho.mimic import demos, human, metrics, motions, networks, retarget, tracking, train
 
-__all__ = ["human", "networks", "tracking"]
+__all__ = ["demos", "human", "metrics", "motions", "networks", "retarget", "tracking", "train"]

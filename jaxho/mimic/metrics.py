@@ -1,0 +1,100 @@
+"""The paper's error measures (Eqs. 12-14) and task metrics (Table 3).
+
+Eq. 12, position error of a trajectory (the paper calls it "average"; it is the root mean square):
+
+    e_pos = [ (1/n) Σ_i |p_h,i − p_r,i|² ]^½
+
+Eq. 13, quaternion error: e_quat = [ (1/n) Σ_i |Q_R,i − Q_B,i| ]^½, with the difference taken between the
+nearer representatives (|q − p| and |q + p| describe the same rotation pair; the smaller is used), so
+|Q_R − Q_B| = 2 sin(θ/4) with θ of Eq. 14.
+
+Eq. 14, angle between two orientations: θ = 2 arccos |Q_R · Q_B| ∈ [0, π] (computed as
+2 atan2(|vec(Q̄_R Q_B)|, |w|), accurate near 0).
+
+Task metrics (Table 3) on an end-effector path p (T, 3) sampled every dt: start-mission time St (the first
+time the speed exceeds ``v_start``), end-mission time Et (the time after which the speed stays below
+``v_stop``), travel time Tt = Et − St and travel distance Td (path length between St and Et).
+
+All functions are pure jnp and accept leading batch dimensions where shapes say so.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxho import quat
+
+__all__ = ["position_error", "quat_distance", "quaternion_error", "angle", "task_metrics", "summary"]
+
+
+def _check(name, a, last):
+    if a.shape[-1] != last:
+        raise ValueError(f"{name} must end in {last}, got shape {a.shape}")
+
+
+def position_error(p_h: jax.Array, p_r: jax.Array) -> jax.Array:
+    """Eq. 12: RMS distance over the last-but-one axis; p_h, p_r (..., n, 3) → (...)."""
+    p_h, p_r = jnp.asarray(p_h), jnp.asarray(p_r)
+    _check("p_h", p_h, 3)
+    _check("p_r", p_r, 3)
+    return jnp.sqrt(jnp.mean(jnp.sum((p_h - p_r) ** 2, -1), -1))
+
+
+def quat_distance(q1: jax.Array, q2: jax.Array) -> jax.Array:
+    """min(|q1 − q2|, |q1 + q2|) of unit quaternions (..., 4) → (...); equals 2 sin(θ/4)."""
+    q1, q2 = quat.normalize(jnp.asarray(q1)), quat.normalize(jnp.asarray(q2))
+    return jnp.minimum(jnp.linalg.norm(q1 - q2, axis=-1), jnp.linalg.norm(q1 + q2, axis=-1))
+
+
+def quaternion_error(q_h: jax.Array, q_r: jax.Array) -> jax.Array:
+    """Eq. 13: [mean |Q_R − Q_B|]^½ over the last-but-one axis; (..., n, 4) → (...)."""
+    q_h, q_r = jnp.asarray(q_h), jnp.asarray(q_r)
+    _check("q_h", q_h, 4)
+    _check("q_r", q_r, 4)
+    return jnp.sqrt(jnp.mean(quat_distance(q_h, q_r), -1))
+
+
+def angle(q1: jax.Array, q2: jax.Array) -> jax.Array:
+    """Eq. 14: θ = 2 arccos|q1 · q2| ∈ [0, π] (rad); (..., 4) → (...)."""
+    q1, q2 = quat.normalize(jnp.asarray(q1)), quat.normalize(jnp.asarray(q2))
+    rel = quat.mul(quat.conj(q1), q2)
+    v = jnp.linalg.norm(rel[..., 1:], axis=-1)
+    return 2.0 * jnp.arctan2(v, jnp.abs(rel[..., 0]))
+
+
+def task_metrics(p: jax.Array, dt: float, v_start: float = 0.05, v_stop: float = 0.05) -> dict:
+    """Table 3 for one path p (T, 3): dict St, Et, Tt (s) and Td (m), as numpy floats (times from sample 0).
+
+    Speeds are central differences of p; the path is smoothed by nothing (jitter adds distance, as in the paper).
+    """
+    p = np.asarray(p, np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 3:
+        raise ValueError(f"p must have shape (T >= 3, 3), got {p.shape}")
+    if not dt > 0:
+        raise ValueError(f"dt must be positive, got {dt!r}")
+    v = np.linalg.norm(np.gradient(p, dt, axis=0), axis=-1)
+    moving = np.where(v > v_start)[0]
+    if len(moving) == 0:
+        return {"St": float("nan"), "Et": float("nan"), "Tt": float("nan"), "Td": 0.0}
+    i0 = int(moving[0])
+    fast = np.where(v > v_stop)[0]
+    i1 = int(min(fast[-1] + 1, len(p) - 1))
+    seg = np.linalg.norm(np.diff(p[i0 : i1 + 1], axis=0), axis=-1).sum()
+    return {"St": i0 * dt, "Et": i1 * dt, "Tt": (i1 - i0) * dt, "Td": float(seg)}
+
+
+def summary(p_h, q_h, p_r, q_r) -> dict:
+    """Eqs. 12-14 over a set of trajectories (..., n, 3|4) → dict of floats: pos (m, Eq. 12 over all
+    samples), quat (Eq. 13), angle_mean (rad, mean of Eq. 14), pos_mean (m, mean distance)."""
+    p_h, q_h, p_r, q_r = (jnp.asarray(a) for a in (p_h, q_h, p_r, q_r))
+    ph, pr = p_h.reshape(-1, 3), p_r.reshape(-1, 3)
+    qh, qr = q_h.reshape(-1, 4), q_r.reshape(-1, 4)
+    return {
+        "pos": float(position_error(ph, pr)),
+        "pos_mean": float(jnp.mean(jnp.linalg.norm(ph - pr, axis=-1))),
+        "quat": float(quaternion_error(qh, qr)),
+        "angle_mean": float(jnp.mean(angle(qh, qr))),
+    }
+
