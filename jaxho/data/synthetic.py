@@ -57,9 +57,9 @@ class SceneConfig:
     start_distance: tuple[float, float] = (1.0, 2.5)  #: horizontal distance of the box start from the robot
     start_bearing: float = 0.6  #: start bearing uniform in ±this, around +x
     start_height: tuple[float, float] = (0.85, 1.25)  #: box midpoint height at the start
-    goal_x: tuple[float, float] = (0.40, 0.70)  #: handover location (box midpoint), within reach
+    goal_x: tuple[float, float] = (0.35, 0.55)  #: handover location (box midpoint), within the Nextage's reach
     goal_y: tuple[float, float] = (-0.25, 0.25)
-    goal_z: tuple[float, float] = (0.85, 1.05)  #: table top ≈ 0.75 m + 0.1–0.3 m
+    goal_z: tuple[float, float] = (0.95, 1.15)  #: table top ≈ 0.75 m + 0.2–0.4 m (chest height of the robot)
     mean_speed: tuple[float, float] = (0.4, 0.75)  #: path length / duration
     duration: tuple[float, float] = (1.0, 3.0)  #: clip range of the motion duration
     onset_delay: tuple[float, float] = (0.0, 0.3)  #: start signal to motion onset
