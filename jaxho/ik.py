@@ -63,7 +63,7 @@ class IKConfig:
     table_size:    size of that table per arm.
     """
 
-    max_iters: int = 60
+    max_iters: int = 80
     pos_tol: float = 1e-4
     rot_tol: float = 1e-3
     rot_weight: float = 0.2
@@ -74,9 +74,9 @@ class IKConfig:
     mu_max: float = 1e6
     lambda0: float = 1e-7
     max_step: float = 0.6
-    restarts: int = 4
-    stall_iters: int = 10
-    table_size: int = 4096
+    restarts: int = 8
+    stall_iters: int = 8
+    table_size: int = 16384
 
 
 @flax.struct.dataclass
@@ -108,8 +108,15 @@ def _pose_err(target: Array, pose: Array) -> tuple[Array, Array]:
     return jnp.linalg.norm(target[:3] - pose[:3]), quat.angle_between(pose[3:], target[3:])
 
 
+def _pose_dist(cfg: IKConfig, target: Array, poses: Array) -> Array:
+    """Seed-ranking distance |Δy|² + w² θ² with θ² ≈ 8 (1 − |⟨q, q*⟩|); poses ``(..., 7)`` → ``(...)``."""
+    dp = jnp.sum((poses[..., :3] - target[:3]) ** 2, axis=-1)
+    dot = jnp.abs(poses[..., 3:] @ quat.normalize(target[3:]))
+    return dp + cfg.rot_weight**2 * 8.0 * (1.0 - dot)
+
+
 def _bimanual_residual(robot: Robot, q_fixed: Array, target: tuple[Array, ...], cfg: IKConfig):
-    """x (12,) → (e (12,), J (12, 12), pos_err (2,), rot_err (2,), arm_ok (2,))."""
+    """x (12,) → (e (12,), J (12, 12), pos_err (2,), rot_err (2,), arm_ok (2,), arm_dist (2,))."""
     abs_pos, abs_quat, rel_pos, rel_quat = target
     arm_targets = bimanual.per_arm(abs_pos, abs_quat, rel_pos, rel_quat)
     idx = jnp.array(robot.arm_qpos_flat)
@@ -128,13 +135,14 @@ def _bimanual_residual(robot: Robot, q_fixed: Array, target: tuple[Array, ...], 
         pos_err = jnp.stack([jnp.linalg.norm(e_ap), jnp.linalg.norm(e_rp)])
         rot_err = jnp.stack([_norm(e_ar), _norm(e_rr)])
         arm_ok = jnp.stack([_within(cfg, *_pose_err(t, p)) for t, p in zip(arm_targets, (p1, p2))])
-        return e, J, pos_err, rot_err, arm_ok
+        arm_dist = jnp.stack([_pose_dist(cfg, t, p) for t, p in zip(arm_targets, (p1, p2))])
+        return e, J, pos_err, rot_err, arm_ok, arm_dist
 
     return fn
 
 
 def _arm_residual(robot: Robot, arm: int, q_fixed: Array, target: tuple[Array, ...], cfg: IKConfig):
-    """x (n,) → (e (6,), J (6, n), pos_err (1,), rot_err (1,), arm_ok (1,))."""
+    """x (n,) → (e (6,), J (6, n), pos_err (1,), rot_err (1,), arm_ok (1,), arm_dist (1,))."""
     pos, rot = target
     idx = jnp.array(robot.arm_qpos[arm])
 
@@ -144,7 +152,8 @@ def _arm_residual(robot: Robot, arm: int, q_fixed: Array, target: tuple[Array, .
         e_p = pos - poses[arm, :3]
         e_r = quat.to_rotvec(quat.mul(rot, quat.conj(poses[arm, 3:])))
         pe, re = jnp.linalg.norm(e_p)[None], _norm(e_r)[None]
-        return jnp.concatenate([e_p, e_r]), jacs[arm], pe, re, _within(cfg, pe, re)
+        dist = _pose_dist(cfg, jnp.concatenate([pos, rot]), poses[arm])[None]
+        return jnp.concatenate([e_p, e_r]), jacs[arm], pe, re, _within(cfg, pe, re), dist
 
     return fn
 
@@ -196,22 +205,38 @@ def _table(robot: Robot, arm: int, size: int, dtype) -> tuple[Array, Array]:
     return jnp.asarray(qs, dtype), jnp.asarray(poses, dtype)
 
 
-def _nearest_seeds(cfg: IKConfig, table: tuple[Array, Array], target: Array, n: int) -> Array:
-    """The ``n`` table configurations whose poses are nearest to ``target`` (7,): ``(n, arm_dof)``.
+def _nearest_seeds(cfg: IKConfig, table: tuple[Array, Array], target: Array, n: int) -> tuple[Array, Array]:
+    """``n`` table configurations nearest ``target`` (7,), nearest first: (configs ``(n, arm_dof)``,
+    distances ``(n,)``; the metric of :func:`_pose_dist`).
 
-    Distance |Δy|² + w² θ², with θ² ≈ 8 (1 − |⟨q, q*⟩|) (w = ``cfg.rot_weight``).
+    Distances are dot products with the target, so under vmap they become one matrix product; selection is
+    one reduction over 64 blocks then a sort of 64 (cheap on CPU, unlike ``lax.top_k`` over the table).
     """
     qs, poses = table
-    t = quat.normalize(target[3:])
-    dp = jnp.sum(poses[:, :3] ** 2, axis=-1) - 2.0 * poses[:, :3] @ target[:3] + jnp.sum(target[:3] ** 2)
-    dist = dp + cfg.rot_weight**2 * 8.0 * (1.0 - jnp.abs(poses[:, 3:] @ t))
-    picks = []
-    for _ in range(n):  # n argmin passes: much cheaper than lax.top_k on CPU
-        i = jnp.argmin(dist)
-        picks.append(i)
-        dist = dist.at[i].set(jnp.inf)
-    best = jnp.stack(picks)
-    return qs[best]
+    blocks = 64 if poses.shape[0] % 64 == 0 and poses.shape[0] >= 64 * n else 1
+    p, q = poses[:, :3], poses[:, 3:]
+    t_q = quat.normalize(target[3:])
+    dist = (
+        jnp.sum(p * p, axis=-1) - 2.0 * (p @ target[:3]) + jnp.sum(target[:3] ** 2)
+        + cfg.rot_weight**2 * 8.0 * (1.0 - jnp.abs(q @ t_q))
+    )
+    # nearest entry of each of `blocks` fixed blocks, then the n nearest of those: the n nearest overall unless
+    # two of them share a block (then a near runner-up is taken instead).
+    size = poses.shape[0] // blocks
+    db = dist.reshape(blocks, size)
+    i = jnp.argmin(db, axis=1)
+    d = jnp.take_along_axis(db, i[:, None], axis=1)[:, 0]
+    rows = jnp.arange(blocks) * size + i
+    if blocks == 1:  # small table: exact, n argmin passes
+        picks = []
+        for _ in range(n):
+            k = jnp.argmin(dist)
+            picks.append(k)
+            dist = dist.at[k].set(jnp.inf)
+        rows = jnp.stack(picks)
+        return qs[rows], _pose_dist(cfg, target, poses[rows])
+    order = jnp.argsort(d)[:n]
+    return qs[rows[order]], d[order]
 
 
 # ----------------------------------------------------------------------------------------------- LM core
@@ -225,6 +250,7 @@ class _State(flax.struct.PyTreeNode):
     pos_err: Array
     rot_err: Array
     arm_ok: Array  # (n_arms,) per-arm pose within tolerance
+    arm_dist: Array  # (n_arms,) per-arm seed-ranking distance to the arm's target
     mu: Array
     it: Array  # iterations done
     since_start: Array  # (n_arms,) iterations since the arm's last (re)start
@@ -284,9 +310,11 @@ def _chol_solve(A: Array, b: Array) -> Array:
     return jnp.stack(x)
 
 
-def _solve(cfg: IKConfig, residual: Callable, x0: Array, lo: Array, hi: Array, seeds: Array, segments, k: int):
+def _solve(cfg: IKConfig, residual: Callable, x0: Array, lo: Array, hi: Array, seeds: Array, seed_dist: Array,
+           segments, k: int):
     """LM with per-arm restarts. seeds: ``(S, n)``; on its r-th restart arm a's joints (``segments[a]``, a
-    (start, stop) pair) are set to ``seeds[r, start:stop]``."""
+    (start, stop) pair) are set to ``seeds[r, start:stop]``. seed_dist ``(S, n_arms)``: pose distance of each
+    seed; after evaluating x0, an arm whose first seed is closer to its target than x0 starts from that seed."""
     w = _weights(k, cfg.rot_weight, x0.dtype)
     n_arms = len(segments)
     n_seeds = seeds.shape[0]
@@ -296,7 +324,7 @@ def _solve(cfg: IKConfig, residual: Callable, x0: Array, lo: Array, hi: Array, s
     seg_mask = jnp.asarray(seg_mask)
 
     def evaluate(x):
-        e, J, pe, re, ok = residual(x)
+        e, J, pe, re, ok, dist = residual(x)
         e = e * w
         J = J * w[:, None]
         good = jnp.all(jnp.isfinite(e)) & jnp.all(jnp.isfinite(J))
@@ -305,7 +333,7 @@ def _solve(cfg: IKConfig, residual: Callable, x0: Array, lo: Array, hi: Array, s
         cost = jnp.where(good, 0.5 * jnp.sum(e * e), jnp.inf)
         pe = jnp.where(good, pe, jnp.inf)
         re = jnp.where(good, re, jnp.inf)
-        return e, J, cost, pe, re, ok & good
+        return e, J, cost, pe, re, ok & good, jnp.where(good, dist, jnp.inf)
 
     # The first loop iteration evaluates x0 itself (e = 0, J = 0 give a zero step; cost = inf accepts it), so
     # the kinematics is traced once.
@@ -316,7 +344,8 @@ def _solve(cfg: IKConfig, residual: Callable, x0: Array, lo: Array, hi: Array, s
     zi = jnp.zeros((n_arms,), jnp.int32)
     s = _State(
         x=x0, e=jnp.zeros((m,), x0.dtype), J=jnp.zeros((m, x0.shape[-1]), x0.dtype), cost=zero + jnp.inf,
-        pos_err=inf_k, rot_err=inf_k, arm_ok=jnp.zeros((n_arms,), bool), mu=zero + cfg.mu0,
+        pos_err=inf_k, rot_err=inf_k, arm_ok=jnp.zeros((n_arms,), bool),
+        arm_dist=jnp.full((n_arms,), jnp.inf, x0.dtype), mu=zero + cfg.mu0,
         it=jnp.zeros((), jnp.int32), since_start=zi, n_restarts=zi,
         best_x=x0, best_cost=zero + jnp.inf, best_pos=inf_k, best_rot=inf_k, done=jnp.zeros((), bool),
     )
@@ -325,14 +354,16 @@ def _solve(cfg: IKConfig, residual: Callable, x0: Array, lo: Array, hi: Array, s
         return (~s.done) & (s.it < cfg.max_iters + 1)
 
     def body(s):
-        restart = (s.since_start >= cfg.stall_iters) & (s.n_restarts < min(cfg.restarts, n_seeds)) & ~s.arm_ok  # (n_arms,)
+        stalled = s.since_start >= cfg.stall_iters
+        seed_closer = (s.it == 1) & (seed_dist[0] < s.arm_dist)  # right after evaluating x0
+        restart = (stalled | seed_closer) & (s.n_restarts < min(cfg.restarts, n_seeds)) & ~s.arm_ok  # (n_arms,)
         any_restart = jnp.any(restart)
         x_trial = _lm_step(cfg, s.x, s.e, s.J, s.cost, s.mu, lo, hi)
         seed_rows = seeds[jnp.minimum(s.n_restarts, n_seeds - 1)]  # (n_arms, n)
         seed_x = jnp.sum(jnp.where(seg_mask, seed_rows, 0.0), axis=0)
         reset = jnp.any(seg_mask & restart[:, None], axis=0)  # (n,)
         x_trial = jnp.where(reset, seed_x, x_trial)
-        e, J, cost, pe, re, ok = evaluate(x_trial)
+        e, J, cost, pe, re, ok, dist = evaluate(x_trial)
         accept = (cost < s.cost) | any_restart
         sel = lambda a, b: jnp.where(accept, a, b)
         mu = jnp.where(any_restart, cfg.mu0, jnp.where(accept, s.mu / cfg.mu_down, s.mu * cfg.mu_up))
@@ -342,7 +373,8 @@ def _solve(cfg: IKConfig, residual: Callable, x0: Array, lo: Array, hi: Array, s
         conv = _within(cfg, pe, re) & accept
         return _State(
             x=sel(x_trial, s.x), e=sel(e, s.e), J=sel(J, s.J), cost=sel(cost, s.cost),
-            pos_err=sel(pe, s.pos_err), rot_err=sel(re, s.rot_err), arm_ok=sel(ok, s.arm_ok), mu=mu,
+            pos_err=sel(pe, s.pos_err), rot_err=sel(re, s.rot_err), arm_ok=sel(ok, s.arm_ok),
+            arm_dist=sel(dist, s.arm_dist), mu=mu,
             it=s.it + 1,
             since_start=jnp.where(restart, 0, s.since_start + 1),
             n_restarts=s.n_restarts + restart.astype(jnp.int32),
@@ -364,13 +396,13 @@ def _track(cfg: IKConfig, residual: Callable, x0: Array, lo: Array, hi: Array, k
     w = _weights(k, cfg.rot_weight, x0.dtype)
     x = jnp.clip(x0, lo, hi)
     for _ in range(n_iters):
-        e, J, _, _, _ = residual(x)
+        e, J, _, _, _, _ = residual(x)
         e = e * w
         J = J * w[:, None]
         good = jnp.all(jnp.isfinite(e)) & jnp.all(jnp.isfinite(J))
         x_new = _lm_step(cfg, x, jnp.where(good, e, 0.0), jnp.where(good, J, 0.0), 0.5 * jnp.sum(e * e), mu, lo, hi)
         x = jnp.where(good, x_new, x)
-    _, _, pe, re, _ = residual(x)
+    _, _, pe, re, _, _ = residual(x)
     pe = jnp.where(jnp.isfinite(pe), pe, jnp.inf)
     re = jnp.where(jnp.isfinite(re), re, jnp.inf)
     return x, IKInfo(pos_err=pe, rot_err=re, converged=_within(cfg, pe, re), iterations=jnp.int32(n_iters))
@@ -498,12 +530,12 @@ def solve_bimanual(
         ix = jnp.array(idx)
         if cfg.restarts:
             arm_targets = bimanual.per_arm(*target)
-            seeds = jnp.concatenate(
-                [_nearest_seeds(cfg, tables[a], arm_targets[a], cfg.restarts) for a in range(2)], axis=-1
-            )
+            picked = [_nearest_seeds(cfg, tables[a], arm_targets[a], cfg.restarts) for a in range(2)]
+            seeds = jnp.concatenate([p[0] for p in picked], axis=-1)
+            seed_dist = jnp.stack([p[1] for p in picked], axis=-1)
         else:
-            seeds = q0[ix][None]
-        x, info = _solve(cfg, res, q0[ix], lo[ix], hi[ix], seeds, segments, 2)
+            seeds, seed_dist = q0[ix][None], jnp.full((1, 2), jnp.inf, dtype)
+        x, info = _solve(cfg, res, q0[ix], lo[ix], hi[ix], seeds, seed_dist, segments, 2)
         return q0.at[ix].set(x), info
 
     return _vmap_over_batch(one, batch, args)
@@ -565,10 +597,11 @@ def solve_arm(
         res = _arm_residual(robot, arm, q0, (p, r), cfg)
         ix = jnp.array(idx)
         if cfg.restarts:
-            seeds = _nearest_seeds(cfg, table, jnp.concatenate([p, r]), cfg.restarts)
+            seeds, seed_dist = _nearest_seeds(cfg, table, jnp.concatenate([p, r]), cfg.restarts)
+            seed_dist = seed_dist[:, None]
         else:
-            seeds = q0[ix][None]
-        x, info = _solve(cfg, res, q0[ix], lo[ix], hi[ix], seeds, segments, 1)
+            seeds, seed_dist = q0[ix][None], jnp.full((1, 1), jnp.inf, dtype)
+        x, info = _solve(cfg, res, q0[ix], lo[ix], hi[ix], seeds, seed_dist, segments, 1)
         return q0.at[ix].set(x), info
 
     return _vmap_over_batch(one, batch, args)
