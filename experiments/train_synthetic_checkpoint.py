@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -95,6 +96,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--data-seed", type=int, default=0)
     ap.add_argument("--val-frac", type=float, default=0.15)
+    ap.add_argument("--dropout", type=float, default=0.0)
+    ap.add_argument("--weight-decay", type=float, default=0.0)
     ap.add_argument("--out", type=Path, default=DEFAULT_PATH)
     ap.add_argument("--quick", action="store_true", help="tiny run (n 64, hidden 16, 30 steps)")
     a = ap.parse_args(argv)
@@ -107,8 +110,9 @@ def main(argv=None) -> int:
     ts, tg = training_arrays(ds, tcfg, "absolute", tr_mask)
     data = fit_arrays(ts, tr_mask)
     val = fit_arrays(ts, va_mask)
-    mcfg = {"kind": "lstm", "n_in": 12, "n_out": tg.values.shape[-1], "hidden": a.hidden, "mlp": [a.hidden]}
-    tc = train.TrainConfig(lr=a.lr, steps=a.steps, batch_size=min(a.batch, int(tr_mask.sum())),
+    mcfg = {"kind": "lstm", "n_in": 12, "n_out": tg.values.shape[-1], "hidden": a.hidden, "mlp": [a.hidden],
+            "dropout": a.dropout}
+    tc = train.TrainConfig(lr=a.lr, steps=a.steps, weight_decay=a.weight_decay, batch_size=min(a.batch, int(tr_mask.sum())),
                            warmup_steps=min(50, a.steps // 10), seed=a.seed, checkpoint_every=max(a.steps // 3, 1),
                            log_every=max(a.steps // 30, 1), eval_every=max(a.steps // 5, 1))
     loss_fn = train.make_loss(np.asarray(tg.weights))
@@ -124,8 +128,8 @@ def main(argv=None) -> int:
 
     run_dir = RESULTS / ("tmp_train_synthetic_quick" if a.quick else "tmp_train_synthetic")
     log(f"training LSTM hidden {a.hidden} on {int(tr_mask.sum())} motions, {a.steps} steps x batch {tc.batch_size}")
-    state, hist = train.fit(mcfg, tc, data, run_dir, loss_fn=loss_fn, eval_fn=eval_fn, resume=False
-                            if not (run_dir / "checkpoints").exists() else True)
+    shutil.rmtree(run_dir, ignore_errors=True)  # a fresh run each time (our own scratch directory)
+    state, hist = train.fit(mcfg, tc, data, run_dir, loss_fn=loss_fn, eval_fn=eval_fn, resume=False)
     stats = PredictorStats(input_mean=ts.input_mean, input_std=ts.input_std, target_mean=tg.mean, target_std=tg.std)
     wall = time.perf_counter() - t_start
     extra = {"training": {"n_motions": a.n, "n_train": int(tr_mask.sum()), "n_val": int(va_mask.sum()),
@@ -134,6 +138,19 @@ def main(argv=None) -> int:
                           "val_loss": hist[-1].get("val_loss"), "wall_s": round(wall, 1),
                           "machine": {k: v for k, v in machine_info().items() if k in
                                       ("cpu_model", "cpu_count", "jax", "backend", "commit")}}}
+    # Fig. 3 errors of the final model on the validation split (metres / radians, by share of motion)
+    from jaxho import evaluate as ev
+    from jaxho import models
+
+    model = models.build(mcfg)
+    out_v = tg.unstandardize(jax.jit(model.apply)(state.params, jnp.asarray(val["x"])))
+    lengths = jnp.asarray(np.asarray(ds.lengths)[va_mask])
+    ecfg = ev.EvalConfig(dt=0.04, n_steps=int(np.ceil(float(lengths.max() - 1) / ds.rate_hz / 0.04)) + 1)
+    errs = jax.jit(lambda p, t: ev.evaluate(tcfg, ecfg, p, t, "absolute"))(
+        ev.prefix_outputs(out_v, lengths), jnp.asarray(np.asarray(tg.values)[va_mask])[:, None, :])
+    extra["training"]["val_errors_by_share"] = {"shares": list(batching.SHARES), **{
+        k: [round(float(x), 5) for x in v] for k, v in ev.mean_by_share(errs).items()}}
+    log(f"val errors by share: { {k: v for k, v in extra['training']['val_errors_by_share'].items()} }")
     out = save_synthetic_predictor(a.out, state.params, mcfg, stats, tcfg, extra=extra)
     pred = load_synthetic_predictor(out)  # round trip
     size = sum(f.stat().st_size for f in out.iterdir())

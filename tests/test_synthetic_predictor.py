@@ -125,11 +125,11 @@ def test_shipped_checkpoint_predicts_plausible_goals():
     assert p.config["model"]["kind"] == "lstm" and p.n_out == 84
     ds = synthetic.generate(jax.random.key(123), synthetic.SceneConfig(), 4)
     x = ds.robot_landmarks()
-    ys = jax.vmap(p.predict_sequence)(x)
+    ys = jax.jit(jax.vmap(p.predict_sequence))(x)
     last = ys[jnp.arange(4), ds.lengths - 1]
     assert np.all(np.isfinite(last))
     goal = np.asarray(p.decode(last).dmp.goal)
-    truth = np.asarray(targets_lib.absolute_targets(p.target_config, ds.final_hands,
-                                                    (ds.lengths - 1) / ds.rate_hz))[:, 3:6]
+    truth = np.asarray(jax.jit(lambda h, t: targets_lib.absolute_targets(p.target_config, h, t))(
+        ds.final_hands, (ds.lengths - 1) / ds.rate_hz))[:, 3:6]
     # much closer to the truth than the spread of the training goals (x, y ranges 0.3 and 0.5 m)
     assert np.median(np.linalg.norm(goal - truth, axis=-1)) < 0.1
