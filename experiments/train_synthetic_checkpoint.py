@@ -97,6 +97,8 @@ def main(argv=None) -> int:
     ap.add_argument("--data-seed", type=int, default=0)
     ap.add_argument("--val-frac", type=float, default=0.15)
     ap.add_argument("--dropout", type=float, default=0.0)
+    ap.add_argument("--alpha-g", type=float, default=1.0, help="Eq. 14 weight of the goal outputs")
+    ap.add_argument("--alpha-s", type=float, default=1.0, help="Eq. 14 weight of the beta and s outputs")
     ap.add_argument("--weight-decay", type=float, default=0.0)
     ap.add_argument("--out", type=Path, default=DEFAULT_PATH)
     ap.add_argument("--quick", action="store_true", help="tiny run (n 64, hidden 16, 30 steps)")
@@ -105,7 +107,7 @@ def main(argv=None) -> int:
         a.n, a.hidden, a.steps, a.batch = 64, 16, 30, 16
     t_start = time.perf_counter()
     ds = synthetic_data(a.n, a.data_seed)
-    tcfg = targets_lib.TargetConfig()
+    tcfg = targets_lib.TargetConfig(alpha_g=a.alpha_g, alpha_s=a.alpha_s)
     tr_mask, va_mask = split_masks(a.n, a.data_seed, a.val_frac)
     ts, tg = training_arrays(ds, tcfg, "absolute", tr_mask)
     data = fit_arrays(ts, tr_mask)

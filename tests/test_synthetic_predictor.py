@@ -133,3 +133,14 @@ def test_shipped_checkpoint_predicts_plausible_goals():
         ds.final_hands, (ds.lengths - 1) / ds.rate_hz))[:, 3:6]
     # much closer to the truth than the spread of the training goals (x, y ranges 0.3 and 0.5 m)
     assert np.median(np.linalg.norm(goal - truth, axis=-1)) < 0.1
+
+
+def test_x64_mode(saved):
+    """Under jax_enable_x64 the statistics and output are float64, the network stays float32; same values."""
+    x = np.asarray(jax.random.normal(jax.random.key(5), (3, 12)))
+    y32 = np.asarray(load_synthetic_predictor(saved[0]).predict_sequence(jnp.asarray(x, jnp.float32)))
+    with jax.enable_x64(True):
+        p = load_synthetic_predictor(saved[0])
+        y64 = p.predict_sequence(jnp.asarray(x, jnp.float64))
+        assert y64.dtype == jnp.float64 and p.init_carry().lstm.h.dtype == jnp.float32
+    np.testing.assert_allclose(y64, y32, rtol=1e-4, atol=1e-4 * np.abs(y32).max())
