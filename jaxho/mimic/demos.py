@@ -40,7 +40,8 @@ from jaxho import quat
 from jaxho.mimic import human, motions, retarget, tracking
 from jaxho.robots import Robot
 
-__all__ = ["CollectConfig", "Pairs", "METHODS", "collect", "hybrid", "pairs_from_motion", "concat", "n_traj"]
+__all__ = ["CollectConfig", "Pairs", "METHODS", "collect", "hybrid", "pairs_from_motion", "label_targets", "pairs_batch", "concat",
+           "n_traj"]
 
 METHODS = {"lfd": 0, "lfdr": 1, "clean": 2}
 
@@ -174,9 +175,10 @@ def _follow(pos, rot, alpha):
     return ps, rs
 
 
-def pairs_from_motion(key, robot: Robot, cfg: CollectConfig, h, stature, stature_mover, method) -> dict:
-    """One trajectory of pairs from the demonstrator's motion h (T, 20) by ``method`` (0 LfD, 1 LfDr, 2 clean;
-    traced) → dict of the :class:`Pairs` fields for this trajectory (no leading n axis). Pure; vmap outside."""
+def label_targets(key, cfg: CollectConfig, h, stature, stature_mover, method) -> dict:
+    """Everything of :func:`pairs_from_motion` before the IK: dict with x (T, 28), hand_pos (T, 3),
+    hand_quat (T, 4) (the tracked person's actual hand, desired-pose convention), the pose the robot is put
+    in P (T, 3), R (T, 4), the elbow direction u (T, 3) used for its redundancy, and hidden (T,). Pure."""
     T = h.shape[0]
     dt = cfg.dt
     dtype = h.dtype
@@ -214,28 +216,36 @@ def pairs_from_motion(key, robot: Robot, cfg: CollectConfig, h, stature, stature
     R = quat.normalize(quat.mul(R, quat.from_rotvec(lfd * e_r)))
     alpha = jnp.where(is_lfd, min(1.0, dt / cfg.lfd_follow_tau), 1.0)
     P, R = _follow(P, R, alpha)
-    q, info = retarget.solve_trajectory(robot, P, R, u, cfg.retarget)
+    return dict(x=x, hand_pos=hand_pos, hand_quat=hand_quat, P=P, R=R, u=u, hidden=hidden)
+
+
+def pairs_from_motion(key, robot: Robot, cfg: CollectConfig, h, stature, stature_mover, method) -> dict:
+    """One trajectory of pairs from the demonstrator's motion h (T, 20) by ``method`` (0 LfD, 1 LfDr, 2 clean;
+    traced) → dict of the :class:`Pairs` fields for this trajectory (no leading n axis). Pure; vmap outside."""
+    d = label_targets(key, cfg, h, stature, stature_mover, method)
+    q, info = retarget.solve_trajectory(robot, d["P"], d["R"], d["u"], cfg.retarget)
+    dtype = h.dtype
     theta = q[:, jnp.array(robot.arm_qpos[0])]
-    return dict(x=x, theta=theta.astype(dtype), hand_pos=hand_pos, hand_quat=hand_quat, hidden=hidden,
-                ik_pos_err=info.pos_err.astype(dtype), method=jnp.asarray(method, jnp.int32),
+    return dict(x=d["x"], theta=theta.astype(dtype), hand_pos=d["hand_pos"], hand_quat=d["hand_quat"],
+                hidden=d["hidden"], ik_pos_err=info.pos_err.astype(dtype), method=jnp.asarray(method, jnp.int32),
                 stature=jnp.asarray(stature, dtype))
-
-
-def _one(key, robot, cfg, stature, stature_mover, method):
-    frac = jnp.asarray(cfg.stroke_fraction)[method]
-    k_m, k_p = jax.random.split(key)
-    h = motions.motion(k_m, cfg.traj_len, cfg.dt, frac)
-    return pairs_from_motion(k_p, robot, cfg, h, stature, stature_mover, method)
 
 
 _COMPILED: dict = {}
 
 
-def _batched_fn(robot, cfg):
+def pairs_batch(robot: Robot, cfg: CollectConfig, keys, h, stature, stature_mover, method) -> dict:
+    """:func:`pairs_from_motion` vmapped over a batch: keys (B, 2), h (B, T, 20), stature, stature_mover,
+    method (B,). Jitted once per (robot, cfg) and cached, so every method and data set shares one compile."""
     k = (id(robot), cfg)
     if k not in _COMPILED:
-        _COMPILED[k] = jax.jit(jax.vmap(lambda *a: _one(a[0], robot, cfg, *a[1:])))
-    return _COMPILED[k]
+        _COMPILED[k] = jax.jit(jax.vmap(lambda *a: pairs_from_motion(a[0], robot, cfg, *a[1:])))
+    return _COMPILED[k](keys, h, stature, stature_mover, method)
+
+
+def _gen_motions(cfg: CollectConfig, keys, frac):
+    fn = jax.jit(jax.vmap(lambda k, f: motions.motion(k, cfg.traj_len, cfg.dt, f)))
+    return fn(keys, frac)
 
 
 def collect(key: jax.Array, robot: Robot, cfg: CollectConfig, method: str, n: int | None = None) -> Pairs:
@@ -254,18 +264,18 @@ def collect(key: jax.Array, robot: Robot, cfg: CollectConfig, method: str, n: in
     movers = jnp.clip(cfg.stature_mean + cfg.stature_std * jax.random.normal(k_mov, (cfg.n_demonstrators,), dtype),
                       1.5, 1.95)
     who = jnp.arange(n) % cfg.n_demonstrators
-    keys = jax.random.split(k_traj, n)
+    keys = jax.random.split(k_traj, 2 * n)
     m = jnp.full((n,), METHODS[method], jnp.int32)
-    fn = _batched_fn(robot, cfg)
+    h = _gen_motions(cfg, keys[n:], jnp.full((n,), cfg.stroke_fraction[METHODS[method]], dtype))
     C = cfg.chunk
     outs = []
     for s in range(0, n, C):
         sl = slice(s, min(n, s + C))
         pad = C - (sl.stop - sl.start)
-        args = [keys[sl], statures[who[sl]], movers[who[sl]], m[sl]]
+        args = [keys[sl], h[sl], statures[who[sl]], movers[who[sl]], m[sl]]
         if pad:  # keep one compiled shape
             args = [jnp.concatenate([a, jnp.repeat(a[-1:], pad, 0)], 0) for a in args]
-        out = fn(*args)
+        out = pairs_batch(robot, cfg, *args)
         outs.append(jax.tree_util.tree_map(lambda a: a[: C - pad] if pad else a, out))
     d = {k: jnp.concatenate([o[k] for o in outs], 0) for k in outs[0]}
     return Pairs(**d)

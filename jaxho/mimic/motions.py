@@ -141,10 +141,11 @@ def motion(key: jax.Array, n_samples: int, dt: float, stroke_fraction: float) ->
 
 
 def single_stroke(name: str = "forehand_drive", start: float = 1.0, duration: float = 3.4,
-                  rest_after: float = 1.0, dt: float = 0.025) -> tuple[jax.Array, float]:
+                  rest_after: float = 1.0, dt: float = 0.025, n_samples: int | None = None) -> tuple[jax.Array, float]:
     """One slow stroke of ``duration`` s after ``start`` s at rest, for the task metrics (Table 3).
 
-    Returns (poses (T, 20), start time); the hand is at rest before ``start`` and after ``start + duration``.
+    Returns (poses (T, 20), start time); the hand is at rest before ``start`` and after ``start + duration``;
+    T = ``n_samples`` if given (it must cover the stroke), else the stroke plus ``rest_after``.
     """
     if name not in _STROKE_DEFS:
         raise ValueError(f"name must be one of {STROKE_NAMES}, got {name!r}")
@@ -154,7 +155,9 @@ def single_stroke(name: str = "forehand_drive", start: float = 1.0, duration: fl
     frac = np.array([0.0, 0.35, 0.55, 0.78, 1.0])
     times = jnp.asarray(start + duration * frac)
     keys = jnp.asarray(np.concatenate([READY[None], kf], 0))
-    n = int(round((start + duration + rest_after) / dt)) + 1
+    n = int(round((start + duration + rest_after) / dt)) + 1 if n_samples is None else int(n_samples)
+    if n * dt < start + duration:
+        raise ValueError(f"n_samples={n} does not cover the stroke ({start + duration} s at dt={dt})")
     return human.clip_pose(spline(times, keys, jnp.arange(n) * dt)), start
 
 

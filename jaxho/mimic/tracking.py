@@ -109,18 +109,20 @@ def _device_poses_raw(frames: human.Frames) -> tuple[jax.Array, jax.Array]:
     return jnp.stack([p_r, p_l, p_h, p_t]), jnp.stack([R_rh @ C, R_lh @ C, R_h, R_t])
 
 
+def _ready_quats() -> jax.Array:
+    body = human.make_body(human.NOMINAL_STATURE, dtype=jnp.float32)
+    pose = jnp.zeros(human.N_POSE, jnp.float32)
+    for side in ("r", "l"):
+        pose = pose.at[human.IDX[f"{side}_sh_flex"]].set(0.5).at[human.IDX[f"{side}_el_flex"]].set(1.3)
+    _, R = _device_poses_raw(human.forward(body, pose))
+    return quat.from_matrix(R)
+
+
 @functools.lru_cache(maxsize=None)
 def q_ref() -> np.ndarray:
     """(4, 4) reference quaternions: each device in the ready pose of the nominal body (numpy, cached)."""
     with jax.ensure_compile_time_eval():
-        body = human.make_body(human.NOMINAL_STATURE)
-        pose = np.zeros(human.N_POSE)
-        for side in ("r", "l"):
-            pose[human.IDX[f"{side}_sh_flex"]] = 0.5
-            pose[human.IDX[f"{side}_el_flex"]] = 1.3
-        _, R = _device_poses_raw(human.forward(body, jnp.asarray(pose, jnp.float32)))
-        return np.asarray(quat.from_matrix(R), np.float64)
-
+        return np.asarray(jax.jit(_ready_quats)(), np.float64)
 
 
 def device_poses(frames: human.Frames) -> Devices:

@@ -12,9 +12,10 @@ of the *recorded* joints θ (what the paper computes "using Baxter robot-wrist f
 So every component is trained on its own targets (hierarchically: the lower components' *targets* are the
 upper components' inputs); at inference the chain runs on predictions (:func:`jaxho.mimic.networks.predict`).
 
-Vectorised training: components with the same layer sizes are trained *together* as one stacked pytree — their
-inputs are zero-padded to the widest one (zero inputs leave the extra weight rows untouched and the output
-unchanged) and their losses masked to their own outputs — and one optimiser step is ``jax.vmap``-ed over the
+Vectorised training: components with the same layer sizes are trained *together* as one stacked pytree — each
+is initialised at its own size and zero-padded to the widest (zero inputs and zero extra rows/columns get zero
+gradients, so they stay inert), losses are masked to each lane's own outputs — and one optimiser step is
+``jax.vmap``-ed over the
 stack; a jitted "epoch" is a ``lax.scan`` over ``log_every`` steps that samples its own mini-batches of
 15-sample windows in-graph. Each lane is an independent network with its own data set, Adam state and
 gradient clipping, exactly as if trained alone.
@@ -154,10 +155,11 @@ def train_stack(key: jax.Array, cfgs: list, data: list, tcfg: TrainConfig = Trai
         valid = jnp.arange(x.shape[-1]) < w
         return networks.Scaler(jnp.where(valid, s.mean, 0.0), jnp.where(valid, s.std, 1.0))
 
-    keys = jax.random.split(key, K + 1)
+    k_init, k_ep = jax.random.split(key)
     params = []
-    for k, c in enumerate(cfgs):
-        p = networks.init(keys[k], big, scaler(xs[k], c.n_in), scaler(ys[k], c.n_out))
+    for k, c in enumerate(cfgs):  # lane k: initialised at its own size, then zero-padded
+        p = networks.init(jax.random.fold_in(k_init, k), c)
+        p = _pad_params(p, c, d_max, o_max).replace(x_scale=scaler(xs[k], c.n_in), y_scale=scaler(ys[k], c.n_out))
         params.append(p)
     params = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *params)
     sched = optax.cosine_decay_schedule(tcfg.lr, tcfg.n_steps, alpha=tcfg.lr_end)
@@ -188,7 +190,8 @@ def train_stack(key: jax.Array, cfgs: list, data: list, tcfg: TrainConfig = Trai
     def epoch(params, opt_state, xs, ys, key):
         def body(carry, k):
             p, s = carry
-            p, s, loss = jax.vmap(lane_step)(p, s, xs, ys, out_mask, jax.random.split(k, K))
+            lane_keys = jax.vmap(lambda i: jax.random.fold_in(k, i))(jnp.arange(K))
+            p, s, loss = jax.vmap(lane_step)(p, s, xs, ys, out_mask, lane_keys)
             return (p, s), loss
 
         (params, opt_state), losses = jax.lax.scan(body, (params, opt_state), jax.random.split(key, tcfg.log_every))
@@ -198,7 +201,6 @@ def train_stack(key: jax.Array, cfgs: list, data: list, tcfg: TrainConfig = Trai
     t0 = time.perf_counter()
     t_compile = None
     n_epochs = -(-tcfg.n_steps // tcfg.log_every)
-    k_ep = keys[-1]
     for e in range(n_epochs):
         k_ep, k = jax.random.split(k_ep)
         params, opt_state, loss = epoch(params, opt_state, xs, ys, k)
@@ -219,6 +221,22 @@ def train_stack(key: jax.Array, cfgs: list, data: list, tcfg: TrainConfig = Trai
         maes.append(np.asarray(jax.jit(training_error, static_argnums=(0, 5))(c, p, jnp.asarray(x, dt),
                                                                              jnp.asarray(y, dt), k_eval, tcfg.n_eval)))
     return out, {"loss": np.stack(history), "train_mae": maes, "seconds": seconds, "compile_seconds": t_compile}
+
+
+def _pad_params(p, c: networks.NetConfig, d_max: int, o_max: int):
+    """Params of c zero-padded to d_max inputs and o_max outputs (the extra rows/columns are inert)."""
+    pr = lambda a, n: jnp.pad(a, [(0, n - a.shape[0])] + [(0, 0)] * (a.ndim - 1))  # noqa: E731
+    w_out = jnp.pad(p.w_out, [(0, 0), (0, o_max - c.n_out)])
+    b_out = jnp.pad(p.b_out, [(0, o_max - c.n_out)])
+    xs = networks.Scaler(jnp.pad(p.x_scale.mean, (0, d_max - c.n_in)),
+                         jnp.pad(p.x_scale.std, (0, d_max - c.n_in), constant_values=1.0))
+    ys = networks.Scaler(jnp.pad(p.y_scale.mean, (0, o_max - c.n_out)),
+                         jnp.pad(p.y_scale.std, (0, o_max - c.n_out), constant_values=1.0))
+    if c.kind == "ann":
+        dense = ((pr(p.dense[0][0], d_max), p.dense[0][1]),) + tuple(p.dense[1:])
+        return networks.ANNParams(dense=dense, w_out=w_out, b_out=b_out, x_scale=xs, y_scale=ys)
+    first = (pr(p.lstm[0][0], d_max),) + tuple(p.lstm[0][1:])
+    return networks.RNNParams(lstm=(first,) + tuple(p.lstm[1:]), w_out=w_out, b_out=b_out, x_scale=xs, y_scale=ys)
 
 
 def _slice(p, c: networks.NetConfig):

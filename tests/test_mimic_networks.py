@@ -1,0 +1,132 @@
+"""Pose-mapping networks and their training (jaxho.mimic.networks, jaxho.mimic.train)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxho  # noqa: F401
+from jaxho.mimic import networks as N
+from jaxho.mimic import train as TR
+
+SMALL = dict(hidden=8, n_layers=2, n_steps=4)
+
+
+def _mapping(arch, key=jax.random.PRNGKey(0), dtype="float32"):
+    names = N.ARCHS[arch]
+    cfgs = tuple((n, N.component_config(n, dtype=dtype, **SMALL)) for n in names)
+    nets = {n: N.init(jax.random.fold_in(key, i), c) for i, (n, c) in enumerate(cfgs)}
+    return N.Mapping(nets=nets, arch=arch, cfgs=cfgs)
+
+
+def test_paper_sizes():
+    for name, (n_in, n_out) in N.COMPONENTS.items():
+        c = N.component_config(name)
+        assert (c.n_in, c.n_out, c.hidden, c.n_layers, c.n_steps) == (n_in, n_out, 101, 5, 15)
+    assert N.component_config("single_ann").kind == "ann"
+    assert N.COMPONENTS["wv"] == (12, 3) and N.COMPONENTS["arm"] == (3, 4) and N.COMPONENTS["wrist1"] == (7, 3)
+
+
+@pytest.mark.parametrize("arch", sorted(N.ARCHS))
+def test_predict_is_causal_and_streaming_matches(arch):
+    m = _mapping(arch)
+    x = jax.random.normal(jax.random.PRNGKey(1), (12, 28))
+    pred = jax.jit(N.predict)
+    th = pred(m, x)
+    assert th.shape == (12, 7) and bool(jnp.all(jnp.isfinite(th)))
+    # changing the future never changes the past
+    th2 = pred(m, x.at[8:].set(5.0))
+    np.testing.assert_allclose(th2[:8], th[:8], atol=1e-6)
+    assert not np.allclose(th2[8:], th[8:])
+    st, t0 = N.stream_init(m, x[0])
+    out = [t0]
+    step = jax.jit(N.stream_step)
+    for t in range(1, 12):
+        st, tt = step(m, st, x[t])
+        out.append(tt)
+    np.testing.assert_allclose(np.stack(out), th, atol=1e-5)
+
+
+def test_architecture_A_wires_eq6():
+    """arm-RNN sees J = P_R - wv: shifting P_R and wv's output bias together leaves θ1..θ4 unchanged."""
+    m = _mapping("A")
+    x = jax.random.normal(jax.random.PRNGKey(2), (10, 28))
+    shift = jnp.array([0.3, -0.2, 0.1])
+    wv = m.nets["wv"]
+    m2 = m.replace(nets={**m.nets, "wv": wv.replace(y_scale=wv.y_scale.replace(mean=wv.y_scale.mean + shift))})
+    x2 = x.at[:, 0:3].add(shift)
+    a, b = N.predict(m, x), N.predict(m2, x2)
+    np.testing.assert_allclose(a[:, :4], b[:, :4], atol=1e-5)  # arm joints: same J
+    assert not np.allclose(a[:, 4:], b[:, 4:])  # wrist-RNN1 sees the shifted wv
+
+
+def test_windows_pad_with_first_sample():
+    x = jnp.arange(5.0)[:, None]
+    w = N.windows(x, 3)
+    np.testing.assert_array_equal(w[:, :, 0], [[0, 0, 0], [0, 0, 1], [0, 1, 2], [1, 2, 3], [2, 3, 4]])
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="kind"):
+        N.NetConfig(kind="gru").validate()
+    with pytest.raises(ValueError, match="hidden"):
+        N.component_config("wv", hidden=0)
+    with pytest.raises(ValueError, match="name"):
+        N.component_config("elbow")
+    with pytest.raises(ValueError, match="arch"):
+        N.predict(_mapping("A").replace(arch="C"), jnp.zeros((3, 28)))
+
+
+def test_float64_networks():
+    with jax.enable_x64(True):
+        m = _mapping("B", dtype="float64")
+        th = N.predict(m, jnp.zeros((5, 28), jnp.float64))
+        assert th.dtype == jnp.float64
+
+
+def _toy(key, n=6, T=30, d=3):
+    x = jax.random.normal(key, (n, T, d))
+    y = jnp.concatenate([jnp.cumsum(x[..., :1], 1) * 0.1, x[..., 1:2] ** 2], -1)  # needs memory, nonlinear
+    return x, y
+
+
+def test_stacked_training_learns_and_lanes_are_independent():
+    k1, k2 = jax.random.split(jax.random.PRNGKey(3))
+    ca = N.NetConfig(n_in=3, n_out=2, **SMALL)
+    cb = N.NetConfig(n_in=5, n_out=1, **SMALL)
+    da = _toy(k1)
+    xb = jax.random.normal(k2, (6, 30, 5))
+    db = (xb, xb[..., :1] * 2.0)
+    tcfg = TR.TrainConfig(n_steps=60, batch=16, log_every=20, lr=1e-2, n_eval=256)
+    (pa, pb), info = TR.train_stack(jax.random.PRNGKey(4), [ca, cb], [da, db], tcfg)
+    loss = info["loss"]  # (3, 2)
+    assert np.all(loss[-1] < loss[0])
+    assert pa.lstm[0][0].shape == (3, 32) and pb.lstm[0][0].shape == (5, 32) and pb.w_out.shape == (8, 1)
+    # lane 0 trained alone (same key) ends where it ended inside the stack
+    (pa_alone,), _ = TR.train_stack(jax.random.PRNGKey(4), [ca], [da], tcfg)
+    for u, v in zip(jax.tree_util.tree_leaves(pa), jax.tree_util.tree_leaves(pa_alone)):
+        np.testing.assert_allclose(u, v, atol=2e-4)
+
+
+def test_training_validates():
+    c = N.NetConfig(n_in=3, n_out=2, **SMALL)
+    x, y = _toy(jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match="match"):
+        TR.train_stack(jax.random.PRNGKey(0), [c], [(x, y[..., :1])])
+    with pytest.raises(ValueError, match="non-finite"):
+        TR.train_stack(jax.random.PRNGKey(0), [c], [(x.at[0, 0, 0].set(jnp.nan), y)])
+    with pytest.raises(ValueError, match="n_steps"):
+        TR.TrainConfig(n_steps=0).validate()
+
+
+def test_orbax_round_trip(tmp_path):
+    m = _mapping("A")
+    x = jax.random.normal(jax.random.PRNGKey(5), (7, 28))
+    TR.save_mapping(tmp_path / "a", m, extra={"note": "test"})
+    m2 = TR.load_mapping(tmp_path / "a")
+    assert m2.arch == "A" and dict(m2.cfgs)["arm"] == dict(m.cfgs)["arm"]
+    np.testing.assert_allclose(N.predict(m2, x), N.predict(m, x), atol=1e-6)
+    with pytest.raises(ValueError, match="path"):
+        TR.load_mapping(tmp_path / "missing")
