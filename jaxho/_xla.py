@@ -6,7 +6,12 @@ jaxho is imported before JAX has created its CPU backend, unless
 
 * the user already set the flag (their value wins), or
 * ``JAXHO_NO_XLA_FLAGS=1`` is set, or
-* the installed jaxlib does not know the flag any more (XLA aborts on unknown flags, so we check first).
+* the installed jaxlib does not accept the flag any more (XLA aborts on unknown flags, so we check first).
+
+The check: jaxlib releases where the flag was verified (0.10.x) are accepted at once; for any other version
+the flag's name must appear in jaxlib's libraries AND a one-off subprocess must start JAX's CPU backend with the
+flag (jaxlib 0.11 still carries the name but rejects the flag). The probe's answer is cached per jaxlib version
+in ``$XDG_CACHE_HOME/jaxho`` (default ``~/.cache/jaxho``).
 """
 
 from __future__ import annotations
@@ -43,6 +48,59 @@ def _jaxlib_knows_flag() -> bool:
     return False
 
 
+VERIFIED = ("0.10.",)  # jaxlib versions on which the flag was checked to be accepted (and needed)
+
+
+def _jaxlib_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("jaxlib")
+    except Exception:
+        return "unknown"
+
+
+def _cache_file(ver: str) -> str:
+    root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(root, "jaxho", f"xla_flag_ok_{ver}.txt")
+
+
+def _probe() -> bool:
+    """Start a CPU backend with the flag in a subprocess: True when XLA accepts it."""
+    import subprocess
+
+    env = dict(os.environ, XLA_FLAGS=FLAG, JAXHO_NO_XLA_FLAGS="1", JAX_PLATFORMS="cpu")
+    try:
+        r = subprocess.run([sys.executable, "-c", "import jax; jax.numpy.zeros(1).block_until_ready()"], env=env,
+                           capture_output=True, timeout=120)
+    except Exception:
+        return False
+    return r.returncode == 0
+
+
+def flag_accepted() -> bool:
+    """Whether the installed jaxlib accepts ``FLAG`` (see the module docstring)."""
+    ver = _jaxlib_version()
+    if ver.startswith(VERIFIED):
+        return True
+    if not _jaxlib_knows_flag():
+        return False
+    path = _cache_file(ver)
+    try:
+        with open(path) as fh:
+            return fh.read().strip() == "1"
+    except OSError:
+        pass
+    ok = _probe()
+    try:
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        with open(path, "w") as fh:
+            fh.write("1" if ok else "0")
+    except OSError:
+        pass
+    return ok
+
+
 def backend_initialised() -> bool:
     jax = sys.modules.get("jax")
     if jax is None:
@@ -64,8 +122,8 @@ def apply() -> str:
         return "user-set"
     if backend_initialised():
         return "too late: JAX backend already initialised (import jaxho before using jax)"
-    if not _jaxlib_knows_flag():
-        return "flag unknown to this jaxlib; not set"
+    if not flag_accepted():
+        return f"flag not accepted by jaxlib {_jaxlib_version()}; not set"
     os.environ["XLA_FLAGS"] = (flags + " " + FLAG).strip()
     return "set"
 

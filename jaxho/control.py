@@ -1,0 +1,341 @@
+"""The real-time handover controller (Sections III-C/E and IV-C of the handover paper).
+
+One pure step function per control tick::
+
+    (ControllerState, landmark sample (12,) | None, t) -> (ControllerState, joint command (nq,))
+
+1. a new 15 Hz sample is taken into the robot frame (Eq. 1: c = Rᵀ l − Rᵀ t); NaN samples (tracker dropouts)
+   are held out: the last good sample is used instead;
+2. a speed gate on the (low-passed) hand speed starts publishing predictions above ``speed_gate`` (0.02 m/s)
+   and stops below it;
+3. the streaming predictor turns every sample into D_a parameters (absolute position DMP, β, s);
+4. every published prediction switches the running DMPs (Eqs. 8-9 and the positional formula): absolute
+   position, absolute orientation (goal yaw(β) ∗ q_grip), relative position (goal (0, −s, 0) in the object's yaw
+   frame); the relative orientation stays constant;
+5. the DMPs are integrated to the next tick, the absolute/relative poses go through a warm-started dual-arm IK,
+   and the joint command respects position, velocity and acceleration limits. A non-finite IK result is never
+   sent: the previous command is held.
+
+The whole closed loop over a recorded landmark sequence is one jittable function (:func:`run`), so ``vmap``
+runs a thousand handovers at once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from jaxho import bimanual, dmp, ik, kinematics, quat
+from jaxho.data import targets as tg
+
+Array = jnp.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerConfig:
+    """Static controller settings.
+
+    control_dt: control period (s); sensor_dt: landmark period (s, 15 Hz); speed_gate: publish threshold on the
+    hand speed (m/s); speed_smoothing: EMA factor of the hand positions used for the gate (0 = raw);
+    ik_iters: warm-started IK iterations per tick; v_max (rad/s), a_max (rad/s²): joint limits;
+    tau_range, s_range: clamps on predicted τ and s; goal_low/goal_high: workspace box for predicted goals.
+    """
+
+    control_dt: float = 0.01
+    sensor_dt: float = 1.0 / 15.0
+    speed_gate: float = 0.02
+    speed_smoothing: float = 0.6
+    ik_iters: int = 2
+    v_max: float = 2.0
+    a_max: float = 20.0
+    tau_range: tuple[float, float] = (0.4, 4.0)
+    s_range: tuple[float, float] = (0.15, 0.8)
+    beta_max: float = 1.2
+    goal_low: tuple[float, float, float] = (0.15, -0.5, 0.7)
+    goal_high: tuple[float, float, float] = (0.8, 0.5, 1.4)
+    dmp: dmp.DMPConfig = dmp.DMPConfig(max_dt=0.01)
+    ik: ik.IKConfig = ik.IKConfig()
+    targets: tg.TargetConfig = tg.TargetConfig()
+
+    def __post_init__(self):
+        for name in ("control_dt", "sensor_dt", "v_max", "a_max"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be positive, got {v!r}")
+        if not 0.0 <= self.speed_smoothing < 1.0:
+            raise ValueError(f"speed_smoothing must be in [0, 1), got {self.speed_smoothing!r}")
+        if self.sensor_dt < self.control_dt:
+            raise ValueError("sensor_dt must be >= control_dt")
+
+
+@struct.dataclass
+class StreamingModel:
+    """A streaming predictor: ``step_fn(params, carry, x (12,)) -> (carry, y (84,))`` with y un-standardised."""
+
+    params: Any
+    carry0: Any
+    step_fn: Callable = struct.field(pytree_node=False)
+
+
+@struct.dataclass
+class Plan:
+    """The running receiving motion: absolute position / orientation and relative position DMPs."""
+
+    abs_pos: dmp.PositionDMP
+    abs_rot: dmp.QuaternionDMP
+    rel_pos: dmp.PositionDMP
+
+
+@struct.dataclass
+class PlanState:
+    abs_pos: dmp.PositionState
+    abs_rot: dmp.QuaternionState
+    rel_pos: dmp.PositionState
+
+
+@struct.dataclass
+class ControllerState:
+    """Everything the controller carries between ticks (a pytree; nothing is hidden in Python objects).
+
+    t: time (s); q, qd: last joint command and its velocity (nq,); last_good: last finite robot-frame sample (12,);
+    have_good: any finite sample yet; hands_ema: low-passed hand points (6,); speed: gate speed (m/s);
+    publishing: gate open; started: motion started; carry: predictor state; plan/plan_state: running DMPs;
+    n_switches: published predictions after the first; last_pred: last prediction (84,).
+    """
+
+    t: Array
+    q: Array
+    qd: Array
+    last_good: Array
+    have_good: Array
+    hands_ema: Array
+    speed: Array
+    publishing: Array
+    started: Array
+    carry: Any
+    plan: Plan
+    plan_state: PlanState
+    n_switches: Array
+    last_pred: Array
+    R: Array
+    tcam: Array
+    q_grip: Array
+    rel_quat: Array
+    gate: Array
+    model_params: Any
+
+
+class Controller:
+    """Builds the pure ``init``/``step``/``run`` functions for one robot, predictor and configuration.
+
+    robot: a Nextage bundle from :func:`jaxho.robots.load`; model: a :class:`StreamingModel`; R, t: camera
+    extrinsics (3, 3), (3,) of Eq. 1. The grippers' orientation convention q_grip and the constant relative
+    orientation are read off the robot's start configuration ``q0`` (arms in front, grippers level).
+    """
+
+    def __init__(self, robot, model: StreamingModel, cfg: ControllerConfig = ControllerConfig()):
+        self.robot = robot
+        self.model = model
+        self.cfg = cfg
+        # generic constructed motions (Section III-E), computed once, eagerly; predictions replace their goals
+        tcfg = dataclasses.replace(cfg.targets, dmp=cfg.dmp)
+        d0 = float(np.linalg.norm(np.asarray(tcfg.robot.rel_pos)))
+        f = jnp.result_type(float)
+        self._generic_rot = tg.absolute_orientation_dmp(tcfg, jnp.asarray(0.3, f), jnp.asarray(1.5, f))
+        self._generic_rel = tg.minimum_jerk_dmp(tcfg, jnp.array([0.0, -d0, 0.0], f), jnp.array([0.0, -d0 - 0.1, 0.0], f),
+                                                jnp.asarray(1.5, f))
+
+    # ------------------------------------------------------------------------------------------ set-up
+    def reference(self, q0: Array):
+        """(q_grip (4,), rel_quat (4,), abs_pos0 (3,), rel_pos0 (3,)) of the start configuration q0."""
+        poses = kinematics.ee_poses(self.robot, q0)
+        ap, aq, rp, rq = bimanual.absolute_relative(poses[0], poses[1])
+        return aq, rq, ap, rp
+
+    def _plan_from(self, y84: Array, start_abs: Array, start_rel: Array, q_grip: Array) -> Plan:
+        """Decode and sanitise a prediction into the three running DMPs (never NaN, always in the workspace)."""
+        cfg = self.cfg
+        y84 = jnp.where(jnp.isfinite(y84), y84, 0.0)
+        a = tg.decode_absolute(y84, cfg.dmp.n_basis)
+        tau = jnp.clip(a.dmp.tau, *cfg.tau_range)
+        goal = jnp.clip(a.dmp.goal, jnp.asarray(cfg.goal_low), jnp.asarray(cfg.goal_high))
+        beta = jnp.clip(a.beta, -cfg.beta_max, cfg.beta_max)
+        s = jnp.clip(a.s, *cfg.s_range)
+        abs_pos = dmp.PositionDMP(start=start_abs, goal=goal, tau=tau, weights=a.dmp.weights)
+        rot_goal = quat.mul(quat.from_yaw(beta), q_grip)
+        rot = self._generic_rot.replace(start=q_grip, goal=rot_goal, tau=tau)
+        rel_goal = jnp.stack([jnp.zeros_like(s), -s, jnp.zeros_like(s)])
+        rel = self._generic_rel.replace(start=start_rel, goal=rel_goal, tau=tau)
+        return Plan(abs_pos=abs_pos, abs_rot=rot, rel_pos=rel)
+
+    def init(self, q0: Array, R: Array, t: Array, speed_gate=None, model_params=None) -> ControllerState:
+        """Controller state at rest at configuration q0 (nq,), camera extrinsics R (3, 3), t (3,) of Eq. 1.
+
+        ``speed_gate`` (default ``cfg.speed_gate``; −1 opens the gate at the first good sample) and
+        ``model_params`` (default the model's) live in the state, so runs with different ones vmap together."""
+        cfg = self.cfg
+        q0 = jnp.asarray(q0)
+        if q0.shape != (self.robot.mj_model.nq,):
+            raise ValueError(f"q0 must have shape ({self.robot.mj_model.nq},), got {q0.shape}")
+        q_grip, _, ap, rp = self.reference(q0)
+        dtype = q0.dtype
+        d0 = jnp.linalg.norm(rp)
+        rel_yaw = jnp.stack([jnp.zeros_like(d0), -d0, jnp.zeros_like(d0)])
+        plan = Plan(
+            abs_pos=dmp.PositionDMP(start=ap, goal=ap, tau=jnp.asarray(1.0, dtype), weights=jnp.zeros((cfg.dmp.n_basis, 3), dtype)),
+            abs_rot=self._generic_rot.replace(start=q_grip, goal=q_grip, tau=jnp.asarray(1.0, dtype),
+                                              weights=jnp.zeros((cfg.dmp.n_basis, 3), dtype)),
+            rel_pos=dmp.PositionDMP(start=rel_yaw, goal=rel_yaw, tau=jnp.asarray(1.0, dtype),
+                                    weights=jnp.zeros((cfg.dmp.n_basis, 3), dtype)),
+        )
+        ps = PlanState(abs_pos=dmp.init_position(cfg.dmp, plan.abs_pos), abs_rot=dmp.init_quaternion(cfg.dmp, plan.abs_rot),
+                       rel_pos=dmp.init_position(cfg.dmp, plan.rel_pos))
+        z = jnp.zeros((), dtype)
+        return ControllerState(
+            t=z, q=q0, qd=jnp.zeros_like(q0), last_good=jnp.zeros((12,), dtype), have_good=jnp.asarray(False),
+            hands_ema=jnp.zeros((6,), dtype), speed=z, publishing=jnp.asarray(False), started=jnp.asarray(False),
+            carry=self.model.carry0, plan=plan, plan_state=ps, n_switches=jnp.zeros((), jnp.int32),
+            last_pred=jnp.zeros((3 * cfg.dmp.n_basis + 9,), dtype),
+            R=jnp.asarray(R, dtype), tcam=jnp.asarray(t, dtype), q_grip=q_grip, rel_quat=self.reference(q0)[1],
+            gate=jnp.asarray(cfg.speed_gate if speed_gate is None else speed_gate, dtype),
+            model_params=self.model.params if model_params is None else model_params,
+        )
+
+    # ------------------------------------------------------------------------------------------ one tick
+    def _sense(self, s: ControllerState, sample_robot: Array, has: Array) -> ControllerState:
+        """Take a robot-frame sample (NaN allowed) into the gate and the predictor (only when ``has``)."""
+        cfg = self.cfg
+        valid = has & jnp.all(jnp.isfinite(sample_robot))
+        x = jnp.where(valid, sample_robot, s.last_good)
+        hands = x[jnp.array([3, 4, 5, 9, 10, 11])]
+        a = cfg.speed_smoothing
+        ema = jnp.where(s.have_good, a * s.hands_ema + (1 - a) * hands, hands)
+        disp = jnp.linalg.norm((ema - s.hands_ema).reshape(2, 3), axis=-1).mean()
+        speed = jnp.where(valid & s.have_good, disp / cfg.sensor_dt, jnp.where(valid, 0.0, s.speed))
+        publishing = jnp.where(valid, speed > s.gate, s.publishing)
+        take = has & (valid | s.have_good)  # before any good sample there is nothing to feed (held sample otherwise)
+        carry, y = self.model.step_fn(s.model_params, s.carry, x)
+        sel = lambda new, old: jax.tree_util.tree_map(lambda n, o: jnp.where(take, n, o), new, old)
+        return s.replace(
+            last_good=jnp.where(valid, sample_robot, s.last_good), have_good=s.have_good | valid,
+            hands_ema=jnp.where(valid, ema, s.hands_ema), speed=speed, publishing=publishing,
+            carry=sel(carry, s.carry), last_pred=jnp.where(take, y, s.last_pred),
+        ), take
+
+    def _replan(self, s: ControllerState, q_grip: Array) -> ControllerState:
+        """Switch the running DMPs to the last prediction (or start them with it)."""
+        cfg = self.cfg
+        ps = s.plan_state
+        new = self._plan_from(s.last_pred, ps.abs_pos.y, ps.rel_pos.y, q_grip)
+        # before the start, the new DMPs begin at rest on the current pose with phase 1
+        started = s.started
+        fresh = PlanState(
+            abs_pos=dmp.init_position(cfg.dmp, new.abs_pos), abs_rot=dmp.init_quaternion(cfg.dmp, new.abs_rot.replace(start=ps.abs_rot.q)),
+            rel_pos=dmp.init_position(cfg.dmp, new.rel_pos))
+        switched = PlanState(
+            abs_pos=dmp.switch_position(cfg.dmp, s.plan.abs_pos, new.abs_pos, ps.abs_pos),
+            abs_rot=dmp.switch_quaternion(cfg.dmp, s.plan.abs_rot, new.abs_rot, ps.abs_rot),
+            rel_pos=dmp.switch_position(cfg.dmp, s.plan.rel_pos, new.rel_pos, ps.rel_pos))
+        nps = jax.tree_util.tree_map(lambda a, b: jnp.where(started, a, b), switched, fresh)
+        return s.replace(plan=new, plan_state=nps, started=jnp.asarray(True),
+                         n_switches=s.n_switches + started.astype(jnp.int32))
+
+    def targets(self, s: ControllerState, rel_quat: Array):
+        """Absolute/relative IK targets of the current plan state: (abs_pos, abs_quat, rel_pos, rel_quat)."""
+        ps = s.plan_state
+        q_abs = ps.abs_rot.q
+        # the relative position lives in the object's yaw frame: rotate it with the absolute yaw so far
+        yaw = quat.mul(q_abs, quat.conj(s.plan.abs_rot.start))
+        return ps.abs_pos.y, q_abs, quat.rotate(yaw, ps.rel_pos.y), rel_quat
+
+    def step(self, s: ControllerState, sample: Optional[Array], t) -> tuple[ControllerState, Array]:
+        """One control tick: ``sample`` is the camera-frame (12,) landmark vector that arrived since the last tick
+        (NaN entries = dropout) or None; ``t`` the tick's time. Returns the new state and the joint command (nq,).
+        Jittable (``sample=None`` is static); validate inputs with :meth:`check_sample` outside jit."""
+        has = jnp.asarray(sample is not None)
+        if sample is None:
+            sample = jnp.full((12,), jnp.nan, s.q.dtype)
+        return self.tick(s, jnp.asarray(sample, s.q.dtype), has, jnp.asarray(t, s.q.dtype))
+
+    @staticmethod
+    def check_sample(sample) -> np.ndarray:
+        """Boundary check of a landmark sample: shape (12,) or (4, 3); NaN allowed (dropout), inf is not."""
+        a = np.asarray(sample, dtype=np.float64)
+        if a.shape not in ((12,), (4, 3)):
+            raise ValueError(f"sample must have shape (12,) or (4, 3), got {a.shape}")
+        if np.isinf(a).any():
+            raise ValueError("sample contains inf (use NaN for a dropout)")
+        return a.reshape(12)
+
+    def tick(self, s: ControllerState, sample: Array, has: Array, t: Array) -> tuple[ControllerState, Array]:
+        """:meth:`step` with the sample's presence as a traced flag ``has`` (for ``lax.scan``)."""
+        cfg = self.cfg
+        q_grip, rel_quat = s.q_grip, s.rel_quat
+        c = (sample.reshape(4, 3) - s.tcam) @ s.R  # Eq. 1: c = Rᵀ l − Rᵀ t, row-vector form
+        s, took = self._sense(s, c.reshape(12), has)
+        s = jax.lax.cond(took & s.publishing, lambda s: self._replan(s, q_grip), lambda s: s, s)
+        # integrate the running DMPs to this tick (only once started)
+        ps = s.plan_state
+        adv = PlanState(
+            abs_pos=dmp.step_position(cfg.dmp, s.plan.abs_pos, ps.abs_pos, cfg.control_dt),
+            abs_rot=dmp.step_quaternion(cfg.dmp, s.plan.abs_rot, ps.abs_rot, cfg.control_dt),
+            rel_pos=dmp.step_position(cfg.dmp, s.plan.rel_pos, ps.rel_pos, cfg.control_dt))
+        ps = jax.tree_util.tree_map(lambda a, b: jnp.where(s.started, a, b), adv, ps)
+        s = s.replace(plan_state=ps)
+        ap, aq, rp, rq = self.targets(s, rel_quat)
+        q_des, _ = ik.track_bimanual(self.robot, s.q, ap, aq, rp, rq, n_iters=cfg.ik_iters, cfg=cfg.ik)
+        q_cmd, qd = self.limit(s.q, s.qd, q_des)
+        return s.replace(t=t, q=q_cmd, qd=qd), q_cmd
+
+    def limit(self, q: Array, qd: Array, q_des: Array) -> tuple[Array, Array]:
+        """Joint position, velocity and acceleration limits; a non-finite target holds the last command."""
+        cfg = self.cfg
+        dt = cfg.control_dt
+        q_des = jnp.where(jnp.all(jnp.isfinite(q_des)), q_des, q)
+        v = jnp.clip((q_des - q) / dt, -cfg.v_max, cfg.v_max)
+        v = jnp.clip(v, qd - cfg.a_max * dt, qd + cfg.a_max * dt)
+        lo = jnp.asarray(self.robot.q_low, q.dtype)
+        hi = jnp.asarray(self.robot.q_high, q.dtype)
+        q_new = jnp.clip(q + v * dt, lo, hi)
+        return q_new, (q_new - q) / dt
+
+    # ------------------------------------------------------------------------------------------ closed loop
+    def run(self, q0: Array, landmarks: Array, length: Array, R: Array, tcam: Array, duration: float,
+            speed_gate=None, model_params=None):
+        """Closed loop over one recorded handover, as one ``lax.scan`` (jit/vmap it yourself).
+
+        landmarks: (L, 12) camera-frame samples at ``sensor_dt`` (NaN = dropout; samples at index ≥ length are
+        ignored); duration: simulated time (s, static); speed_gate, model_params: see :meth:`init`. Returns a dict of per-tick arrays: t (n,), q (n, nq),
+        abs_pos (n, 3), publishing (n,), n_switches (n,), and the final state.
+        """
+        cfg = self.cfg
+        n = int(round(duration / cfg.control_dt))
+        per = cfg.sensor_dt / cfg.control_dt
+        L = int(landmarks.shape[0])
+        arrive = np.full(n, -1, np.int32)  # which sample (if any) arrives at each tick: sample i at t = i·sensor_dt
+        for i in range(L):
+            k = int(np.ceil(i * per - 1e-9))
+            if k < n:
+                arrive[k] = i
+        s0 = self.init(q0, R, tcam, speed_gate, model_params)
+
+        def body(s, xs):
+            k, i = xs
+            has = (i >= 0) & (i < length)
+            x = landmarks[jnp.clip(i, 0, L - 1)]
+            s, qc = self.tick(s, x, has, k * cfg.control_dt)
+            return s, {"t": k * cfg.control_dt, "q": qc, "ee": kinematics.ee_poses(self.robot, qc),
+                       "abs_pos": s.plan_state.abs_pos.y, "publishing": s.publishing, "n_switches": s.n_switches,
+                       "started": s.started}
+
+        s, out = jax.lax.scan(body, s0, (jnp.arange(n), jnp.asarray(arrive)))
+        out["final"] = s
+        return out
+
+
+__all__ = ["ControllerConfig", "StreamingModel", "Plan", "PlanState", "ControllerState", "Controller"]

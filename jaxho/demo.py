@@ -1,0 +1,246 @@
+"""``jaxho demo``: one simulated bimanual handover, end to end.
+
+A synthetic giver (built-in seed) walks toward the Nextage holding a box; the shipped absolute/relative LSTM
+(``checkpoints/synthetic_absrel_lstm``) predicts the receiving trajectory after every 15 Hz sample; the
+controller switches its DMPs at every prediction and drives both arms through the dual-arm IK. The same motion
+is also run with the two baselines (wait-then-move, oracle). Prints the metrics, writes a Fig. 5-style PNG and,
+where a GL backend exists (``MUJOCO_GL=egl`` or ``osmesa``), a strip of rendered frames.
+
+``--data PATH --motion N`` replays a real giver motion of the dynamic-handover dataset instead: the scene is
+moved rigidly so the true handover point lies in the robot's workspace, the goal comes from the real-data
+predictor (``checkpoints/dynamic_handover_lstm``), β and s from defaults.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+CKPT = Path(__file__).resolve().parents[1] / "checkpoints"
+
+
+def _models(path):
+    import jax.numpy as jnp
+
+    from jaxho import control
+    from jaxho.synthetic_predictor import load_synthetic_predictor
+
+    pred = load_synthetic_predictor(path)
+    model = control.StreamingModel(params=pred, carry0=pred.init_carry(),
+                                   step_fn=lambda p, c, x: p.step(c, x))
+    return pred, model, jnp
+
+
+def precomputed_model(y_seq):
+    """A StreamingModel replaying precomputed predictions y_seq (L, 84), one per sample."""
+    import jax.numpy as jnp
+
+    from jaxho import control
+
+    def step(p, c, x):
+        return c + 1, p[jnp.clip(c, 0, p.shape[0] - 1)]
+
+    return control.StreamingModel(params=jnp.asarray(y_seq), carry0=jnp.zeros((), jnp.int32), step_fn=step)
+
+
+def real_motion(data_path: str, motion: int, predictor_path: Path):
+    """A real giver motion placed in front of the robot: (landmarks (L, 12) 'camera' frame, R, t, y84 per sample,
+    true y84, hands (L, 2, 3) robot frame, box width)."""
+    import jax.numpy as jnp
+
+    from jaxho import predict
+    from jaxho.data import real, targets as tg
+
+    task = real.load_task(data_path)
+    if not 0 <= motion < len(task.targets):
+        raise ValueError(f"motion must be in [0, {len(task.targets)}), got {motion}")
+    x = np.asarray(task.inputs[motion], np.float64)  # (L, 12) world frame, keypoints 7, 8, 14, 15
+    point = np.asarray(task.targets[motion], np.float64)
+    # rigid placement: the giver comes from +x toward the robot, handover point at a reachable spot
+    start = x[0].reshape(4, 3).mean(0)
+    d = start[:2] - point[:2]
+    yaw = np.arctan2(d[1], d[0])
+    c, s = np.cos(-yaw), np.sin(-yaw)
+    Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    spot = np.array([0.52, 0.0, 1.05])
+    to_robot = lambda p: (p - point) @ Rz.T + spot  # world -> robot frame
+    # Eq. 1 with the dataset's world frame as the 'camera' frame: c = Rᵀ l − Rᵀ t  <=>  R = Rzᵀ, t = point − Rzᵀ spot
+    R = Rz.T
+    t = point - Rz.T @ spot
+    pr = predict.load_predictor(predictor_path)
+    preds = pr.predict_all(x)  # (L, 3) world frame, after every sample
+    tcfg = tg.TargetConfig()
+    half = 0.5 * 0.3  # default box half-width: s = 0.3 + offset
+    L = len(x)
+    hands_pred = np.stack([to_robot(preds) + [0, -half, 0], to_robot(preds) + [0, half, 0]], 1)  # (left, right)
+    tau = np.full(L, max(0.5, (L - 1) / 15.0))
+    y_seq = np.asarray(tg.absolute_targets(tcfg, jnp.asarray(hands_pred), jnp.asarray(tau)))
+    true_hands = np.stack([to_robot(point) + [0, -half, 0], to_robot(point) + [0, half, 0]])
+    y_true = np.asarray(tg.absolute_targets(tcfg, jnp.asarray(true_hands[None]), jnp.asarray(tau[:1])))[0]
+    hands = np.stack([to_robot(x.reshape(L, 4, 3)[:, 1]), to_robot(x.reshape(L, 4, 3)[:, 3])], 1)
+    # the right hand (keypoint 15) hands over; the task point is near it — keep the giver's own labels
+    return x, R, t, y_seq, y_true, hands, 2 * half
+
+
+def run(seed: int = 7, data: str | None = None, motion: int = 0, model_path: Path = CKPT / "synthetic_absrel_lstm",
+        out_dir: Path = Path("."), render: bool = True) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from jaxho import control, robots, sim
+    from jaxho.data import synthetic, targets as tg
+
+    t_start = time.perf_counter()
+    robot = robots.load("nextage")
+    q0 = jnp.asarray(robot.q_home)
+    scfg = sim.SimConfig()
+    if data is None:
+        ds = synthetic.generate(jax.random.PRNGKey(seed), synthetic.SceneConfig(), 1)
+        lm, L, R, t = ds.landmarks[0], ds.lengths[0], ds.R[0], ds.t[0]
+        tau = (ds.lengths - 1) / ds.rate_hz
+        y_true = tg.absolute_targets(tg.TargetConfig(), ds.final_hands, tau)[0]
+        _, model, _ = _models(model_path)
+        hands = np.asarray(ds.clean[0]).reshape(-1, 4, 3)[:, [1, 3]]
+        box_width = float(ds.box_width[0])
+        source = f"synthetic motion (seed {seed})"
+    else:
+        x, R, t, y_seq, y_true, hands, box_width = real_motion(data, motion, CKPT / "dynamic_handover_lstm")
+        lm, L = jnp.asarray(x), jnp.asarray(len(x))
+        R, t, y_true = jnp.asarray(R), jnp.asarray(t), jnp.asarray(y_true)
+        model = precomputed_model(y_seq)
+        source = f"real motion {motion} of {data}"
+    n_samples = int(L)
+    t_stop = (n_samples - 1) / 15.0
+    duration = t_stop + scfg.tail
+    ccfg = control.ControllerConfig()
+    tcfg = tg.TargetConfig()
+    names = ("ours", "wait-then-move", "oracle")
+    ctrl = control.Controller(robot, sim.with_constant(model), ccfg)
+    y_wait = sim.wait_inputs(lm, L, R, t, tcfg, scfg.wait_tau)
+    seqs = jnp.stack([lm, sim.wait_landmarks(lm, L), lm])
+    consts = jnp.stack([jnp.zeros_like(y_true), y_wait, y_true])
+    use = jnp.array([False, True, True])
+    gates = jnp.array([ccfg.speed_gate, -1.0, ccfg.speed_gate])
+    print(f"jaxho demo: {source}, {n_samples} samples at 15 Hz, control at {1 / ccfg.control_dt:.0f} Hz; "
+          f"ours, wait-then-move and oracle in one vmapped closed loop (compiling ...)", flush=True)
+    t0 = time.perf_counter()
+
+    @jax.jit
+    def closed_loop(seqs, consts, use, gates):
+        def one(seq, y, u, g):
+            out = ctrl.run(q0, seq, L, R, t, duration, speed_gate=g, model_params=(model.params, y, u))
+            out.pop("final")
+            return out
+        return jax.vmap(one)(seqs, consts, use, gates)
+
+    outs_b = jax.block_until_ready(closed_loop(seqs, consts, use, gates))
+    wall = time.perf_counter() - t0
+    grasp = sim.grasp_poses(ctrl, q0, y_true)
+    results, outs = {"closed_loop_wall_s_incl_compile": wall}, {}
+    for b, name in enumerate(names):
+        out = jax.tree_util.tree_map(lambda a: a[b], outs_b)
+        m = {k: np.asarray(v).tolist() for k, v in sim.metrics(scfg, out, grasp, t_stop, box_width, ccfg.control_dt).items()}
+        results[name], outs[name] = m, out
+        print(f"  {name:15s} success={m['success']} pos_err@stop={np.round(m['pos_err_stop'], 3)} m "
+              f"rot_err@stop={np.round(np.rad2deg(m['rot_err_stop']), 1)} deg ready={m['time_to_ready']:+.2f} s "
+              f"after stop, switches={m['n_switches']}, peak |q̇|={m['peak_joint_velocity']:.2f} rad/s", flush=True)
+    print(f"  closed loops: {wall:.1f} s including compilation")
+    saved = results["wait-then-move"]["time_to_ready"] - results["ours"]["time_to_ready"]
+    results["time_saved_vs_wait_s"] = saved if np.isfinite(saved) else None
+    print("  time saved against wait-then-move: " + (f"{saved:.2f} s" if np.isfinite(saved) else "n/a (a run never got ready)"))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    png = out_dir / "handover_demo.png"
+    _plot(png, outs, y_true, t_stop)
+    results["png"] = str(png)
+    print(f"  wrote {png}")
+    if render:
+        results["frames"] = _render(out_dir, outs["ours"], hands, box_width)
+    results["total_wall_s"] = time.perf_counter() - t_start
+    (out_dir / "handover_demo.json").write_text(json.dumps(results, indent=1, default=str))
+    return results
+
+
+def _plot(path, outs, y_true, t_stop):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from jaxho.data import targets as tg
+
+    goal = np.asarray(tg.decode_absolute(y_true).dmp.goal)
+    fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
+    styles = {"ours": ("k", "-"), "wait-then-move": ("tab:red", "-."), "oracle": ("tab:green", ":")}
+    for name, out in outs.items():
+        t = np.asarray(out["t"])
+        ee = np.asarray(out["ee"])
+        mid = 0.5 * (ee[:, 0, :3] + ee[:, 1, :3])
+        c, ls = styles[name]
+        for d in range(3):
+            axes[d].plot(t, mid[:, d], ls, color=c, lw=1.8 if name == "ours" else 1.2, label=f"{name} (executed)")
+            if name == "ours":
+                axes[d].plot(t, np.asarray(out["abs_pos"])[:, d], "--", color="0.5", lw=0.8, label="planned (DMP)")
+    for d, nm in enumerate("xyz"):
+        axes[d].axhline(goal[d], color="b", ls=":", lw=1, label="ground-truth goal")
+        axes[d].axvline(t_stop, color="0.7", lw=0.8)
+        axes[d].set_ylabel(f"{nm} [m]")
+    axes[0].legend(fontsize=7, loc="best")
+    axes[0].set_title("Absolute gripper position (giver stops at the grey line)")
+    axes[-1].set_xlabel("t [s]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _render(out_dir, out, hands, box_width):
+    import os
+
+    from jaxho import sim
+
+    q = np.asarray(out["q"])
+    ticks = np.asarray(out["t"])
+    hand_times = np.arange(len(hands)) / 15.0
+    if not os.environ.get("MUJOCO_GL"):
+        print("  no GL backend selected (set MUJOCO_GL=egl or osmesa to render frames); contacts only")
+        contact, _ = sim.replay(q, hands, hand_times, ticks, box_width)
+        print(f"  MuJoCo replay: robot-box contact in {int(contact.sum())} of {len(contact)} ticks")
+        return []
+    try:
+        contact, frames = sim.replay(q, hands, hand_times, ticks, box_width, render_every=max(1, len(q) // 6))
+    except Exception as e:  # no usable GL context
+        print(f"  rendering unavailable ({type(e).__name__}: {e}); skipped")
+        return []
+    print(f"  MuJoCo replay: robot-box contact in {int(contact.sum())} of {len(contact)} ticks")
+    if not frames:
+        print("  renderer could not start; no frames")
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    strip = np.concatenate(frames, axis=1)
+    path = out_dir / "handover_frames.png"
+    plt.imsave(path, strip)
+    print(f"  wrote {path}")
+    return [str(path)]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="jaxho demo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seed", type=int, default=7, help="synthetic motion seed")
+    ap.add_argument("--data", default=None, help="handovers_dev.npz or the dataset's whole_motions folder")
+    ap.add_argument("--motion", type=int, default=0, help="motion index with --data")
+    ap.add_argument("--model", default=str(CKPT / "synthetic_absrel_lstm"), help="synthetic abs/rel LSTM checkpoint")
+    ap.add_argument("--out", default=".", help="output folder for the PNG/JSON")
+    ap.add_argument("--no-render", action="store_true")
+    args = ap.parse_args(argv)
+    if args.data is not None and not Path(args.data).exists():
+        ap.error(f"--data: no such file or folder: {args.data}")
+    res = run(args.seed, args.data, args.motion, Path(args.model), Path(args.out), render=not args.no_render)
+    print(f"done in {res['total_wall_s']:.1f} s")
+    return 0

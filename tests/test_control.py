@@ -1,0 +1,120 @@
+"""Closed-loop controller tests on the Nextage with an oracle predictor (one shared compiled run)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxho import control, kinematics, robots, sim
+from jaxho.data import synthetic, targets as tg
+
+DURATION = 4.0
+
+
+@pytest.fixture(scope="module")
+def setup():
+    robot = robots.load("nextage")
+    ds = synthetic.generate(jax.random.PRNGKey(3), synthetic.SceneConfig(), 2)
+    tau = (ds.lengths - 1) / ds.rate_hz
+    y_true = tg.absolute_targets(tg.TargetConfig(), ds.final_hands, tau)
+    ctrl = control.Controller(robot, sim.constant_model(y_true[0]))
+    q0 = jnp.asarray(robot.q_home)
+    lm = ds.landmarks
+    # second run: motion 1 with extra dropouts (every 4th sample NaN) and its own oracle
+    drop = (jnp.arange(lm.shape[1]) % 4 == 2)[:, None]
+    lm = lm.at[1].set(jnp.where(drop, jnp.nan, lm[1]))
+
+    @jax.jit
+    def loop(lm, L, R, t, y):
+        def one(lm, L, R, t, y):
+            out = ctrl.run(q0, lm, L, R, t, DURATION, model_params=y)
+            out.pop("final")
+            return out
+        return jax.vmap(one)(lm, L, R, t, y)
+
+    out = jax.block_until_ready(loop(lm, ds.lengths, ds.R, ds.t, y_true))
+    return dict(robot=robot, ds=ds, y=y_true, ctrl=ctrl, q0=q0, out=out)
+
+
+def _run(out, b):
+    return jax.tree_util.tree_map(lambda a: np.asarray(a[b]), out)
+
+
+@pytest.mark.parametrize("b", [0, 1])
+def test_oracle_closed_loop_reaches_grasp_poses(setup, b):
+    out = _run(setup["out"], b)
+    grasp = np.asarray(sim.grasp_poses(setup["ctrl"], setup["q0"], setup["y"][b]))
+    ee = out["ee"][-1]
+    assert np.all(np.linalg.norm(ee[:, :3] - grasp[:, :3], axis=-1) < 0.03)
+    ang = np.asarray(jax.vmap(lambda a, c: 2 * jnp.arccos(jnp.clip(jnp.abs(jnp.dot(a, c)), 0, 1)))(ee[:, 3:], grasp[:, 3:]))
+    assert np.all(ang < np.deg2rad(10))
+    # the MuJoCo C forward kinematics agree with the reported gripper poses
+    m = setup["robot"].mj_model
+    import mujoco
+
+    d = mujoco.MjData(m)
+    d.qpos[:] = out["q"][-1]
+    mujoco.mj_kinematics(m, d)
+    np.testing.assert_allclose(d.site_xpos[list(setup["robot"].ee_sites)], ee[:, :3], atol=1e-4)
+
+
+@pytest.mark.parametrize("b", [0, 1])
+def test_commands_finite_and_within_limits(setup, b):
+    out = _run(setup["out"], b)
+    q = out["q"]
+    r = setup["robot"]
+    cfg = setup["ctrl"].cfg
+    assert np.all(np.isfinite(q))
+    assert np.all(q >= np.asarray(r.q_low) - 1e-6) and np.all(q <= np.asarray(r.q_high) + 1e-6)
+    qd = np.diff(np.concatenate([np.asarray(setup["q0"])[None], q]), axis=0) / cfg.control_dt
+    assert np.abs(qd).max() <= cfg.v_max * (1 + 1e-4)
+    qdd = np.diff(np.concatenate([np.zeros((1, q.shape[1])), qd]), axis=0) / cfg.control_dt
+    assert np.abs(qdd).max() <= cfg.a_max * (1 + 1e-3)
+
+
+def test_robot_waits_for_the_giver_then_replans_every_sample(setup):
+    out = _run(setup["out"], 0)
+    started = out["started"]
+    k0 = int(np.argmax(started))
+    assert k0 > 0, "the gate must stay closed until the hands move"
+    np.testing.assert_allclose(out["q"][:k0], np.broadcast_to(np.asarray(setup["q0"]), out["q"][:k0].shape), atol=1e-6)
+    n_samples = int(setup["ds"].lengths[0])
+    assert 0 < int(out["n_switches"][-1]) < n_samples
+
+
+def test_planned_absolute_motion_is_smooth(setup):
+    out = _run(setup["out"], 0)
+    y = out["abs_pos"].astype(np.float64)
+    dt = setup["ctrl"].cfg.control_dt
+    acc = np.diff(y, 2, axis=0) / dt**2
+    jump = np.linalg.norm(np.diff(acc, axis=0), axis=-1)
+    assert jump.max() < 0.5  # m/s² per tick: switches never jolt the plan (a naive swap jumps by whole m/s²)
+
+
+def test_python_step_with_none_and_bad_sample(setup):
+    ctrl, q0, ds = setup["ctrl"], setup["q0"], setup["ds"]
+    s = ctrl.init(q0, ds.R[0], ds.t[0])
+    s, q = ctrl.step(s, None, 0.01)
+    np.testing.assert_allclose(np.asarray(q), np.asarray(q0), atol=1e-6)
+    with pytest.raises(ValueError, match="sample"):
+        control.Controller.check_sample(np.zeros(11))
+    with pytest.raises(ValueError, match="inf"):
+        control.Controller.check_sample(np.full(12, np.inf))
+    assert control.Controller.check_sample(np.full((4, 3), np.nan)).shape == (12,)
+    with pytest.raises(ValueError, match="q0"):
+        ctrl.init(q0[:3], ds.R[0], ds.t[0])
+
+
+def test_metrics_on_a_perfect_and_a_late_run():
+    n, dt = 200, 0.01
+    t = np.arange(n) * dt
+    grasp = np.array([[0.4, 0.2, 1.0, 1, 0, 0, 0], [0.4, -0.2, 1.0, 1, 0, 0, 0]], np.float32)
+    ee = np.broadcast_to(grasp, (n, 2, 7)).copy()
+    late = ee.copy()
+    late[:150, :, 0] += 0.1  # arrives at t = 1.5 s
+    for e, expect in ((ee, 0.0), (late, 1.5)):
+        out = {"ee": jnp.asarray(e), "t": jnp.asarray(t), "q": jnp.zeros((n, 15)), "n_switches": jnp.zeros(n, jnp.int32)}
+        m = sim.metrics(sim.SimConfig(), out, jnp.asarray(grasp), jnp.asarray(0.5), jnp.asarray(0.3), dt)
+        assert bool(m["success"])
+        np.testing.assert_allclose(float(m["time_to_ready"]), expect - 0.5, atol=1e-6)
+        assert bool(m["clear"])
