@@ -108,8 +108,8 @@ def test_lstm_layer_custom_vjp_matches_autodiff():
             jax.random.normal(k[4], (2, H)), jax.random.normal(k[5], (2, H)))
     ct = jax.random.normal(k[6], (T, 2, H))
 
-    def ref(w_x, w_h, b, xs, h0, c0):
-        return _recurrence(w_h, jnp.einsum("tbd,dk->tbk", xs, w_x) + b, h0, c0, 1)[0]
+    def ref(w_x, w_h, b, xs, h0, c0):  # plain autodiff through the same forward scan
+        return _recurrence(jnp.concatenate([w_x, w_h], 0), b, xs, h0, c0, 1)
 
     argnums = tuple(range(6))
     g = jax.grad(lambda *a: jnp.sum(models.lstm_layer(*a) * ct), argnums)(*args)
@@ -118,25 +118,47 @@ def test_lstm_layer_custom_vjp_matches_autodiff():
         np.testing.assert_allclose(a, b_, atol=1e-5, rtol=1e-4)
 
 
+def test_bf16_matmul_lstm_close_to_float32(x):
+    cfg = dict(LSTM_CFG, n_layers=1)
+    m32, params = models.init(cfg, jax.random.key(0))
+    m16 = models.build(dict(cfg, matmul_dtype="bfloat16"))
+    y32, y16 = jax.jit(m32.apply)(params, x), jax.jit(m16.apply)(params, x)
+    assert y16.dtype == jnp.float32
+    np.testing.assert_allclose(y16, y32, atol=3e-2 * float(jnp.abs(y32).max()))
+    assert float(jnp.abs(y16 - y32).max()) > 0  # really a different (bf16) path
+    loss = lambda m: jax.jit(jax.grad(lambda p: jnp.sum(m.apply(p, x) ** 2)))
+    g32, g16 = loss(m32)(params), loss(m16)(params)
+    for a, b in zip(jax.tree.leaves(g16), jax.tree.leaves(g32)):
+        np.testing.assert_allclose(a, b, atol=5e-2 * float(jnp.abs(b).max()) + 1e-6)
+    carry, ys = m16.init_carry(B), []
+    step = jax.jit(lambda p, c, x_t: m16.apply(p, c, x_t, method=LSTMNet.step))
+    for t in range(T):
+        carry, y_t = step(params, carry, x[:, t])
+        ys.append(y_t)
+    np.testing.assert_allclose(np.stack(ys, 1), y16, atol=1e-4 * float(jnp.abs(y32).max()) + 1e-5)
+
+
 def test_dropout_only_when_training(x):
-    cfg = dict(LSTM_CFG, dropout=0.5)
+    cfg = dict(LSTM_CFG, dropout=0.5, n_layers=1)
     model, params = models.init(cfg, jax.random.key(0))
-    y0 = model.apply(params, x)
-    np.testing.assert_allclose(model.apply(params, x, deterministic=True), y0)
-    y1 = model.apply(params, x, deterministic=False, rngs={"dropout": jax.random.key(5)})
+    apply = jax.jit(model.apply, static_argnames="deterministic")
+    y0 = apply(params, x)
+    np.testing.assert_allclose(apply(params, x, deterministic=True), y0)
+    y1 = apply(params, x, deterministic=False, rngs={"dropout": jax.random.key(5)})
     assert np.abs(np.asarray(y1 - y0)).max() > 1e-3
 
 
 def test_x64_mode_keeps_float32():
     with jax.enable_x64(True):
-        for cfg in (LSTM_CFG, dict(TF_CFG, n_layers=1)):
+        for cfg in (dict(LSTM_CFG, n_layers=1), dict(TF_CFG, n_layers=1)):
             model, params = models.init(cfg, jax.random.key(0))
             x64 = np.random.default_rng(0).normal(size=(2, 4, D_IN))  # float64 input
-            y = model.apply(params, x64)
+            y = jax.jit(model.apply)(params, x64)
             assert y.dtype == jnp.float32 and np.all(np.isfinite(y))
             assert all(a.dtype == jnp.float32 for a in jax.tree.leaves(params))
-        model, params = models.init(LSTM_CFG, jax.random.key(0))
-        carry, y_t = model.apply(params, model.init_carry(2), x64[:, 0], method=LSTMNet.step)
+        model, params = models.init(dict(LSTM_CFG, n_layers=1), jax.random.key(0))
+        step = jax.jit(lambda p, c, x: model.apply(p, c, x, method=LSTMNet.step))
+        carry, y_t = step(params, model.init_carry(2), x64[:, 0])
         assert y_t.dtype == jnp.float32 and carry.h.dtype == jnp.float32
 
 

@@ -6,11 +6,14 @@ The network predicts after every sample, so one pass over a padded sequence yiel
 prefix. Padding must sit at the end of a sequence (the LSTM is causal, so padded steps never change the
 predictions of the valid ones).
 
-Speed (see ``experiments/bench_train.py``): the input projections of all time steps of a layer are one matmul
-outside the recurrence, the four gates are one fused ``(hidden, 4·hidden)`` matmul inside it, and the backward
-pass is hand-written (:func:`lstm_layer`): the recurrence only carries the ``(B, hidden)`` hidden-state
-gradient, while the weight gradients ``∂W_h``, ``∂W_x`` and the input gradient are each one large matmul over
-all time steps after it, the way cuDNN does it.
+Speed (measured on XLA:CPU, see ``experiments/bench_train.py`` and BENCHMARKS.md): the four gates are one
+fused matmul per step, ``[x_t, h_{t−1}] · [W_x; W_h]``, and the backward pass is hand-written
+(:func:`lstm_layer`, a ``custom_vjp``): one reverse scan whose step does one matmul for ``∂[x_t, h_{t−1}]``
+and accumulates ``∂W`` in the carry, with nothing recomputed. Hoisting the input projections of all steps
+into one large matmul outside the scan (the cuDNN recipe) measured 1.4× slower here: XLA:CPU runs the
+(B·T)-row matmuls, and above all the weight-gradient contractions over B·T rows, far less efficiently
+than the per-step ones that stay in cache. ``matmul_dtype="bfloat16"`` (mixed precision) runs the
+matmuls on bf16 units (AMX / AVX512-BF16, GPU tensor cores) with float32 accumulation.
 
 Streaming: :meth:`LSTMNet.init_carry` and :meth:`LSTMNet.step` run the same network one sample at a time with
 O(1) work per sample; ``step`` reproduces ``__call__`` row by row.
@@ -72,47 +75,59 @@ def _gates(z: jax.Array, c: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]
     return h, c_new, jnp.concatenate([i, f, g, o], axis=-1)
 
 
-def _recurrence(w_h, zx, h0, c0, unroll):
-    """zx: (T, B, 4H) input projections (bias included) → hs (T, B, H), cs (T, B, H), acts (T, B, 4H)."""
+def _ein(spec: str, a: jax.Array, b: jax.Array, mm: str | None) -> jax.Array:
+    """einsum in the operands' dtype, or with ``mm`` (e.g. "bfloat16") operands and a float32 result."""
+    if mm is None:
+        return jnp.einsum(spec, a, b)
+    return jnp.einsum(spec, a.astype(mm), b.astype(mm), preferred_element_type=jnp.float32)
 
-    def body(carry, zx_t):
+
+def _recurrence(w, b, xs, h0, c0, unroll, mm=None, keep=False):
+    """Forward scan. w: (d + H, 4H) = [W_x; W_h], xs: (T, B, d) → hs (T, B, H) [, cs (T, B, H), acts (T, B, 4H)].
+
+    One fused matmul per step: z_t = [x_t, h_{t−1}] · [W_x; W_h] + b.
+    """
+    w_mm = w if mm is None else w.astype(mm)
+
+    def body(carry, x_t):
         h, c = carry
-        z = zx_t + h @ w_h
+        z = _ein("bd,dk->bk", jnp.concatenate([x_t, h], axis=-1), w_mm, mm) + b
         h, c, act = _gates(z, c)
-        return (h, c), (h, c, act)
+        return (h, c), ((h, c, act) if keep else h)
 
-    _, (hs, cs, acts) = jax.lax.scan(body, (h0, c0), zx, unroll=unroll)
-    return hs, cs, acts
+    _, out = jax.lax.scan(body, (h0, c0), xs, unroll=unroll)
+    return out
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(6,))
-def lstm_layer(w_x, w_h, b, xs, h0, c0, unroll=1):
+@functools.partial(jax.custom_vjp, nondiff_argnums=(6, 7))
+def lstm_layer(w_x, w_h, b, xs, h0, c0, unroll=1, mm=None):
     """One LSTM layer over a time-major sequence.
 
     w_x: (d, 4H), w_h: (H, 4H), b: (4H,), xs: (T, B, d), h0, c0: (B, H) → hs: (T, B, H).
     Gates i, f, g, o; c_t = σ(f)·c_{t−1} + σ(i)·tanh(g), h_t = σ(o)·tanh(c_t).
+    unroll: scan unroll; mm: None (matmuls in the input dtype) or a dtype name such as "bfloat16" for
+    mixed precision: matmul operands in ``mm``, float32 accumulation, gates and cell state in float32.
     """
-    zx = jnp.einsum("tbd,dk->tbk", xs, w_x) + b
-    hs, _, _ = _recurrence(w_h, zx, h0, c0, unroll)
-    return hs
+    return _recurrence(jnp.concatenate([w_x, w_h], axis=0), b, xs, h0, c0, unroll, mm)
 
 
-def _lstm_fwd(w_x, w_h, b, xs, h0, c0, unroll):
-    zx = jnp.einsum("tbd,dk->tbk", xs, w_x) + b
-    hs, cs, acts = _recurrence(w_h, zx, h0, c0, unroll)
-    return hs, (w_x, w_h, xs, h0, c0, hs, cs, acts)
+def _lstm_fwd(w_x, w_h, b, xs, h0, c0, unroll, mm):
+    w = jnp.concatenate([w_x, w_h], axis=0)
+    hs, cs, acts = _recurrence(w, b, xs, h0, c0, unroll, mm, keep=True)
+    return hs, (w, xs, h0, c0, hs, cs, acts)
 
 
-def _lstm_bwd(unroll, res, d_hs):
-    w_x, w_h, xs, h0, c0, hs, cs, acts = res
-    H = h0.shape[-1]
+def _lstm_bwd(unroll, mm, res, d_hs):
+    """Reverse scan carrying (∂h, ∂c, ∂W); per step one matmul for ∂[x_t, h_{t−1}] and one for ∂W."""
+    w, xs, h0, c0, hs, cs, acts = res
+    H, d = h0.shape[-1], xs.shape[-1]
     c_prev = jnp.concatenate([c0[None], cs[:-1]], axis=0)  # (T, B, H)
     h_prev = jnp.concatenate([h0[None], hs[:-1]], axis=0)  # (T, B, H)
-    w_h_t = w_h.T
+    w_t = w.T if mm is None else w.T.astype(mm)  # (4H, d + H)
 
     def body(carry, inp):
-        dh_next, dc_next = carry
-        dh_out, act, c, cp = inp
+        dh_next, dc_next, dw = carry
+        dh_out, act, c, cp, x_t, hp = inp
         i, f, g, o = act[:, :H], act[:, H : 2 * H], act[:, 2 * H : 3 * H], act[:, 3 * H :]
         dh = dh_out + dh_next
         tc = jnp.tanh(c)
@@ -126,18 +141,17 @@ def _lstm_bwd(unroll, res, d_hs):
             ],
             axis=-1,
         )  # (B, 4H)
-        return (dz @ w_h_t, dc * f), dz
+        dw = dw + _ein("bd,bk->dk", jnp.concatenate([x_t, hp], axis=-1), dz, mm)
+        dxh = _ein("bk,kd->bd", dz, w_t, mm)  # (B, d + H)
+        return (dxh[:, d:], dc * f, dw), (dxh[:, :d], jnp.sum(dz, axis=0))
 
     zeros = jnp.zeros_like(h0)
-    (dh0, dc0), dzs = jax.lax.scan(
-        body, (zeros, zeros), (d_hs, acts, cs, c_prev), reverse=True, unroll=unroll
+    carry0 = (zeros, zeros, jnp.zeros(w.shape, jnp.result_type(w, jnp.float32)))
+    (dh0, dc0, dw), (d_xs, d_bs) = jax.lax.scan(
+        body, carry0, (d_hs, acts, cs, c_prev, xs, h_prev), reverse=True, unroll=unroll
     )
-    # Everything that does not feed the recurrence: one large matmul each over all T·B rows.
-    d_w_h = jnp.einsum("tbh,tbk->hk", h_prev, dzs)
-    d_w_x = jnp.einsum("tbd,tbk->dk", xs, dzs)
-    d_b = dzs.sum(axis=(0, 1))
-    d_xs = jnp.einsum("tbk,dk->tbd", dzs, w_x)
-    return d_w_x, d_w_h, d_b, d_xs, dh0, dc0
+    dw = dw.astype(w.dtype)
+    return dw[:d], dw[d:], jnp.sum(d_bs, axis=0), d_xs.astype(xs.dtype), dh0, dc0
 
 
 lstm_layer.defvjp(_lstm_fwd, _lstm_bwd)
@@ -156,6 +170,7 @@ class _LSTMLayer(nn.Module):
     dtype: Any = jnp.float32
     param_dtype: Any = jnp.float32
     unroll: int = 1
+    matmul_dtype: str | None = None
 
     def setup(self):
         H = self.hidden
@@ -178,12 +193,13 @@ class _LSTMLayer(nn.Module):
     def __call__(self, xs: jax.Array, h0: jax.Array, c0: jax.Array) -> jax.Array:
         """xs: (T, B, d_in) time-major, h0, c0: (B, H) → hs (T, B, H)."""
         w_x, w_h, b = self.weights()
-        return lstm_layer(w_x, w_h, b, xs, h0, c0, self.unroll)
+        return lstm_layer(w_x, w_h, b, xs, h0, c0, self.unroll, self.matmul_dtype)
 
     def cell(self, h: jax.Array, c: jax.Array, x: jax.Array) -> tuple[jax.Array, jax.Array]:
         """One step: h, c (B, H), x (B, d_in) → (h, c)."""
         w_x, w_h, b = self.weights()
-        h, c, _ = _gates(x @ w_x + b + h @ w_h, c)
+        mm = self.matmul_dtype
+        h, c, _ = _gates(_ein("bd,dk->bk", x, w_x, mm) + b + _ein("bh,hk->bk", h, w_h, mm), c)
         return h, c
 
 
@@ -198,6 +214,9 @@ class LSTMNet(nn.Module):
       activation: name in :data:`ACTIVATIONS`.
       dropout: rate on the LSTM output (before the residual) and between MLP layers; 0 disables it.
       unroll: ``lax.scan`` unroll of the recurrence (a compile-time/speed trade-off).
+      matmul_dtype: None (matmuls in ``dtype``) or "bfloat16": mixed precision — LSTM matmul operands in
+        bfloat16 with float32 accumulation, gates, cell state, parameters and everything else in float32
+        (several times faster on CPUs with AMX/AVX512-BF16 and on GPUs; see BENCHMARKS.md).
       dtype / param_dtype: compute and parameter dtypes (float32 by default, also with jax_enable_x64).
 
     ``__call__(x, mask=None, deterministic=True)``: x (B, T, n_in) → (B, T, n_out); row t depends on samples
@@ -212,6 +231,7 @@ class LSTMNet(nn.Module):
     activation: str = "relu"
     dropout: float = 0.0
     unroll: int = 1
+    matmul_dtype: str | None = None
     dtype: Any = jnp.float32
     param_dtype: Any = jnp.float32
 
@@ -219,7 +239,8 @@ class LSTMNet(nn.Module):
         kw = dict(dtype=self.dtype, param_dtype=self.param_dtype)
         self.embed = nn.Dense(self.hidden, name="embed", **kw)
         self.layers = [
-            _LSTMLayer(self.hidden, self.hidden, unroll=self.unroll, name=f"lstm_{k}", **kw)
+            _LSTMLayer(self.hidden, self.hidden, unroll=self.unroll, matmul_dtype=self.matmul_dtype,
+                       name=f"lstm_{k}", **kw)
             for k in range(self.n_layers)
         ]
         self.head_hidden = [nn.Dense(w, name=f"mlp_{k}", **kw) for k, w in enumerate(self.mlp)]

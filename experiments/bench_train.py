@@ -1,0 +1,367 @@
+"""Training-step and streaming-inference benchmark: jaxho's LSTM (Fig. 2 top) against the same network in PyTorch.
+
+One run times, interleaved round by round so that both see the same machine load:
+
+* train step (forward, backward, Adam update) at batch B × T = 45 steps, 12 inputs, 84 outputs, loss Eq. 14:
+  - ``jaxho f32``        : jaxho.train.make_train_step with jaxho.models.LSTMNet (float32)
+  - ``jaxho bf16-matmul``: the same with ``matmul_dtype="bfloat16"`` (bf16 operands, f32 accumulation/state)
+  - ``flax nn.RNN``      : straightforward Flax (nn.RNN + nn.OptimizedLSTMCell, autodiff), for reference
+  - ``torch f32``        : torch.nn.LSTM (+ the same Dense/MLP/residual), Adam; CPU: torch.set_num_threads
+  - ``torch bf16-autocast``: the same under torch.autocast(bfloat16)
+* streaming inference, batch 1, one sample per call with carried state: jaxho ``LSTMNet.step`` (jitted) and
+  torch.nn.LSTM with (h, c) state under inference_mode.
+
+Medians (and minima) over the timed rounds, compile/first-call time apart, ratios against torch f32.
+Writes experiments/results/bench_train.json (machine, versions, git commit, load average, all samples).
+
+    python experiments/bench_train.py                       # CPU, batch 256
+    python experiments/bench_train.py --device-batch 256 4096 --rounds 20   # e.g. on a GPU (torch uses cuDNN)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+T_STEPS, D_IN, N_OUT, HIDDEN, N_LAYERS = 45, 12, 84, 256, 3
+
+
+def parse(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--device-batch", type=int, nargs="+", default=[256], help="batch sizes (sequences per step)")
+    p.add_argument("--rounds", type=int, default=7, help="timed rounds per variant (median reported)")
+    p.add_argument("--warmup", type=int, default=1, help="untimed steps after compilation")
+    p.add_argument("--threads", type=int, default=2, help="CPU threads for torch (and CPU affinity if < cores)")
+    p.add_argument("--stream-samples", type=int, default=300, help="timed streaming calls")
+    p.add_argument("--variants", default="jaxho_f32,jaxho_bf16,flax_rnn,torch_f32,torch_bf16",
+                   help="comma-separated subset of jaxho_f32, jaxho_bf16, flax_rnn, torch_f32, torch_bf16")
+    p.add_argument("--unroll", type=int, default=1, help="lax.scan unroll of jaxho's LSTM")
+    p.add_argument("--no-torch", action="store_true", help="skip PyTorch even if installed")
+    p.add_argument("--omp-wait-policy", default="auto", choices=["auto", "ACTIVE", "PASSIVE", "default"],
+                   help="OMP_WAIT_POLICY for torch's OpenMP threads; auto = PASSIVE when the machine is "
+                        "oversubscribed (1-min load > CPUs: spinning OpenMP threads then slow torch 4x), "
+                        "else libgomp's default")
+    p.add_argument("--out", default=str(ROOT / "experiments" / "results" / "bench_train.json"))
+    return p.parse_args(argv)
+
+
+def machine_info(torch_mod) -> dict:
+    import jax
+    import jaxlib
+
+    import flax
+    import optax
+
+    cpu = platform.processor()
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--", "jaxho", "experiments/bench_train.py"],
+                                    cwd=ROOT, capture_output=True, text=True).stdout.strip())
+    except OSError:
+        commit, dirty = "unknown", None
+    dev = jax.devices()[0]
+    info = {
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "cpu": cpu,
+        "cpu_count": os.cpu_count(),
+        "cpu_affinity": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "jax_backend": jax.default_backend(),
+        "jax_device": getattr(dev, "device_kind", str(dev)),
+        "n_devices": jax.device_count(),
+        "versions": {"jax": jax.__version__, "jaxlib": jaxlib.__version__, "flax": flax.__version__,
+                     "optax": optax.__version__, "numpy": np.__version__,
+                     "torch": getattr(torch_mod, "__version__", None)},
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "git_commit": commit,
+        "git_dirty": dirty,
+    }
+    if torch_mod is not None:
+        info["torch_threads"] = torch_mod.get_num_threads()
+        info["torch_cuda"] = bool(torch_mod.cuda.is_available())
+        if info["torch_cuda"]:
+            info["torch_device"] = torch_mod.cuda.get_device_name(0)
+    return info
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Data
+# ----------------------------------------------------------------------------------------------------------
+
+
+def make_batch(B: int, seed: int = 0) -> dict:
+    rng = np.random.default_rng(seed)
+    lengths = rng.integers(T_STEPS // 3, T_STEPS + 1, B)
+    mask = np.arange(T_STEPS)[None] < lengths[:, None]  # padded prefixes, like real batches
+    gamma = (1.0 / (1.0 + np.exp(-(np.arange(T_STEPS) - T_STEPS / 3) / 3.0)))[None].repeat(B, 0)
+    return {
+        "x": (rng.normal(size=(B, T_STEPS, D_IN)) * mask[..., None]).astype(np.float32),
+        "y": rng.normal(size=(B, N_OUT)).astype(np.float32),
+        "mask": mask,
+        "gamma": gamma.astype(np.float32),
+    }
+
+
+# ----------------------------------------------------------------------------------------------------------
+# JAX variants
+# ----------------------------------------------------------------------------------------------------------
+
+
+def jax_train_step(variant: str, batch: dict, unroll: int):
+    """(run, compile_seconds) where run() does one timed, synchronised training step."""
+    import jax
+    import jax.numpy as jnp
+    import optax
+
+    from jaxho import models, train
+
+    opt = optax.adam(1e-3)
+    if variant in ("jaxho_f32", "jaxho_bf16"):
+        cfg = {"kind": "lstm", "n_in": D_IN, "n_out": N_OUT, "hidden": HIDDEN, "n_layers": N_LAYERS,
+               "unroll": unroll, "matmul_dtype": "bfloat16" if variant == "jaxho_bf16" else None}
+        model = models.build(cfg)
+        step = train.make_train_step(model, opt)
+        state = train.init_state(model, opt, jax.random.key(0), D_IN)
+        dev_batch = train.shard_batch(batch, step.mesh)
+        jitted = step.jitted
+    elif variant == "flax_rnn":
+        import flax.linen as nn
+
+        class FlaxRNN(nn.Module):  # the straightforward version: nn.RNN + OptimizedLSTMCell, autodiff
+            @nn.compact
+            def __call__(self, x, mask=None, deterministic=True):
+                u = nn.relu(nn.Dense(HIDDEN)(x))
+                h = u
+                for _ in range(N_LAYERS):
+                    h = nn.RNN(nn.OptimizedLSTMCell(HIDDEN))(h)
+                return nn.Dense(N_OUT)(nn.relu(nn.Dense(256)(h + u)))
+
+        model = FlaxRNN()
+        step = train.make_train_step(model, opt)
+        state = train.init_state(model, opt, jax.random.key(0), D_IN)
+        dev_batch = train.shard_batch(batch, step.mesh)
+        jitted = step.jitted
+    else:
+        raise ValueError(f"unknown jax variant {variant!r}")
+    box = {"state": state}
+
+    def run():
+        box["state"], m = jitted(box["state"], dev_batch)
+        jax.block_until_ready(m["loss"])
+        return float(m["loss"])
+
+    t0 = time.perf_counter()
+    run()
+    return run, time.perf_counter() - t0
+
+
+def jax_stream(n_samples: int):
+    """Per-call seconds of LSTMNet.step at batch 1 (jitted, params as arguments, state carried)."""
+    import jax
+
+    from jaxho import models
+
+    model, params = models.init({"kind": "lstm", "n_in": D_IN, "n_out": N_OUT}, jax.random.key(0))
+    step = jax.jit(lambda p, c, x: model.apply(p, c, x, method=models.LSTMNet.step))
+    xs = np.random.default_rng(1).normal(size=(n_samples, 1, D_IN)).astype(np.float32)
+    carry = model.init_carry(1)
+    t0 = time.perf_counter()
+    carry, y = step(params, carry, xs[0])
+    y.block_until_ready()
+    compile_s = time.perf_counter() - t0
+    times = []
+    for x in xs:
+        t = time.perf_counter()
+        carry, y = step(params, carry, x)
+        np.asarray(y)  # the controller needs the value on the host
+        times.append(time.perf_counter() - t)
+    return times, compile_s
+
+
+# ----------------------------------------------------------------------------------------------------------
+# PyTorch variants
+# ----------------------------------------------------------------------------------------------------------
+
+
+def torch_net(torch):
+    class TorchNet(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.embed = torch.nn.Linear(D_IN, HIDDEN)
+            self.lstm = torch.nn.LSTM(HIDDEN, HIDDEN, N_LAYERS, batch_first=True)
+            self.mlp = torch.nn.Sequential(torch.nn.Linear(HIDDEN, 256), torch.nn.ReLU(), torch.nn.Linear(256, N_OUT))
+
+        def forward(self, x, state=None):
+            u = torch.relu(self.embed(x))
+            h, state = self.lstm(u, state)
+            return self.mlp(h + u), state
+
+    return TorchNet
+
+
+def torch_train_step(torch, variant: str, batch: dict, device: str):
+    net = torch_net(torch)().to(device)
+    opt = torch.optim.Adam(net.parameters(), 1e-3)
+    b = {k: torch.from_numpy(np.asarray(v, np.float32)).to(device) for k, v in batch.items()}
+    autocast = variant == "torch_bf16"
+    sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
+
+    def run():
+        opt.zero_grad(set_to_none=True)
+        with torch.autocast(device_type=device, dtype=torch.bfloat16, enabled=autocast):
+            pred, _ = net(b["x"])
+        err = ((pred.float() - b["y"][:, None]) ** 2).sum(-1)  # Eq. 14 with alpha = 1
+        L = b["mask"].sum(-1)
+        loss = ((err * b["mask"] * b["gamma"]).sum(-1) / L.clamp(min=1)).mean()
+        loss.backward()
+        opt.step()
+        sync()
+        return float(loss.detach())
+
+    t0 = time.perf_counter()
+    run()
+    return run, time.perf_counter() - t0
+
+
+def torch_stream(torch, n_samples: int):
+    net = torch_net(torch)().eval()
+    xs = torch.from_numpy(np.random.default_rng(1).normal(size=(n_samples, 1, 1, D_IN)).astype(np.float32))
+    times = []
+    with torch.inference_mode():
+        state = None
+        t0 = time.perf_counter()
+        net(xs[0], state)
+        first = time.perf_counter() - t0
+        for x in xs:
+            t = time.perf_counter()
+            y, state = net(x, state)
+            y.numpy()
+            times.append(time.perf_counter() - t)
+    return times, first
+
+
+# ----------------------------------------------------------------------------------------------------------
+
+
+def summary(ts) -> dict:
+    a = np.asarray(ts)
+    return {"median_ms": float(np.median(a) * 1e3), "min_ms": float(a.min() * 1e3),
+            "p90_ms": float(np.percentile(a, 90) * 1e3), "n": int(a.size)}
+
+
+def main(argv=None) -> dict:
+    args = parse(argv)
+    if hasattr(os, "sched_setaffinity") and args.threads < len(os.sched_getaffinity(0)):
+        os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[: args.threads]))
+    load0 = os.getloadavg()
+    policy = args.omp_wait_policy
+    if policy == "auto":
+        policy = "PASSIVE" if load0[0] > len(os.sched_getaffinity(0)) else "default"
+    if policy != "default":
+        os.environ["OMP_WAIT_POLICY"] = policy  # read by libgomp when torch loads
+    import jaxho  # noqa: F401  (sets jaxho's XLA CPU flags before JAX starts)
+    import jax
+
+    torch = None
+    if not args.no_torch:
+        try:
+            import torch
+
+            torch.set_num_threads(args.threads)
+        except ImportError:
+            print("torch not installed: skipping the PyTorch side", file=sys.stderr)
+    variants = [v for v in args.variants.split(",") if v]
+    if torch is None:
+        variants = [v for v in variants if not v.startswith("torch")]
+    torch_device = "cuda" if torch is not None and torch.cuda.is_available() else "cpu"
+    if torch is not None and torch_device == "cuda":
+        torch.backends.cudnn.benchmark = True
+
+    result = {"benchmark": "bench_train", "machine": machine_info(torch), "config": {
+        "T": T_STEPS, "d_in": D_IN, "n_out": N_OUT, "hidden": HIDDEN, "n_layers": N_LAYERS, "rounds": args.rounds,
+        "unroll": args.unroll, "threads": args.threads, "torch_device": torch_device if torch else None},
+        "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "default"),
+        "load_avg_start": load0, "train": {}, "stream": {}}
+    for B in args.device_batch:
+        n_dev = jax.device_count()
+        if B % n_dev:
+            raise SystemExit(f"--device-batch {B} must be divisible by the number of JAX devices ({n_dev})")
+        batch = make_batch(B)
+        runs, res = {}, {}
+        for v in variants:
+            print(f"[B={B}] compiling {v} ...", file=sys.stderr, flush=True)
+            if v.startswith("torch"):
+                run, first = torch_train_step(torch, v, batch, torch_device)
+            else:
+                run, first = jax_train_step(v, batch, args.unroll)
+            for _ in range(args.warmup):
+                run()
+            runs[v] = run
+            res[v] = {"compile_or_first_s": first, "samples_s": [], "cpu_samples_s": []}
+        for r in range(args.rounds):  # interleaved: every variant sees the same load
+            for v, run in runs.items():
+                t, c = time.perf_counter(), time.process_time()
+                run()
+                res[v]["samples_s"].append(time.perf_counter() - t)
+                res[v]["cpu_samples_s"].append(time.process_time() - c)  # all threads of this process
+            print(f"[B={B}] round {r + 1}/{args.rounds}: " + ", ".join(
+                f"{v} {res[v]['samples_s'][-1] * 1e3:.0f} ms" for v in runs), file=sys.stderr, flush=True)
+        base = res.get("torch_f32")
+        for v in res:
+            res[v].update(summary(res[v]["samples_s"]))
+            res[v]["cpu_median_ms"] = float(np.median(res[v]["cpu_samples_s"]) * 1e3)
+            res[v]["sequences_per_s"] = B / (res[v]["median_ms"] / 1e3)
+        for v in res:
+            if base:
+                res[v]["speedup_vs_torch_f32"] = base["median_ms"] / res[v]["median_ms"]
+                res[v]["cpu_time_ratio_vs_torch_f32"] = base["cpu_median_ms"] / res[v]["cpu_median_ms"]
+            if "torch_bf16" in res:
+                res[v]["speedup_vs_torch_bf16"] = res["torch_bf16"]["median_ms"] / res[v]["median_ms"]
+        result["train"][str(B)] = res
+
+    times, first = jax_stream(args.stream_samples)
+    result["stream"]["jaxho"] = {"compile_s": first, **summary(times)}
+    if torch is not None:
+        times, first = torch_stream(torch, args.stream_samples)
+        result["stream"]["torch_cpu"] = {"first_s": first, **summary(times)}
+    result["load_avg_end"] = os.getloadavg()
+
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    m = result["machine"]
+    print(f"\n{m['cpu']} ({m['cpu_count']} CPUs), {m['jax_backend']} {m['jax_device']}, jax {m['versions']['jax']}, "
+          f"torch {m['versions']['torch']} ({result['config']['torch_device']}), commit {m['git_commit'][:10]}"
+          f"{' (dirty)' if m['git_dirty'] else ''}; load avg {result['load_avg_start'][0]:.1f} → "
+          f"{result['load_avg_end'][0]:.1f}; OMP_WAIT_POLICY {result['omp_wait_policy']}")
+    for B, res in result["train"].items():
+        print(f"train step, batch {B} x {T_STEPS}:")
+        for v, r in res.items():
+            sp = (f"  {r['speedup_vs_torch_f32']:.2f}x torch f32 (CPU time {r['cpu_time_ratio_vs_torch_f32']:.2f}x)"
+                  if "speedup_vs_torch_f32" in r else "")
+            print(f"  {v:12s} median {r['median_ms']:8.1f} ms  min {r['min_ms']:8.1f}  cpu {r['cpu_median_ms']:8.1f}  "
+                  f"compile/first {r['compile_or_first_s']:.1f} s{sp}")
+    for k, r in result["stream"].items():
+        print(f"stream {k:10s} median {r['median_ms']:.3f} ms/sample  p90 {r['p90_ms']:.3f}")
+    print(f"-> {out}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
