@@ -135,6 +135,8 @@ def main(argv=None) -> int:
     ap.add_argument("--lr", type=float, default=2e-3)
     ap.add_argument("--device-batch", "--batch", dest="batch", type=int, default=64,
                     help="sequences per training step and per evaluation chunk (raise on a GPU)")
+    ap.add_argument("--alpha-g", type=float, default=1.0, help="Eq. 14 weight of the goal outputs (both layouts)")
+    ap.add_argument("--alpha-s", type=float, default=1.0, help="Eq. 14 weight of beta and s (abs/rel only)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--data-seed", type=int, default=0)
     ap.add_argument("--models", nargs="+", default=[name_of(*m) for m in MODELS])
@@ -149,7 +151,7 @@ def main(argv=None) -> int:
         raise ValueError(f"--models: unknown {unknown}")
     t0 = time.perf_counter()
     ds = synthetic_data(a.n, a.data_seed)
-    tcfg = targets_lib.TargetConfig()
+    tcfg = targets_lib.TargetConfig(alpha_g=a.alpha_g, alpha_s=a.alpha_s)
     tr, te = split_masks(a.n, a.data_seed, a.test_frac)
     sets = {kind: training_arrays(ds, tcfg, kind, tr) for kind in ("absolute", "separate")}
     truth = np.asarray(sets["absolute"][1].values)[te]  # (N_test, 84) true D_a
@@ -177,7 +179,7 @@ def main(argv=None) -> int:
         per_seed, walls = {}, {}
         for seed in a.seeds:
             t1 = time.perf_counter()
-            run = RESULTS / "tmp_fig3" / f"{name}_s{seed}"
+            run = RESULTS / f"tmp_fig3{'_' + a.tag if a.tag else ''}" / f"{name}_s{seed}"
             shutil.rmtree(run, ignore_errors=True)
             tc = train.TrainConfig(lr=a.lr, steps=a.steps, batch_size=min(a.batch, int(tr.sum())),
                                    warmup_steps=min(50, a.steps // 10), seed=seed, checkpoint_every=0,
