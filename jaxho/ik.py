@@ -392,19 +392,27 @@ def _solve(cfg: IKConfig, residual: Callable, x0: Array, lo: Array, hi: Array, s
 
 
 def _track(cfg: IKConfig, residual: Callable, x0: Array, lo: Array, hi: Array, k: int, n_iters: int, mu: float):
-    """``n_iters`` damped steps from a warm start, no FK on trial points (each step is accepted)."""
+    """``n_iters`` damped steps from a warm start, every step accepted; residual at the final configuration.
+
+    One ``lax.fori_loop`` of n_iters + 1 evaluations (the last one only records the residual), so the
+    kinematics is traced once.
+    """
     w = _weights(k, cfg.rot_weight, x0.dtype)
-    x = jnp.clip(x0, lo, hi)
-    for _ in range(n_iters):
-        e, J, _, _, _, _ = residual(x)
+    inf_k = jnp.full((k,), jnp.inf, x0.dtype)
+
+    def body(i, carry):
+        x, _, _ = carry
+        e, J, pe, re, _, _ = residual(x)
         e = e * w
         J = J * w[:, None]
         good = jnp.all(jnp.isfinite(e)) & jnp.all(jnp.isfinite(J))
-        x_new = _lm_step(cfg, x, jnp.where(good, e, 0.0), jnp.where(good, J, 0.0), 0.5 * jnp.sum(e * e), mu, lo, hi)
-        x = jnp.where(good, x_new, x)
-    _, _, pe, re, _, _ = residual(x)
-    pe = jnp.where(jnp.isfinite(pe), pe, jnp.inf)
-    re = jnp.where(jnp.isfinite(re), re, jnp.inf)
+        e = jnp.where(good, e, 0.0)
+        J = jnp.where(good, J, 0.0)
+        x_new = _lm_step(cfg, x, e, J, 0.5 * jnp.sum(e * e), mu, lo, hi)
+        x = jnp.where(good & (i < n_iters), x_new, x)
+        return x, jnp.where(good, pe, jnp.inf), jnp.where(good, re, jnp.inf)
+
+    x, pe, re = lax.fori_loop(0, n_iters + 1, body, (jnp.clip(x0, lo, hi), inf_k, inf_k))
     return x, IKInfo(pos_err=pe, rot_err=re, converged=_within(cfg, pe, re), iterations=jnp.int32(n_iters))
 
 

@@ -1,0 +1,211 @@
+"""Dual-arm (absolute/relative) and single-arm IK: success from q_home checked with MuJoCo's C kinematics,
+joint limits, unreachable targets, warm-started tracking, input validation, float32 and float64."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from hypothesis import given, strategies as st
+
+from jaxho import bimanual, ik, robots
+
+NEXTAGE = robots.load("nextage")
+BAXTER = robots.load("baxter")
+N_REACH = 160  # targets from random reachable configurations, solved from q_home
+N_START = 16  # the same kind of targets from random start configurations
+N_FAR = 8  # unreachable targets
+POS_OK, ROT_OK = 1e-3, 1e-2  # success: 1 mm and 0.01 rad, absolute and relative
+
+SOLVE = jax.jit(lambda q0, ap, aq, rp, rq: ik.solve_bimanual(NEXTAGE, q0, ap, aq, rp, rq))
+TRACK = jax.jit(lambda q, ap, aq, rp, rq: ik.track_bimanual(NEXTAGE, q, ap, aq, rp, rq, n_iters=2))
+ABS_REL = jax.jit(bimanual.absolute_relative)
+QMUL = jax.jit(bimanual.quat.mul)
+
+
+def sample_configs(robot, rng, n, margin=0.05):
+    """Arm joints uniform in the limits less ``margin`` of each range at both ends; other joints at q_home."""
+    q = np.tile(robot.q_home, (n, 1))
+    idx = list(robot.arm_qpos_flat)
+    lo, hi = robot.q_low[idx], robot.q_high[idx]
+    pad = margin * (hi - lo)
+    q[:, idx] = rng.uniform(lo + pad, hi - pad, size=(n, len(idx)))
+    return q
+
+
+def c_poses(robot, q):
+    """End-effector poses (n, n_arms, 7) from MuJoCo's C forward kinematics (float64)."""
+    m = robot.mj_model
+    d = mujoco.MjData(m)
+    out = np.zeros((len(q), robot.n_arms, 7))
+    for k, qk in enumerate(q):
+        d.qpos[:] = qk
+        mujoco.mj_kinematics(m, d)
+        for a, s in enumerate(robot.ee_sites):
+            out[k, a, :3] = d.site_xpos[s]
+            mujoco.mju_mat2Quat(out[k, a, 3:], d.site_xmat[s])
+    return out
+
+
+def angle(qa, qb):
+    dot = np.clip(np.abs(np.sum(qa * qb, axis=-1)), 0.0, 1.0)
+    return 2 * np.arccos(dot)
+
+
+def abs_rel_errors(q, targets):
+    """(pos errors (n, 2), rot errors (n, 2)) of configurations q against (abs/rel) targets, C kinematics."""
+    p = c_poses(NEXTAGE, q)
+    ap, aq, rp, rq = map(np.asarray, ABS_REL(p[:, 0], p[:, 1]))
+    tap, taq, trp, trq = targets
+    pos = np.stack([np.linalg.norm(ap - tap, axis=-1), np.linalg.norm(rp - trp, axis=-1)], -1)
+    rot = np.stack([angle(aq, taq), angle(rq, trq)], -1)
+    return pos, rot
+
+
+@pytest.fixture(scope="module")
+def batch():
+    """One compiled solve over: reachable targets from q_home, reachable targets from random starts, unreachable
+    targets (far outside the workspace)."""
+    rng = np.random.default_rng(2024)
+    q_true = sample_configs(NEXTAGE, rng, N_REACH + N_START)
+    p = c_poses(NEXTAGE, q_true)
+    targets = [np.asarray(t, np.float64) for t in ABS_REL(p[:, 0], p[:, 1])]
+    far_pos = rng.normal(size=(N_FAR, 3))
+    far_pos = 3.0 * far_pos / np.linalg.norm(far_pos, axis=-1, keepdims=True) + np.array([0, 0, 1.0])
+    far = [far_pos, np.tile([1.0, 0, 0, 0], (N_FAR, 1)), np.tile([0, -0.8, 0], (N_FAR, 1)),
+           np.tile([0.0, 1.0, 0, 0], (N_FAR, 1))]
+    targets = [np.concatenate([t, f]) for t, f in zip(targets, far)]
+    q0 = np.tile(NEXTAGE.q_home, (N_REACH + N_START + N_FAR, 1))
+    q0[N_REACH:N_REACH + N_START] = sample_configs(NEXTAGE, rng, N_START, margin=0.0)
+    q, info = SOLVE(q0, *targets)
+    return dict(q0=q0, targets=targets, q=np.asarray(q), info=jax.tree_util.tree_map(np.asarray, info))
+
+
+def test_success_from_home(batch):
+    sl = slice(0, N_REACH)
+    pos, rot = abs_rel_errors(batch["q"][sl], [t[sl] for t in batch["targets"]])
+    ok = np.all(pos <= POS_OK, axis=-1) & np.all(rot <= ROT_OK, axis=-1)
+    assert ok.mean() >= 0.98, f"success {ok.mean():.3f}"
+    # the solver's own residuals agree with the C kinematics
+    np.testing.assert_allclose(batch["info"].pos_err[sl][ok], pos[ok], atol=2e-5)
+    np.testing.assert_allclose(batch["info"].rot_err[sl][ok], rot[ok], atol=2e-3)
+    assert np.all(batch["info"].converged[sl] <= ok)  # "converged" is never claimed falsely
+
+
+def test_success_from_random_starts(batch):
+    sl = slice(N_REACH, N_REACH + N_START)
+    pos, rot = abs_rel_errors(batch["q"][sl], [t[sl] for t in batch["targets"]])
+    ok = np.all(pos <= POS_OK, axis=-1) & np.all(rot <= ROT_OK, axis=-1)
+    assert ok.mean() >= 0.9
+
+
+def test_limits_respected_and_other_joints_fixed(batch):
+    q = batch["q"]
+    assert np.all(np.isfinite(q))
+    assert np.all(q >= NEXTAGE.q_low) and np.all(q <= NEXTAGE.q_high)
+    others = [i for i in range(NEXTAGE.nq) if i not in NEXTAGE.arm_qpos_flat]
+    np.testing.assert_array_equal(q[:, others], np.clip(batch["q0"][:, others], NEXTAGE.q_low[others], NEXTAGE.q_high[others]).astype(np.float32))
+
+
+def test_unreachable_gives_finite_best_effort(batch):
+    sl = slice(N_REACH + N_START, None)
+    info = batch["info"]
+    assert np.all(np.isfinite(batch["q"][sl]))
+    assert np.all(np.isfinite(info.pos_err[sl])) and np.all(np.isfinite(info.rot_err[sl]))
+    assert not np.any(info.converged[sl])
+    pos, _ = abs_rel_errors(batch["q"][sl], [t[sl] for t in batch["targets"]])
+    np.testing.assert_allclose(info.pos_err[sl], pos, atol=1e-4)  # reported residual is the real one
+    # best effort: closer to the target than the start configuration
+    pos0, _ = abs_rel_errors(batch["q0"][sl], [t[sl] for t in batch["targets"]])
+    assert np.all(pos[:, 0] < pos0[:, 0])
+
+
+def test_track_follows_a_moving_target():
+    """Warm start at the configuration that produced the targets (handover workspace: q_home ± 0.4 rad), then
+    move the targets by up to 4 mm and 0.01 rad: two warm-started iterations re-converge."""
+    rng = np.random.default_rng(5)
+    n = N_REACH + N_START + N_FAR  # same batch size as the solve (one compile per shape)
+    q = np.tile(NEXTAGE.q_home, (n, 1))
+    idx = list(NEXTAGE.arm_qpos_flat)
+    q[:, idx] = np.clip(q[:, idx] + rng.uniform(-0.4, 0.4, size=(n, len(idx))), NEXTAGE.q_low[idx], NEXTAGE.q_high[idx])
+    p = c_poses(NEXTAGE, q)
+    ap, aq, rp, rq = (np.asarray(t, np.float64) for t in ABS_REL(p[:, 0], p[:, 1]))
+    ap = ap + rng.uniform(-0.004, 0.004, size=ap.shape)
+    rp = rp + rng.uniform(-0.004, 0.004, size=rp.shape)
+    small = np.concatenate([np.ones((n, 1)), rng.uniform(-0.005, 0.005, size=(n, 3))], -1)
+    aq = np.asarray(QMUL(small, aq), np.float64)
+    aq /= np.linalg.norm(aq, axis=-1, keepdims=True)
+    q2, info = TRACK(q, ap, aq, rp, rq)
+    q2 = np.asarray(q2)
+    assert np.all(q2 >= NEXTAGE.q_low) and np.all(q2 <= NEXTAGE.q_high)
+    pos, rot = abs_rel_errors(q2, [ap, aq, rp, rq])
+    ok = np.all(pos <= POS_OK, axis=-1) & np.all(rot <= ROT_OK, axis=-1)
+    assert ok.mean() >= 0.95, ok.mean()
+    np.testing.assert_allclose(np.asarray(info.pos_err), pos, atol=2e-5)
+
+
+@pytest.mark.parametrize("x64", [False, True], ids=["float32", "float64"])
+def test_solve_arm_baxter(x64):
+    """Single-arm IK under an explicit jax.vmap (over q0 and targets), in float32 and with x64 enabled."""
+    rng = np.random.default_rng(7)
+    n = 24
+    q_true = sample_configs(BAXTER, rng, n)
+    p = c_poses(BAXTER, q_true)[:, 0]
+    q0 = np.tile(BAXTER.q_home, (n, 1))
+    with jax.enable_x64(x64):
+        robot = robots.load("baxter")
+        dtype = jnp.float64 if x64 else jnp.float32
+        assert robot.mjx_data.qpos.dtype == dtype
+        cfg = ik.IKConfig(pos_tol=1e-9, rot_tol=1e-8) if x64 else ik.IKConfig()
+        solve = jax.jit(jax.vmap(lambda q0, p, r: ik.solve_arm(robot, q0, p, r, cfg=cfg)))
+        q, info = solve(q0, p[:, :3], p[:, 3:])
+        assert q.dtype == dtype and info.pos_err.dtype == dtype
+    q = np.asarray(q)
+    assert np.all(np.isfinite(q))
+    assert np.all(q >= BAXTER.q_low) and np.all(q <= BAXTER.q_high)
+    got = c_poses(BAXTER, q)[:, 0]
+    pos = np.linalg.norm(got[:, :3] - p[:, :3], axis=-1)
+    ok = (pos <= POS_OK) & (angle(got[:, 3:], p[:, 3:]) <= ROT_OK)
+    assert ok.mean() >= 0.95
+    conv = np.asarray(info.converged)
+    assert conv.mean() >= 0.9
+    if x64:  # converged lanes meet the float64 tolerance in C kinematics too
+        assert pos[conv].max() <= 1e-8
+
+
+# ------------------------------------------------------------------------------------------ validation
+
+GOOD = dict(
+    q0=NEXTAGE.q_home, abs_pos=np.zeros(3), abs_quat=np.array([1.0, 0, 0, 0]),
+    rel_pos=np.zeros(3), rel_quat=np.array([1.0, 0, 0, 0]),
+)
+
+
+@pytest.mark.parametrize("name", list(GOOD))
+def test_wrong_shape_names_argument(name):
+    bad = dict(GOOD)
+    bad[name] = np.zeros(GOOD[name].shape[-1] + 1)
+    with pytest.raises(ValueError, match=name):
+        ik.solve_bimanual(NEXTAGE, **bad)
+
+
+@given(name=st.sampled_from(list(GOOD)), value=st.sampled_from([np.nan, np.inf, -np.inf]), pos=st.integers(0, 2))
+def test_non_finite_names_argument(name, value, pos):
+    bad = dict(GOOD)
+    bad[name] = np.array(GOOD[name], dtype=np.float64)
+    bad[name][pos] = value
+    with pytest.raises(ValueError, match=name):
+        ik.solve_bimanual(NEXTAGE, **bad)
+
+
+def test_other_validation():
+    with pytest.raises(ValueError, match="robot"):
+        ik.solve_bimanual(BAXTER, BAXTER.q_home, *list(GOOD.values())[1:])
+    with pytest.raises(ValueError, match="arm"):
+        ik.solve_arm(BAXTER, BAXTER.q_home, np.zeros(3), np.array([1.0, 0, 0, 0]), arm=1)
+    with pytest.raises(ValueError, match="do not broadcast"):
+        ik.solve_bimanual(NEXTAGE, np.tile(NEXTAGE.q_home, (2, 1)), np.zeros((3, 3)), *list(GOOD.values())[2:])
+    with pytest.raises(ValueError, match="pos"):
+        ik.track_arm(BAXTER, BAXTER.q_home, np.full(3, np.nan), np.array([1.0, 0, 0, 0]))
