@@ -52,6 +52,28 @@ def pad_task(task: real.HandoverTask):
     return X, lens, task.targets.astype(np.float32)
 
 
+LEFT_ARM_FEATURES = np.r_[0:6, 12:18, 24:30, 36:39]  # positions, velocities, displacements, forearm of 7, 8
+
+
+def time_warp(task: real.HandoverTask, scales) -> real.HandoverTask:
+    """Copies of every motion replayed ``s`` times as fast (s in ``scales``), resampled at 15 Hz by linear
+    interpolation on a grid that ends exactly at the handover frame; the handover point is unchanged."""
+    names, inputs, targets = [], [], []
+    for s in scales:
+        for name, x, t in zip(task.names, task.inputs, task.targets):
+            h = len(x) - 1
+            tq = h - np.arange(int(np.floor(h / s)) + 1)[::-1] * s  # ascending, last = h, first >= 0
+            k0 = np.clip(np.floor(tq).astype(int), 0, h)
+            k1 = np.minimum(k0 + 1, h)
+            w = (tq - k0)[:, None]
+            inputs.append(((1 - w) * x[k0] + w * x[k1]).astype(np.float32))
+            names.append(f"{name}@{s:.3f}")
+            targets.append(t)
+    n = len(names)
+    z = np.zeros(n, np.int64)
+    return real.HandoverTask(tuple(names), tuple(inputs), np.asarray(targets), z, z, z)
+
+
 def loss_weights(lens: np.ndarray, T: int, eval_share: float) -> np.ndarray:
     """(M, T): per motion, (1 − eval_share) spread over its prefixes + eval_share over the scored ones."""
     W = np.zeros((len(lens), T), np.float32)
@@ -67,19 +89,25 @@ def eval_index(lens: np.ndarray) -> np.ndarray:
     return np.array([[real.prefix_length(f, n) - 1 for f in real.FRACTIONS] for n in lens])
 
 
-def feature_config(X: np.ndarray, lens: np.ndarray, Y: np.ndarray, vel_lag: int) -> P.FeatureConfig:
+def feature_config(X: np.ndarray, lens: np.ndarray, Y: np.ndarray, vel_lag: int, left_arm: bool = True
+                   ) -> P.FeatureConfig:
     """Statistics from the training motions only."""
     center = Y.mean(0)
     fill = X[:, 0].mean(0)
     time_scale = 2.5  # seconds: typical onset-to-handover time, so the time feature is O(1)
-    raw = np.concatenate([P.raw_features_np(X[i, : lens[i]], vel_lag) for i in range(len(lens))])
+    allf = P.raw_features_np(X, vel_lag)  # (M, T, F), one vmapped pass
+    raw = np.concatenate([allf[i, : lens[i]] for i in range(len(lens))])
     # the raw centre is 0 (features are computed with centre 0 there): positions need the centre removed
     raw[:, :12] -= np.tile(center, 4)
     raw[:, -1] /= time_scale
     mean, std = raw.mean(0), raw.std(0) + 1e-3
+    mask = np.ones(P.n_features(), np.float32)
+    if not left_arm:
+        mask[LEFT_ARM_FEATURES] = 0.0
     return P.FeatureConfig(center=center.astype(np.float32), fill=fill.astype(np.float32),
                            feat_mean=mean.astype(np.float32), feat_std=std.astype(np.float32),
-                           target_scale=0.1, vel_lag=vel_lag, time_scale=time_scale)
+                           target_scale=0.1, vel_lag=vel_lag, time_scale=time_scale,
+                           feat_mask=None if left_arm else mask)
 
 
 def rotz(theta):
@@ -141,13 +169,15 @@ def train_member(module, init_params, fc, data, args, seed, log):
     center = jnp.asarray(fc.center)
 
     @jax.jit
-    def step(params, opt_state, key):
+    def step(params, ema, opt_state, key):
         kb, ka, kd = jax.random.split(key, 3)
         idx = jax.random.choice(kb, Xtr.shape[0], (args.batch,), replace=False)
         X, Y = augment(ka, Xtr[idx], Ytr[idx], center, args.rot, args.trans, args.jitter)
         loss, g = jax.value_and_grad(loss_fn)(params, X, Y, Wtr[idx], kd)
         upd, opt_state = opt.update(g, opt_state, params)
-        return optax.apply_updates(params, upd), opt_state, loss
+        params = optax.apply_updates(params, upd)
+        ema = jax.tree_util.tree_map(lambda e, p: args.ema * e + (1.0 - args.ema) * p, ema, params)
+        return params, ema, opt_state, loss
 
     @jax.jit
     def val_errors(params):
@@ -155,18 +185,18 @@ def train_member(module, init_params, fc, data, args, seed, log):
         p = jnp.take_along_axis(pred, Iva[:, :, None], axis=1)  # (M, 5, 3)
         return jnp.linalg.norm(p - Yva[:, None], axis=-1).mean(0)  # (5,)
 
-    params = init_params
+    params = ema = init_params
     key = jax.random.PRNGKey(seed + 1000)
     best = (np.inf, params, 0, None)
     t0 = time.time()
     for it in range(1, args.steps + 1):
         key, k = jax.random.split(key)
-        params, opt_state, loss = step(params, opt_state, k)
+        params, ema, opt_state, loss = step(params, ema, opt_state, k)
         if it % args.eval_every == 0 or it == args.steps:
-            e = np.asarray(val_errors(params))
+            e = np.asarray(val_errors(ema))  # the parameter average (Polyak/EMA) is what gets selected
             score = float(e.mean())
             if score < best[0]:
-                best = (score, params, it, e)
+                best = (score, ema, it, e)
             log(f"  seed {seed} step {it:5d} loss {float(loss) * 100:5.2f} cm  val "
                 + " ".join(f"{v * 100:5.1f}" for v in e) + f"  mean {score * 100:5.2f}  ({time.time() - t0:.0f}s)")
     return best
@@ -178,8 +208,11 @@ def stack(trees):
 
 def run_kind(kind, task_tr, task_va, args, log):
     Xtr, Ltr, Ytr = pad_task(task_tr)
+    fc = feature_config(Xtr, Ltr, Ytr, args.vel_lag, left_arm=args.left_arm)
+    if args.warp > 0:
+        scales = [1.0] + [float(v) for v in np.linspace(1 - args.warp, 1 + args.warp, 4)]
+        Xtr, Ltr, Ytr = pad_task(time_warp(task_tr, scales))
     Xva, Lva, Yva = pad_task(task_va)
-    fc = feature_config(Xtr, Ltr, Ytr, args.vel_lag)
     Wtr = loss_weights(Ltr, Xtr.shape[1], args.eval_share)
     Iva = eval_index(Lva)
     if kind == "lstm":
@@ -219,21 +252,26 @@ def main(argv=None):
     ap.add_argument("--kinds", default="lstm,transformer")
     ap.add_argument("--members", type=int, default=3)
     ap.add_argument("--hidden", type=int, default=64)
-    ap.add_argument("--steps", type=int, default=1500)
-    ap.add_argument("--batch", type=int, default=64)
-    ap.add_argument("--lr", type=float, default=2e-3)
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--batch", type=int, default=128)
+    ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--wd", type=float, default=1e-3)
     ap.add_argument("--dropout", type=float, default=0.1)
-    ap.add_argument("--rot", type=float, default=5.0, help="degrees, uniform ±")
-    ap.add_argument("--trans", type=float, default=0.03, help="metres, std (z: 0.3×)")
+    ap.add_argument("--rot", type=float, default=10.0, help="degrees, uniform ±")
+    ap.add_argument("--trans", type=float, default=0.05, help="metres, std (z: 0.3×)")
     ap.add_argument("--jitter", type=float, default=0.003, help="metres, std per keypoint (smooth)")
     ap.add_argument("--vel-lag", type=int, default=2)
-    ap.add_argument("--eval-share", type=float, default=0.5)
-    ap.add_argument("--eval-every", type=int, default=100)
+    ap.add_argument("--left-arm", action="store_true", help="keep the left-arm features (off by default)")
+    ap.add_argument("--warp", type=float, default=0.15, help="time-warp copies at speed 1 ± warp (0: none)")
+    ap.add_argument("--eval-share", type=float, default=0.7)
+    ap.add_argument("--eval-every", type=int, default=20)
+    ap.add_argument("--ema", type=float, default=0.9, help="decay of the parameter average that is evaluated")
     ap.add_argument("--val-fraction", type=float, default=real.DEFAULT_VAL_FRACTION)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--ship", action="store_true", help="write checkpoints/dynamic_handover_<kind>/")
     ap.add_argument("--tag", default="real_predictors")
+    ap.add_argument("--evaluate-only", action="store_true",
+                    help="no training: evaluate the shipped checkpoints/dynamic_handover_<kind>/ on validation")
     args = ap.parse_args(argv)
 
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -261,6 +299,20 @@ def main(argv=None):
                "machine": {"platform": platform.platform(), "python": sys.version.split()[0],
                            "jax": jax.__version__, "cpus": os.cpu_count()}}
     for kind in args.kinds.split(","):
+        if args.evaluate_only:
+            out = ROOT / "checkpoints" / f"dynamic_handover_{kind}"
+            pred = P.load_predictor(out)
+            t0 = time.time()
+            errs = evaluate_predictor(pred, task_va)
+            size = sum(f.stat().st_size for f in out.iterdir())
+            results["models"][kind] = {
+                "val_mean_m": errs.mean(1).tolist(), "val_median_m": np.median(errs, 1).tolist(),
+                "members": pred.info.get("members"), "train_args": pred.info.get("args"),
+                "checkpoint_bytes": size, "config": pred.model_config, "checkpoint": str(out.relative_to(ROOT)),
+                "eval_seconds": time.time() - t0}
+            log(f"{kind} (shipped) on validation: " + " ".join(f"{v * 100:5.1f}" for v in errs.mean(1))
+                + f"  (checkpoint {size / 1e6:.2f} MB)")
+            continue
         t0 = time.time()
         cfg, params, fc, info = run_kind(kind, task_tr, task_va, args, log)
         train_s = time.time() - t0

@@ -10,7 +10,7 @@ Pipeline (all of it stored in the checkpoint's ``config.json``, so :func:`load_p
    training-set mean at frame 0 (``fill``). Causal, so batch and streaming agree.
 2. **Features** per frame t (:func:`frame_features`): positions relative to a scene centre; velocities over
    ``vel_lag`` frames; displacement since frame 0; the two forearm directions (hand − wrist); elapsed time.
-   Standardised with the training statistics ``feat_mean``/``feat_std``.
+   Standardised with the training statistics ``feat_mean``/``feat_std``; ``feat_mask`` switches features off.
 3. **Network**: an ensemble of ``jaxho.models`` sequence models (LSTM or causal transformer) predicting, after
    every sample, the handover point *relative to the current right hand* in units of ``target_scale``.
 4. **Output** = current right hand + mean over the ensemble of the scaled residuals.
@@ -59,6 +59,7 @@ class FeatureConfig:
     target_scale: float = flax.struct.field(pytree_node=False, default=0.1)
     vel_lag: int = flax.struct.field(pytree_node=False, default=2)
     time_scale: float = flax.struct.field(pytree_node=False, default=1.0)
+    feat_mask: Any = None  # (F,) 0/1: features switched off (set to 0 after standardising); None = all on
 
     def to_json(self) -> dict:
         return {
@@ -69,6 +70,7 @@ class FeatureConfig:
             "target_scale": float(self.target_scale),
             "vel_lag": int(self.vel_lag),
             "time_scale": float(self.time_scale),
+            "feat_mask": None if self.feat_mask is None else np.asarray(self.feat_mask, np.float64).tolist(),
         }
 
     @staticmethod
@@ -82,9 +84,12 @@ class FeatureConfig:
             target_scale=float(d["target_scale"]),
             vel_lag=int(d["vel_lag"]),
             time_scale=float(d.get("time_scale", 1.0)),
+            feat_mask=None if d.get("feat_mask") is None else arr("feat_mask"),
         )
         if fc.feat_mean.shape != fc.feat_std.shape or fc.feat_mean.shape[0] != n_features():
             raise ValueError(f"config features: feat_mean/feat_std must be ({n_features()},)")
+        if fc.feat_mask is not None and fc.feat_mask.shape != fc.feat_mean.shape:
+            raise ValueError(f"config features: feat_mask must be ({n_features()},)")
         if not np.all(np.asarray(fc.feat_std) > 0):
             raise ValueError("config features: feat_std must be positive")
         return fc
@@ -137,17 +142,24 @@ def _features_from_parts(x, prev, steps, first, t_index, fc: FeatureConfig):
     fore = jnp.concatenate([x[..., 3:6] - x[..., 0:3], x[..., 9:12] - x[..., 6:9]], axis=-1) * 5.0
     t = (t_index.astype(dtype) * DT / fc.time_scale)[..., None]
     f = jnp.concatenate([x - center, vel, disp, fore, t], axis=-1)
-    return (f - jnp.asarray(fc.feat_mean, dtype)) / jnp.asarray(fc.feat_std, dtype)
+    f = (f - jnp.asarray(fc.feat_mean, dtype)) / jnp.asarray(fc.feat_std, dtype)
+    if fc.feat_mask is not None:
+        f = f * jnp.asarray(fc.feat_mask, dtype)
+    return f
 
 
 def raw_features_np(x: np.ndarray, vel_lag: int) -> np.ndarray:
-    """Unstandardised features of a finite sequence (for computing statistics), x: (T, 12) → (T, F)."""
+    """Unstandardised features of finite sequences (for computing statistics), x: (*B, T, 12) → (*B, T, F)."""
     fc = FeatureConfig(
         center=np.zeros(3, np.float32), fill=np.zeros(12, np.float32),
         feat_mean=np.zeros(n_features(), np.float32), feat_std=np.ones(n_features(), np.float32),
         vel_lag=vel_lag,
     )
-    return np.asarray(frame_features(jnp.asarray(x, jnp.float32), fc))
+    x = jnp.asarray(x, jnp.float32)
+    fn = lambda s: frame_features(s, fc)  # noqa: E731
+    for _ in range(x.ndim - 2):
+        fn = jax.vmap(fn)
+    return np.asarray(jax.jit(fn)(x))
 
 
 # ----------------------------------------------------------------------------------------------- checkpoints
@@ -350,7 +362,8 @@ def load_predictor(path: str | Path) -> HandoverPredictor:
     params = jax.tree_util.tree_map(jnp.asarray, _unflatten(flat))
     k = int(cfg["n_members"])
     # check the tree against a freshly initialised member
-    _, ref = _models.init(model_config, jax.random.PRNGKey(0))
+    module = _models.build(model_config)
+    ref = jax.eval_shape(module.init, jax.random.PRNGKey(0), jnp.zeros((1, 2, n_features()), jnp.float32))
     ref_shapes = jax.tree_util.tree_map(lambda a: (k,) + tuple(a.shape), flax.core.unfreeze(ref))
     got_shapes = jax.tree_util.tree_map(lambda a: tuple(a.shape), params)
     if ref_shapes != got_shapes:
