@@ -39,6 +39,7 @@ class SimConfig:
     rot_tol: float = float(np.deg2rad(10.0))
     success_window: float = 2.0
     tail: float = 2.5
+    near_box: float = 0.10
     wait_tau: float = 1.5
 
 
@@ -79,7 +80,8 @@ def metrics(cfg: SimConfig, out: dict, grasp: Array, t_stop: Array, box_width: A
     """Scores of one run (vmappable): out from :func:`simulate`, grasp (2, 7), t_stop (), box_width ().
 
     Returns pos_err (2,) and rot_err (2,) at the stop, success (bool), t_ready − t_stop (s; +inf if never),
-    clear (grippers stayed wider apart than the box until ready), peak joint velocity (rad/s), peak and RMS
+    clear (whenever the grippers' midpoint came within ``near_box`` of the grasp midpoint before ready, they
+    were wider apart than the box), peak joint velocity (rad/s), peak and RMS
     joint jerk (rad/s³), number of switches.
     """
     ee = out["ee"]  # (n, 2, 7)
@@ -92,8 +94,9 @@ def metrics(cfg: SimConfig, out: dict, grasp: Array, t_stop: Array, box_width: A
     t_ready = jnp.min(jnp.where(stays, t, jnp.inf))
     k_stop = jnp.clip(jnp.searchsorted(t, t_stop), 0, t.shape[0] - 1)
     width = jnp.linalg.norm(ee[:, 0, :3] - ee[:, 1, :3], axis=-1)
-    before = t < t_ready
-    clear = jnp.all(jnp.where(before, width > box_width, True))
+    mid = 0.5 * (ee[:, 0, :3] + ee[:, 1, :3])
+    near = jnp.linalg.norm(mid - 0.5 * (grasp[0, :3] + grasp[1, :3]), axis=-1) < cfg.near_box
+    clear = jnp.all(jnp.where((t < t_ready) & near, width > box_width, True))
     q = out["q"]
     qd = jnp.diff(q, axis=0) / dt
     jerk = jnp.diff(q, 3, axis=0) / dt**3

@@ -1,0 +1,140 @@
+"""Closed-loop handovers at scale (issue 6): success, time saved against wait-then-move, jerk; tick latency.
+
+    python experiments/closed_loop_eval.py --n 1000 --chunk 250        # GPU or patient CPU
+    python experiments/closed_loop_eval.py --latency-only               # one control tick on this CPU
+
+Every synthetic handover runs three closed loops in one vmapped ``lax.scan`` (ours = the shipped abs/rel LSTM,
+wait-then-move, oracle). Success: both grippers within 3 cm and 10° of their grasp points, staying there, at
+most 2 s after the giver stops. Writes experiments/results/closed_loop_eval.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jaxho  # noqa: F401
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import machine_info  # noqa: E402
+
+from jaxho import control, robots, sim  # noqa: E402
+from jaxho.data import synthetic, targets as tg  # noqa: E402
+from jaxho.demo import CKPT, _models  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results"
+NAMES = ("ours", "wait-then-move", "oracle")
+
+
+def tick_latency(ctrl, q0, ds, n=600):
+    """Median / p99 of one jitted control tick (prediction + switch + integration + IK), batch 1, this device."""
+    s = ctrl.init(q0, ds.R[0], ds.t[0])
+    tick = jax.jit(ctrl.tick)
+    x = ds.landmarks[0, 5]
+    s, q = tick(s, x, jnp.asarray(True), jnp.asarray(0.0))
+    jax.block_until_ready(q)
+    ts = []
+    for k in range(n):
+        has = jnp.asarray(k % 7 == 0)  # a 15 Hz sample about every 7th 100 Hz tick
+        t0 = time.perf_counter()
+        s, q = tick(s, ds.landmarks[0, 5 + (k // 7) % 10], has, jnp.asarray(k * 0.01))
+        q.block_until_ready()
+        ts.append(time.perf_counter() - t0)
+    ts = np.array(ts[50:]) * 1e3
+    return {"median_ms": float(np.median(ts)), "p99_ms": float(np.percentile(ts, 99)), "n": len(ts)}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--n", type=int, default=1000)
+    ap.add_argument("--chunk", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=1234, help="data seed (not the training seed 0)")
+    ap.add_argument("--duration", type=float, default=6.0, help="simulated seconds per handover (≥ longest + tail)")
+    ap.add_argument("--latency-only", action="store_true")
+    ap.add_argument("--out", default=str(RESULTS / "closed_loop_eval.json"))
+    args = ap.parse_args(argv)
+    info = machine_info()
+    print("machine:", json.dumps(info), flush=True)
+    robot = robots.load("nextage")
+    q0 = jnp.asarray(robot.q_home)
+    _, model, _ = _models(CKPT / "synthetic_absrel_lstm")
+    ccfg = control.ControllerConfig()
+    scfg = sim.SimConfig()
+    ctrl = control.Controller(robot, sim.with_constant(model), ccfg)
+    ds = synthetic.generate(jax.random.PRNGKey(args.seed), synthetic.SceneConfig(), args.n)
+    res = {"machine": info}
+    lat_ctrl = control.Controller(robot, model, ccfg)
+    res["tick_latency"] = tick_latency(lat_ctrl, q0, ds)
+    print("tick latency:", res["tick_latency"], flush=True)
+    if args.latency_only:
+        Path(args.out).write_text(json.dumps(res, indent=1))
+        return
+    tcfg = tg.TargetConfig()
+    tau = (ds.lengths - 1) / ds.rate_hz
+    y_true = tg.absolute_targets(tcfg, ds.final_hands, tau)
+
+    @jax.jit
+    def chunk(lm, L, R, t, y_t, bw):
+        def one(lm, L, R, t, y_t, bw):
+            y_w = sim.wait_inputs(lm, L, R, t, tcfg, scfg.wait_tau)
+            seqs = jnp.stack([lm, sim.wait_landmarks(lm, L), lm])
+            consts = jnp.stack([jnp.zeros_like(y_t), y_w, y_t])
+            use = jnp.array([False, True, True])
+            gates = jnp.array([ccfg.speed_gate, -1.0, ccfg.speed_gate])
+            grasp = sim.grasp_poses(ctrl, q0, y_t)
+            t_stop = (L - 1) / 15.0
+
+            def run(seq, y, u, g):
+                out = ctrl.run(q0, seq, L, R, t, args.duration, speed_gate=g, model_params=(model.params, y, u))
+                return sim.metrics(scfg, out, grasp, t_stop, bw, ccfg.control_dt)
+
+            return jax.vmap(run)(seqs, consts, use, gates)
+
+        return jax.vmap(one)(lm, L, R, t, y_t, bw)
+
+    ms = []
+    t0 = time.perf_counter()
+    for i in range(0, args.n, args.chunk):
+        sl = slice(i, min(args.n, i + args.chunk))
+        m = chunk(ds.landmarks[sl], ds.lengths[sl], ds.R[sl], ds.t[sl], y_true[sl], ds.box_width[sl])
+        ms.append(jax.tree_util.tree_map(np.asarray, m))
+        done = sl.stop
+        el = time.perf_counter() - t0
+        print(f"  {done}/{args.n} handovers ({el:.0f} s, {done / el:.1f} handovers/s incl. compile)", flush=True)
+    wall = time.perf_counter() - t0
+    m = {k: np.concatenate([c[k] for c in ms]) for k in ms[0]}
+    table = {}
+    for j, name in enumerate(NAMES):
+        ready = m["time_to_ready"][:, j]
+        table[name] = {
+            "success_rate": float(m["success"][:, j].mean()),
+            "median_time_to_ready_s": float(np.median(ready)),
+            "median_pos_err_at_stop_m": float(np.median(m["pos_err_stop"][:, j])),
+            "clear_rate": float(m["clear"][:, j].mean()),
+            "median_peak_joint_velocity": float(np.median(m["peak_joint_velocity"][:, j])),
+            "median_rms_jerk": float(np.median(m["rms_jerk"][:, j])),
+            "median_switches": float(np.median(m["n_switches"][:, j])),
+        }
+    both = np.isfinite(m["time_to_ready"][:, 0]) & np.isfinite(m["time_to_ready"][:, 1])
+    saved = m["time_to_ready"][both, 1] - m["time_to_ready"][both, 0]
+    res.update({"n": args.n, "wall_s": wall, "handovers_per_s": args.n / wall, "table": table,
+                "time_saved_vs_wait_median_s": float(np.median(saved)) if both.any() else None,
+                "time_saved_n": int(both.sum())})
+    print("\n| policy | success | median time to ready after stop (s) | median pos err at stop (m) | clear | median RMS jerk | switches |")
+    print("|---|---|---|---|---|---|---|")
+    for name, r in table.items():
+        print(f"| {name} | {r['success_rate']:.1%} | {r['median_time_to_ready_s']:+.2f} | {r['median_pos_err_at_stop_m']:.3f} | "
+              f"{r['clear_rate']:.1%} | {r['median_rms_jerk']:.0f} | {r['median_switches']:.0f} |")
+    print(f"time saved against wait-then-move (median over {res['time_saved_n']}): {res['time_saved_vs_wait_median_s']}")
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(res, indent=1))
+
+
+if __name__ == "__main__":
+    main()
