@@ -83,14 +83,14 @@ def flag_accepted() -> bool:
     ver = _jaxlib_version()
     if ver.startswith(VERIFIED):
         return True
-    if not _jaxlib_knows_flag():
-        return False
     path = _cache_file(ver)
-    try:
+    try:  # a cached probe answer first: the library scan below reads ~350 MB
         with open(path) as fh:
             return fh.read().strip() == "1"
     except OSError:
         pass
+    if not _jaxlib_knows_flag():
+        return False
     ok = _probe()
     try:
         os.makedirs(os.path.dirname(path), exist_ok=True)
