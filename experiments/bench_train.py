@@ -71,7 +71,8 @@ def machine_info(torch_mod) -> dict:
         pass
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--", "jaxho", "experiments/bench_train.py"],
+        mine = ["jaxho/models", "jaxho/train.py", "jaxho/checkpoint.py", "experiments/bench_train.py"]
+        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--", *mine],
                                     cwd=ROOT, capture_output=True, text=True).stdout.strip())
     except OSError:
         commit, dirty = "unknown", None
@@ -239,7 +240,10 @@ def torch_train_step(torch, variant: str, batch: dict, device: str):
     return run, time.perf_counter() - t0
 
 
-def torch_stream(torch, n_samples: int):
+def torch_stream(torch, n_samples: int, threads: int):
+    """Per-call seconds of the torch net at batch 1 with carried (h, c); ``threads`` torch threads."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(threads)
     net = torch_net(torch)().eval()
     xs = torch.from_numpy(np.random.default_rng(1).normal(size=(n_samples, 1, 1, D_IN)).astype(np.float32))
     times = []
@@ -253,6 +257,7 @@ def torch_stream(torch, n_samples: int):
             y, state = net(x, state)
             y.numpy()
             times.append(time.perf_counter() - t)
+    torch.set_num_threads(old)
     return times, first
 
 
@@ -337,9 +342,10 @@ def main(argv=None) -> dict:
 
     times, first = jax_stream(args.stream_samples)
     result["stream"]["jaxho"] = {"compile_s": first, **summary(times)}
-    if torch is not None:
-        times, first = torch_stream(torch, args.stream_samples)
-        result["stream"]["torch_cpu"] = {"first_s": first, **summary(times)}
+    if torch is not None:  # batch-1 inference: 1 thread is torch's best setting (thread wake-ups dominate)
+        for nt in sorted({1, args.threads}):
+            times, first = torch_stream(torch, args.stream_samples, nt)
+            result["stream"][f"torch_cpu_{nt}thread"] = {"first_s": first, **summary(times)}
     result["load_avg_end"] = os.getloadavg()
 
     out = Path(args.out)
@@ -358,7 +364,7 @@ def main(argv=None) -> dict:
             print(f"  {v:12s} median {r['median_ms']:8.1f} ms  min {r['min_ms']:8.1f}  cpu {r['cpu_median_ms']:8.1f}  "
                   f"compile/first {r['compile_or_first_s']:.1f} s{sp}")
     for k, r in result["stream"].items():
-        print(f"stream {k:10s} median {r['median_ms']:.3f} ms/sample  p90 {r['p90_ms']:.3f}")
+        print(f"stream {k:18s} median {r['median_ms']:.3f} ms/sample  min {r['min_ms']:.3f}  p90 {r['p90_ms']:.3f}")
     print(f"-> {out}")
     return result
 
