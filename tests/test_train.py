@@ -21,6 +21,8 @@ from jaxho.checkpoint import CheckpointError, load_model, open_manager, restore_
 N, T, D_IN, N_OUT = 16, 8, 12, 7
 MCFG = {"kind": "lstm", "n_in": D_IN, "n_out": N_OUT, "hidden": 8, "n_layers": 1, "mlp": [8]}
 REPO = Path(__file__).resolve().parents[1]
+# a failed orbax restore leaves an asyncio coroutine that complains when garbage-collected later
+pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 
 
 def _data(seed=0, n=N):
@@ -219,7 +221,6 @@ def test_fit_resume_is_exact_and_logs(tmp_path):
         train.fit(MCFG, cfg, dict(data, y=data["y"][:, :3]), tmp_path / "bad", progress=False)
 
 
-@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # orbax's asyncio noise
 def test_corrupt_and_mismatched_training_checkpoint(tmp_path):
     model = models.build(MCFG)
     opt = train.make_optimizer(train.TrainConfig())
