@@ -200,43 +200,53 @@ def _table_np(robot_name: str, arm: int, size: int) -> tuple[np.ndarray, np.ndar
     return qs, poses
 
 
-def _table(robot: Robot, arm: int, size: int, dtype) -> tuple[Array, Array]:
+_GRID = 12  # voxels per axis of the seed index
+_CANDIDATES = 256  # table entries stored per voxel
+
+
+@functools.lru_cache(maxsize=None)
+def _index_np(robot_name: str, arm: int, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Voxel index of the table: (lower corner (3,), voxel size (3,), candidates (G³, C) int32), where
+    candidates[v] are the C table entries whose positions are nearest the centre of voxel v."""
+    _, poses = _table_np(robot_name, arm, size)
+    p = poses[:, :3]
+    lo, hi = p.min(0), p.max(0)
+    h = (hi - lo) / _GRID
+    g = (np.arange(_GRID) + 0.5)
+    centres = lo + np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3) * h
+    c = min(_CANDIDATES, size)
+    cand = np.empty((len(centres), c), np.int32)
+    for i0 in range(0, len(centres), 256):
+        d = np.sum((centres[i0:i0 + 256, None, :] - p[None]) ** 2, -1)
+        cand[i0:i0 + 256] = np.argpartition(d, c - 1, axis=1)[:, :c]
+    return lo, h, cand
+
+
+def _table(robot: Robot, arm: int, size: int, dtype):
     qs, poses = _table_np(robot.name, arm, size)
-    return jnp.asarray(qs, dtype), jnp.asarray(poses, dtype)
+    lo, h, cand = _index_np(robot.name, arm, size)
+    return (jnp.asarray(qs, dtype), jnp.asarray(poses, dtype), jnp.asarray(lo, dtype), jnp.asarray(h, dtype),
+            jnp.asarray(cand))
 
 
-def _nearest_seeds(cfg: IKConfig, table: tuple[Array, Array], target: Array, n: int) -> tuple[Array, Array]:
-    """``n`` table configurations nearest ``target`` (7,), nearest first: (configs ``(n, arm_dof)``,
-    distances ``(n,)``; the metric of :func:`_pose_dist`).
+def _nearest_seeds(cfg: IKConfig, table, target: Array, n: int) -> tuple[Array, Array]:
+    """``n`` table configurations near ``target`` (7,), nearest first: (configs ``(n, arm_dof)``, distances
+    ``(n,)``; the metric of :func:`_pose_dist`).
 
-    Distances are dot products with the target, so under vmap they become one matrix product; selection is
-    one reduction over 64 blocks then a sort of 64 (cheap on CPU, unlike ``lax.top_k`` over the table).
+    Looks up the voxel of the target position and ranks that voxel's C precomputed position-nearest table
+    entries by the full pose distance (C = 256 of 16,384: cheap per lane, unlike a scan of the whole table).
     """
-    qs, poses = table
-    blocks = 64 if poses.shape[0] % 64 == 0 and poses.shape[0] >= 64 * n else 1
-    p, q = poses[:, :3], poses[:, 3:]
-    t_q = quat.normalize(target[3:])
-    dist = (
-        jnp.sum(p * p, axis=-1) - 2.0 * (p @ target[:3]) + jnp.sum(target[:3] ** 2)
-        + cfg.rot_weight**2 * 8.0 * (1.0 - jnp.abs(q @ t_q))
-    )
-    # nearest entry of each of `blocks` fixed blocks, then the n nearest of those: the n nearest overall unless
-    # two of them share a block (then a near runner-up is taken instead).
-    size = poses.shape[0] // blocks
-    db = dist.reshape(blocks, size)
-    i = jnp.argmin(db, axis=1)
-    d = jnp.take_along_axis(db, i[:, None], axis=1)[:, 0]
-    rows = jnp.arange(blocks) * size + i
-    if blocks == 1:  # small table: exact, n argmin passes
-        picks = []
-        for _ in range(n):
-            k = jnp.argmin(dist)
-            picks.append(k)
-            dist = dist.at[k].set(jnp.inf)
-        rows = jnp.stack(picks)
-        return qs[rows], _pose_dist(cfg, target, poses[rows])
-    order = jnp.argsort(d)[:n]
-    return qs[rows[order]], d[order]
+    qs, poses, lo, h, cand = table
+    v = jnp.clip(jnp.floor((target[:3] - lo) / h).astype(jnp.int32), 0, _GRID - 1)
+    rows = cand[(v[0] * _GRID + v[1]) * _GRID + v[2]]  # (C,)
+    dist = _pose_dist(cfg, target, poses[rows])
+    picks = []
+    for _ in range(n):
+        k = jnp.argmin(dist)
+        picks.append(k)
+        dist = dist.at[k].set(jnp.inf)
+    k = jnp.stack(picks)
+    return qs[rows[k]], _pose_dist(cfg, target, poses[rows[k]])
 
 
 # ----------------------------------------------------------------------------------------------- LM core
@@ -444,13 +454,13 @@ def _broadcast_batch(named: dict[str, Array]) -> tuple[int, ...]:
         raise ValueError(f"batch dimensions of {', '.join(named)} do not broadcast: {shapes}") from err
 
 
-def _vmap_over_batch(fn, batch: tuple[int, ...], args: tuple[Array, ...]):
-    """Broadcast args to ``batch`` leading dims, flatten, vmap ``fn``, and unflatten the outputs."""
-    if not batch:
-        return fn(*args)
-    n = int(np.prod(batch))
-    flat = [jnp.broadcast_to(a, batch + a.shape[-1:]).reshape((n,) + a.shape[-1:]) for a in args]
-    out = jax.vmap(fn)(*flat)
+def _flatten(batch: tuple[int, ...], args: tuple[Array, ...]) -> tuple[Array, ...]:
+    """Broadcast args to ``batch`` leading dims and flatten them to one leading dim (1 for an empty batch)."""
+    n = int(np.prod(batch)) if batch else 1
+    return tuple(jnp.broadcast_to(a, batch + a.shape[-1:]).reshape((n,) + a.shape[-1:]) for a in args)
+
+
+def _unflatten(batch: tuple[int, ...], out):
     return jax.tree_util.tree_map(lambda y: y.reshape(batch + y.shape[1:]), out)
 
 
@@ -528,25 +538,28 @@ def solve_bimanual(
     batch, dtype, args = _bimanual_args(robot, q0, abs_pos, abs_quat, rel_pos, rel_quat, "q0")
     idx = robot.arm_qpos_flat
     lo, hi = _limits(robot, dtype)
-    tables = [_table(robot, a, cfg.table_size, dtype) for a in range(2)] if cfg.restarts else None
     segments = _segments(robot, (0, 1))
+    q0, ap, aq, rp, rq = _flatten(batch, args)
+    aq, rq = quat.normalize(aq), quat.normalize(rq)
+    m = q0.shape[0]
+    if cfg.restarts:
+        arm_targets = bimanual.per_arm(ap, aq, rp, rq)  # 2 x (m, 7)
+        picked = [jax.vmap(lambda t, tab=_table(robot, a, cfg.table_size, dtype): _nearest_seeds(cfg, tab, t, cfg.restarts))(arm_targets[a])
+                  for a in range(2)]
+        seeds = jnp.concatenate([p[0] for p in picked], axis=-1)  # (m, S, 12)
+        seed_dist = jnp.stack([p[1] for p in picked], axis=-1)  # (m, S, 2)
+    else:
+        seeds = jnp.clip(q0, lo, hi)[:, None, jnp.array(idx)]
+        seed_dist = jnp.full((m, 1, 2), jnp.inf, dtype)
 
-    def one(q0, ap, aq, rp, rq):
+    def one(q0, ap, aq, rp, rq, seeds, seed_dist):
         q0 = jnp.clip(q0, lo, hi)
-        target = (ap, quat.normalize(aq), rp, quat.normalize(rq))
-        res = _bimanual_residual(robot, q0, target, cfg)
+        res = _bimanual_residual(robot, q0, (ap, aq, rp, rq), cfg)
         ix = jnp.array(idx)
-        if cfg.restarts:
-            arm_targets = bimanual.per_arm(*target)
-            picked = [_nearest_seeds(cfg, tables[a], arm_targets[a], cfg.restarts) for a in range(2)]
-            seeds = jnp.concatenate([p[0] for p in picked], axis=-1)
-            seed_dist = jnp.stack([p[1] for p in picked], axis=-1)
-        else:
-            seeds, seed_dist = q0[ix][None], jnp.full((1, 2), jnp.inf, dtype)
         x, info = _solve(cfg, res, q0[ix], lo[ix], hi[ix], seeds, seed_dist, segments, 2)
         return q0.at[ix].set(x), info
 
-    return _vmap_over_batch(one, batch, args)
+    return _unflatten(batch, jax.vmap(one)(q0, ap, aq, rp, rq, seeds, seed_dist))
 
 
 def track_bimanual(
@@ -577,7 +590,7 @@ def track_bimanual(
         x, info = _track(cfg, res, q[ix], lo[ix], hi[ix], 2, int(n_iters), mu)
         return q.at[ix].set(x), info
 
-    return _vmap_over_batch(one, batch, args)
+    return _unflatten(batch, jax.vmap(one)(*_flatten(batch, args)))
 
 
 def solve_arm(
@@ -596,23 +609,26 @@ def solve_arm(
     batch, dtype, args = _arm_args(robot, q0, pos, rot, arm, "q0")
     idx = robot.arm_qpos[arm]
     lo, hi = _limits(robot, dtype)
-    table = _table(robot, arm, cfg.table_size, dtype) if cfg.restarts else None
     segments = _segments(robot, (arm,))
+    q0, p, r = _flatten(batch, args)
+    r = quat.normalize(r)
+    m = q0.shape[0]
+    if cfg.restarts:
+        tab = _table(robot, arm, cfg.table_size, dtype)
+        seeds, seed_dist = jax.vmap(lambda t: _nearest_seeds(cfg, tab, t, cfg.restarts))(jnp.concatenate([p, r], -1))
+        seed_dist = seed_dist[..., None]  # (m, S, 1)
+    else:
+        seeds = jnp.clip(q0, lo, hi)[:, None, jnp.array(idx)]
+        seed_dist = jnp.full((m, 1, 1), jnp.inf, dtype)
 
-    def one(q0, p, r):
+    def one(q0, p, r, seeds, seed_dist):
         q0 = jnp.clip(q0, lo, hi)
-        r = quat.normalize(r)
         res = _arm_residual(robot, arm, q0, (p, r), cfg)
         ix = jnp.array(idx)
-        if cfg.restarts:
-            seeds, seed_dist = _nearest_seeds(cfg, table, jnp.concatenate([p, r]), cfg.restarts)
-            seed_dist = seed_dist[:, None]
-        else:
-            seeds, seed_dist = q0[ix][None], jnp.full((1, 1), jnp.inf, dtype)
         x, info = _solve(cfg, res, q0[ix], lo[ix], hi[ix], seeds, seed_dist, segments, 1)
         return q0.at[ix].set(x), info
 
-    return _vmap_over_batch(one, batch, args)
+    return _unflatten(batch, jax.vmap(one)(q0, p, r, seeds, seed_dist))
 
 
 def track_arm(
@@ -637,7 +653,7 @@ def track_arm(
         x, info = _track(cfg, res, q[ix], lo[ix], hi[ix], 1, int(n_iters), mu)
         return q.at[ix].set(x), info
 
-    return _vmap_over_batch(one, batch, args)
+    return _unflatten(batch, jax.vmap(one)(*_flatten(batch, args)))
 
 
 __all__ = ["IKConfig", "IKInfo", "solve_bimanual", "track_bimanual", "solve_arm", "track_arm"]
