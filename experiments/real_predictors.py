@@ -89,8 +89,8 @@ def eval_index(lens: np.ndarray) -> np.ndarray:
     return np.array([[real.prefix_length(f, n) - 1 for f in real.FRACTIONS] for n in lens])
 
 
-def feature_config(X: np.ndarray, lens: np.ndarray, Y: np.ndarray, vel_lag: int, left_arm: bool = True
-                   ) -> P.FeatureConfig:
+def feature_config(X: np.ndarray, lens: np.ndarray, Y: np.ndarray, vel_lag: int, left_arm: bool = True,
+                   head: str = "hand") -> P.FeatureConfig:
     """Statistics from the training motions only."""
     center = Y.mean(0)
     fill = X[:, 0].mean(0)
@@ -107,7 +107,7 @@ def feature_config(X: np.ndarray, lens: np.ndarray, Y: np.ndarray, vel_lag: int,
     return P.FeatureConfig(center=center.astype(np.float32), fill=fill.astype(np.float32),
                            feat_mean=mean.astype(np.float32), feat_std=std.astype(np.float32),
                            target_scale=0.1, vel_lag=vel_lag, time_scale=time_scale,
-                           feat_mask=None if left_arm else mask)
+                           feat_mask=None if left_arm else mask, head=head)
 
 
 def rotz(theta):
@@ -150,7 +150,7 @@ def make_fns(module, fc: P.FeatureConfig, args):
             res = module.apply(params, feats(X))
         else:
             res = module.apply(params, feats(X), deterministic=False, rngs={"dropout": rng})
-        return X[..., P.RIGHT_HAND] + fc.target_scale * res  # (B, T, 3)
+        return P.decode(fc, X[..., P.RIGHT_HAND], res)  # (B, T, 3)
 
     def loss_fn(params, X, Y, W, rng):
         pred = predict_abs(params, X, rng)
@@ -208,7 +208,7 @@ def stack(trees):
 
 def run_kind(kind, task_tr, task_va, args, log):
     Xtr, Ltr, Ytr = pad_task(task_tr)
-    fc = feature_config(Xtr, Ltr, Ytr, args.vel_lag, left_arm=args.left_arm)
+    fc = feature_config(Xtr, Ltr, Ytr, args.vel_lag, left_arm=args.left_arm, head=args.head)
     if args.warp > 0:
         scales = [1.0] + [float(v) for v in np.linspace(1 - args.warp, 1 + args.warp, 4)]
         Xtr, Ltr, Ytr = pad_task(time_warp(task_tr, scales))
@@ -216,10 +216,10 @@ def run_kind(kind, task_tr, task_va, args, log):
     Wtr = loss_weights(Ltr, Xtr.shape[1], args.eval_share)
     Iva = eval_index(Lva)
     if kind == "lstm":
-        cfg = dict(kind="lstm", n_in=P.n_features(), n_out=3, hidden=args.hidden, n_layers=3,
+        cfg = dict(kind="lstm", n_in=P.n_features(), n_out=P.HEADS[args.head], hidden=args.hidden, n_layers=3,
                    mlp=[args.hidden], activation="relu", dropout=args.dropout)
     else:
-        cfg = dict(kind="transformer", n_in=P.n_features(), n_out=3, d_model=args.hidden, n_layers=4,
+        cfg = dict(kind="transformer", n_in=P.n_features(), n_out=P.HEADS[args.head], d_model=args.hidden, n_layers=4,
                    n_heads=4, ff_dim=2 * args.hidden, mlp=[args.hidden], activation="relu", dropout=args.dropout)
     cfg = models.normalize_config(cfg)
     module = models.build(cfg)
@@ -261,6 +261,7 @@ def main(argv=None):
     ap.add_argument("--trans", type=float, default=0.05, help="metres, std (z: 0.3×)")
     ap.add_argument("--jitter", type=float, default=0.003, help="metres, std per keypoint (smooth)")
     ap.add_argument("--vel-lag", type=int, default=2)
+    ap.add_argument("--head", default="hand", choices=sorted(P.HEADS), help="output decoding, see jaxho.predict")
     ap.add_argument("--left-arm", action="store_true", help="keep the left-arm features (off by default)")
     ap.add_argument("--warp", type=float, default=0.15, help="time-warp copies at speed 1 ± warp (0: none)")
     ap.add_argument("--eval-share", type=float, default=0.7)

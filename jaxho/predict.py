@@ -11,9 +11,10 @@ Pipeline (all of it stored in the checkpoint's ``config.json``, so :func:`load_p
 2. **Features** per frame t (:func:`frame_features`): positions relative to a scene centre; velocities over
    ``vel_lag`` frames; displacement since frame 0; the two forearm directions (hand − wrist); elapsed time.
    Standardised with the training statistics ``feat_mean``/``feat_std``; ``feat_mask`` switches features off.
-3. **Network**: an ensemble of ``jaxho.models`` sequence models (LSTM or causal transformer) predicting, after
-   every sample, the handover point *relative to the current right hand* in units of ``target_scale``.
-4. **Output** = current right hand + mean over the ensemble of the scaled residuals.
+3. **Network**: an ensemble of ``jaxho.models`` sequence models (LSTM or causal transformer) predicting after
+   every sample either the handover point relative to the current right hand (head "hand") or a gate between
+   the prior mean point and the current right hand plus a residual (head "gated"); see :func:`decode`.
+4. **Output** = the mean over the ensemble of the decoded points.
 
 Checkpoint folder: ``config.json`` (``{"format": ..., "model": <jaxho.models config>, "n_members": K,
 "features": {...}}``) and ``params.npz`` (every leaf of the stacked ensemble parameters under its '/'-joined
@@ -60,6 +61,7 @@ class FeatureConfig:
     vel_lag: int = flax.struct.field(pytree_node=False, default=2)
     time_scale: float = flax.struct.field(pytree_node=False, default=1.0)
     feat_mask: Any = None  # (F,) 0/1: features switched off (set to 0 after standardising); None = all on
+    head: str = flax.struct.field(pytree_node=False, default="hand")
 
     def to_json(self) -> dict:
         return {
@@ -71,6 +73,7 @@ class FeatureConfig:
             "vel_lag": int(self.vel_lag),
             "time_scale": float(self.time_scale),
             "feat_mask": None if self.feat_mask is None else np.asarray(self.feat_mask, np.float64).tolist(),
+            "head": self.head,
         }
 
     @staticmethod
@@ -85,7 +88,10 @@ class FeatureConfig:
             vel_lag=int(d["vel_lag"]),
             time_scale=float(d.get("time_scale", 1.0)),
             feat_mask=None if d.get("feat_mask") is None else arr("feat_mask"),
+            head=str(d.get("head", "hand")),
         )
+        if fc.head not in HEADS:
+            raise ValueError(f"config features: head must be one of {sorted(HEADS)}, got {fc.head!r}")
         if fc.feat_mean.shape != fc.feat_std.shape or fc.feat_mean.shape[0] != n_features():
             raise ValueError(f"config features: feat_mean/feat_std must be ({n_features()},)")
         if fc.feat_mask is not None and fc.feat_mask.shape != fc.feat_mean.shape:
@@ -93,6 +99,25 @@ class FeatureConfig:
         if not np.all(np.asarray(fc.feat_std) > 0):
             raise ValueError("config features: feat_std must be positive")
         return fc
+
+
+#: Output heads: network outputs per member and how they decode to a point (see :func:`decode`).
+HEADS = {"hand": 3, "gated": 4}
+GATE_SHIFT = 3.0  # the gate starts near 0 (σ(−3) ≈ 0.05): an untrained or unsure network gives the prior
+
+
+def decode(fc: FeatureConfig, hand: jax.Array, out: jax.Array) -> jax.Array:
+    """Network outputs → handover point. hand: (..., 3) current right hand; out: (..., HEADS[head]) → (..., 3).
+
+    "hand":  point = hand + target_scale · out
+    "gated": point = c + σ(out₀ − 3) · (hand − c) + target_scale · out₁..₃, c = ``center`` (the training mean
+             handover point): a learned blend between the prior and the current hand, plus a residual.
+    """
+    if fc.head == "hand":
+        return hand + fc.target_scale * out
+    c = jnp.asarray(fc.center, hand.dtype)
+    g = jax.nn.sigmoid(out[..., :1] - GATE_SHIFT)
+    return c + g * (hand - c) + fc.target_scale * out[..., 1:4]
 
 
 def n_features() -> int:
@@ -272,8 +297,8 @@ def _predict_all(module, params, fc: FeatureConfig, x):
     x = x.astype(jnp.float32)
     xf = fill_dropouts(x, jnp.asarray(fc.fill, jnp.float32))
     feats = frame_features(xf, fc)
-    res = jax.vmap(lambda p: _member_apply(module, p, feats))(params)  # (K, T, 3)
-    return xf[:, RIGHT_HAND] + fc.target_scale * res.mean(0)
+    res = jax.vmap(lambda p: _member_apply(module, p, feats))(params)  # (K, T, n_out)
+    return decode(fc, xf[:, RIGHT_HAND], res).mean(0)
 
 
 class PredictorStream:
@@ -322,7 +347,12 @@ class PredictorStream:
             feats = np.zeros((_bucket(n), feat.shape[-1]), np.float32)
             feats[:n] = np.stack(self._feats)
             res = _tf_row(self._module, self._p.params, jnp.asarray(feats), n - 1)
-        return np.asarray(x[RIGHT_HAND] + fc.target_scale * np.asarray(res), np.float64)
+        return np.asarray(_decode_mean(fc, jnp.asarray(x[RIGHT_HAND]), res), np.float64)
+
+
+@jax.jit
+def _decode_mean(fc, hand, res):
+    return decode(fc, hand, res).mean(0)
 
 
 @jax.jit
@@ -337,12 +367,12 @@ def _lstm_step(module, params, carry, feat):
         return c, y[0]
 
     carry, ys = jax.vmap(one)(params, carry)
-    return carry, ys.mean(0)
+    return carry, ys  # (K, n_out)
 
 
 @partial(jax.jit, static_argnums=(0,))
 def _tf_row(module, params, feats, row):
-    return jax.vmap(lambda p: _member_apply(module, p, feats)[row])(params).mean(0)
+    return jax.vmap(lambda p: _member_apply(module, p, feats)[row])(params)  # (K, n_out)
 
 
 def load_predictor(path: str | Path) -> HandoverPredictor:
@@ -355,8 +385,9 @@ def load_predictor(path: str | Path) -> HandoverPredictor:
     if cfg.get("format") != FORMAT:
         raise ValueError(f"path: {cfg_path} is not a {FORMAT} checkpoint (format={cfg.get('format')!r})")
     model_config = _models.normalize_config(cfg["model"])
-    if model_config["n_in"] != n_features() or model_config["n_out"] != 3:
-        raise ValueError(f"path: model config must have n_in={n_features()} and n_out=3")
+    features = FeatureConfig.from_json(cfg["features"])
+    if model_config["n_in"] != n_features() or model_config["n_out"] != HEADS[features.head]:
+        raise ValueError(f"path: model config must have n_in={n_features()} and n_out={HEADS[features.head]}")
     with np.load(par_path, allow_pickle=False) as d:
         flat = {k: np.asarray(d[k], np.float32) for k in d.files}
     params = jax.tree_util.tree_map(jnp.asarray, _unflatten(flat))
@@ -371,7 +402,7 @@ def load_predictor(path: str | Path) -> HandoverPredictor:
     return HandoverPredictor(
         model_config=model_config,
         params=params,
-        features=FeatureConfig.from_json(cfg["features"]),
+        features=features,
         n_members=k,
         info=cfg.get("info", {}),
     )

@@ -27,11 +27,12 @@ def motion(n=23, seed=0):
     return np.concatenate([lw, lw + fore, rw, rw + fore], -1).astype(np.float32)
 
 
-def tiny_predictor(tmp_path, kind, members=2):
+def tiny_predictor(tmp_path, kind, members=2, head="hand"):
+    n_out = P.HEADS[head]
     if kind == "lstm":
-        cfg = dict(kind="lstm", n_in=P.n_features(), n_out=3, hidden=8, n_layers=3, mlp=[8])
+        cfg = dict(kind="lstm", n_in=P.n_features(), n_out=n_out, hidden=8, n_layers=3, mlp=[8])
     else:
-        cfg = dict(kind="transformer", n_in=P.n_features(), n_out=3, d_model=8, n_layers=2, n_heads=2,
+        cfg = dict(kind="transformer", n_in=P.n_features(), n_out=n_out, d_model=8, n_layers=2, n_heads=2,
                    ff_dim=16, mlp=[8])
     cfg = models.normalize_config(cfg)
     module = models.build(cfg)
@@ -40,15 +41,27 @@ def tiny_predictor(tmp_path, kind, members=2):
     x = motion(40)
     raw = P.raw_features_np(x, 2)
     fc = P.FeatureConfig(center=np.array([0.24, -0.6, 1.14], np.float32), fill=x[0],
-                         feat_mean=raw.mean(0).astype(np.float32), feat_std=(raw.std(0) + 0.01).astype(np.float32))
-    path = tmp_path / f"pred_{kind}"
+                         feat_mean=raw.mean(0).astype(np.float32), feat_std=(raw.std(0) + 0.01).astype(np.float32),
+                         feat_mask=np.r_[np.zeros(6), np.ones(37)].astype(np.float32), head=head)
+    path = tmp_path / f"pred_{kind}_{head}"
     P.save_predictor(path, cfg, params, fc, {"note": "test"})
     return path
 
 
-@pytest.fixture(scope="module", params=["lstm", "transformer"])
+@pytest.fixture(scope="module", params=[("lstm", "hand"), ("transformer", "gated")], ids=lambda p: "-".join(p))
 def tiny(request, tmp_path_factory):
-    return P.load_predictor(tiny_predictor(tmp_path_factory.mktemp("ckpt"), request.param))
+    kind, head = request.param
+    return P.load_predictor(tiny_predictor(tmp_path_factory.mktemp("ckpt"), kind, head=head))
+
+
+def test_gated_head_starts_at_the_prior():
+    fc = P.FeatureConfig(center=np.array([0.2, -0.6, 1.1], np.float32), fill=np.zeros(12, np.float32),
+                         feat_mean=np.zeros(43, np.float32), feat_std=np.ones(43, np.float32), head="gated")
+    hand = np.array([0.3, -0.3, 1.0], np.float32)
+    y = np.asarray(P.decode(fc, hand, np.zeros(4, np.float32)))
+    np.testing.assert_allclose(y, fc.center + (hand - fc.center) / (1 + np.exp(P.GATE_SHIFT)), atol=1e-6)
+    y = np.asarray(P.decode(fc, hand, np.array([100.0, 0.1, 0, 0], np.float32)))
+    np.testing.assert_allclose(y, hand + [0.1 * fc.target_scale, 0, 0], atol=1e-6)
 
 
 def test_shape_and_finite(tiny):
