@@ -212,6 +212,13 @@ def _unflatten(flat: dict) -> dict:
     return tree
 
 
+def _portable(model_config: dict) -> dict:
+    """The model config without keys whose value is None (defaults that older/newer jaxho.models may lack)."""
+    if not isinstance(model_config, dict):
+        raise ValueError(f"model_config must be a dict, got {type(model_config).__name__}")
+    return {k: v for k, v in model_config.items() if v is not None}
+
+
 def save_predictor(path: str | Path, model_config: dict, params, features: FeatureConfig, extra: dict | None = None):
     """Write a predictor checkpoint folder: ``config.json`` + ``params.npz``.
 
@@ -219,7 +226,8 @@ def save_predictor(path: str | Path, model_config: dict, params, features: Featu
     """
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
-    model_config = _models.normalize_config(model_config)
+    model_config = _portable(model_config)
+    _models.normalize_config(model_config)  # validate
     flat = _flatten(jax.tree_util.tree_map(np.asarray, flax.core.unfreeze(params)))
     k = {v.shape[0] for v in flat.values()}
     if len(k) != 1:
@@ -384,7 +392,7 @@ def load_predictor(path: str | Path) -> HandoverPredictor:
     cfg = json.loads(cfg_path.read_text())
     if cfg.get("format") != FORMAT:
         raise ValueError(f"path: {cfg_path} is not a {FORMAT} checkpoint (format={cfg.get('format')!r})")
-    model_config = _models.normalize_config(cfg["model"])
+    model_config = _models.normalize_config(_portable(cfg["model"]))
     features = FeatureConfig.from_json(cfg["features"])
     if model_config["n_in"] != n_features() or model_config["n_out"] != HEADS[features.head]:
         raise ValueError(f"path: model config must have n_in={n_features()} and n_out={HEADS[features.head]}")
