@@ -94,6 +94,20 @@ def stream_latency(m: networks.Mapping, x: np.ndarray, n: int = 200) -> float:
     return float(np.median(ts))
 
 
+STROKE_START = 1.0
+
+
+def table3_stroke(robot, ccfg) -> dict:
+    """One slow 3.4 s forehand after 1 s at rest (clean pairs), through the same compiled collector."""
+    h, _ = motions.single_stroke("forehand_drive", start=STROKE_START, duration=3.4, dt=ccfg.dt,
+                                 n_samples=ccfg.traj_len)
+    C = ccfg.chunk  # one chunk, the stroke repeated: no new compile
+    rep = lambda a: jnp.repeat(jnp.asarray(a)[None], C, 0)  # noqa: E731
+    st = demos.pairs_batch(robot, ccfg, jax.random.split(jax.random.PRNGKey(7), C), rep(h), rep(1.72),
+                           rep(1.72), jnp.full((C,), demos.METHODS["clean"], jnp.int32))
+    return {k: v[0] for k, v in st.items()}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="tiny data and networks (smoke run)")
@@ -102,6 +116,9 @@ def main(argv=None) -> int:
     ap.add_argument("--n-vectors", type=int, default=None, help="vectors per LfD / LfDr set (paper: ~55,000)")
     ap.add_argument("--n-test", type=int, default=None, help="held-out test trajectories")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--hidden", type=int, default=None, help="LSTM/dense width (paper: 101)")
+    ap.add_argument("--layers", type=int, default=None, help="hidden layers (paper: 5)")
+    ap.add_argument("--log-every", type=int, default=100)
     ap.add_argument("--tag", default=None, help="suffix of output names (default: '' or 'quick')")
     ap.add_argument("--out", default=str(RESULTS))
     args = ap.parse_args(argv)
@@ -114,25 +131,43 @@ def main(argv=None) -> int:
     steps = args.steps or (150 if quick else 3000)
     n_test = args.n_test or (4 if quick else 24)
     net_over = dict(hidden=16, n_layers=2) if quick else {}
+    if args.hidden:
+        net_over["hidden"] = args.hidden
+    if args.layers:
+        net_over["n_layers"] = args.layers
     ccfg = demos.CollectConfig(n_vectors=n_vec, traj_len=240 if quick else 320, chunk=8 if quick else 32)
-    tcfg = train.TrainConfig(n_steps=steps, batch=args.batch, log_every=min(250, steps))
+    tcfg = train.TrainConfig(n_steps=steps, batch=args.batch, log_every=min(args.log_every, steps))
     robot = robots.load("baxter")
     key = jax.random.PRNGKey(args.seed)
     k_lfd, k_lfdr, k_hyb, k_test, k_train = jax.random.split(key, 5)
     timings = {}
 
-    # ---------------------------------------------------------------- data
-    t0 = time.perf_counter()
-    lfd = demos.collect(k_lfd, robot, ccfg, "lfd")
-    jax.block_until_ready(lfd.x)
-    timings["collect_lfd_incl_compile_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    lfdr = demos.collect(k_lfdr, robot, ccfg, "lfdr")
-    hyb = demos.hybrid(k_hyb, lfd, lfdr)
-    # held-out: clean rallies (stroke_fraction of "clean" = 1) by new demonstrators (another key)
-    test = demos.collect(k_test, robot, ccfg, "clean", n=n_test)
-    jax.block_until_ready(test.x)
-    timings["collect_rest_s"] = time.perf_counter() - t0
+    # ---------------------------------------------------------------- data (cached: runs/mimic/data_*.npz)
+    cache = ROOT / "runs" / "mimic" / f"data_{tag or 'full'}_{n_vec}_{n_test}_{args.seed}.npz"
+    if cache.exists():
+        z = np.load(cache)
+        unpack = lambda p: demos.Pairs(**{f: jnp.asarray(z[f"{p}.{f}"]) for f in demos.Pairs.__dataclass_fields__})  # noqa: E731
+        lfd, lfdr, hyb, test = (unpack(p) for p in ("lfd", "lfdr", "hyb", "test"))
+        stroke = {k[len("stroke."):]: jnp.asarray(z[k]) for k in z.files if k.startswith("stroke.")}
+        timings["data_from_cache"] = str(cache)
+    else:
+        t0 = time.perf_counter()
+        lfd = demos.collect(k_lfd, robot, ccfg, "lfd")
+        jax.block_until_ready(lfd.x)
+        timings["collect_lfd_incl_compile_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        lfdr = demos.collect(k_lfdr, robot, ccfg, "lfdr")
+        hyb = demos.hybrid(k_hyb, lfd, lfdr)
+        # held-out: clean rallies (stroke_fraction of "clean" = 1) by new demonstrators (another key)
+        test = demos.collect(k_test, robot, ccfg, "clean", n=n_test)
+        jax.block_until_ready(test.x)
+        timings["collect_rest_s"] = time.perf_counter() - t0
+        stroke = table3_stroke(robot, ccfg)
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(cache, **{f"{p}.{f}": np.asarray(getattr(d, f)) for p, d in
+                           (("lfd", lfd), ("lfdr", lfdr), ("hyb", hyb), ("test", test))
+                           for f in demos.Pairs.__dataclass_fields__},
+                 **{f"stroke.{k}": np.asarray(v) for k, v in stroke.items()})
     print(f"data: LfD {lfd.n_vectors}, LfDr {lfdr.n_vectors}, hybrid {hyb.n_vectors}, test {test.n_vectors} vectors; "
           f"{timings}", flush=True)
 
@@ -182,12 +217,7 @@ def main(argv=None) -> int:
 
     # ---------------------------------------------------------------- Table 3 (one slow stroke, streaming)
     dt = ccfg.dt
-    h, start = motions.single_stroke("forehand_drive", start=1.0, duration=3.4, dt=dt, n_samples=ccfg.traj_len)
-    C = ccfg.chunk  # through the same compiled collector (one chunk, the stroke repeated)
-    rep = lambda a: jnp.repeat(jnp.asarray(a)[None], C, 0)  # noqa: E731
-    st = demos.pairs_batch(robot, ccfg, jax.random.split(jax.random.PRNGKey(7), C), rep(h), rep(1.72),
-                           rep(1.72), jnp.full((C,), demos.METHODS["clean"], jnp.int32))
-    stroke = {k: v[0] for k, v in st.items()}
+    start = STROKE_START
     hand = np.asarray(stroke["hand_pos"])
     table3 = {"Human": metrics.task_metrics(hand, dt)}
     stroke_ee, latency = {}, {}

@@ -2,9 +2,10 @@
 
 Frames (all right-handed, metres, radians):
 
-* **world** is the robot's base frame (z up, x forward). The tracked person stands *virtually* inside the
-  robot's workspace, facing +x like the robot (the VR scene of the paper shows the operator the robot's
-  workspace, so the calibrated Vive frame coincides with the robot frame up to a translation);
+* **world** is the robot model's world frame (z up, x forward, floor at z = 0; Baxter's base sits 0.93 m up).
+  The tracked person stands *virtually* in the robot's workspace, on its floor, facing +x like the robot
+  (the VR scene of the paper shows the operator the robot's workspace, so the calibrated Vive frame is taken
+  to coincide with the robot's world frame);
 * the **torso** frame sits at the hip centre; at zero pose it is the body frame: x forward, y left, z up;
 * every **arm segment** frame equals the torso frame when all arm angles are zero (arm hanging, palm facing
   the thigh, thumb forward); a segment extends along its own −z.
