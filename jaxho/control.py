@@ -53,6 +53,7 @@ class ControllerConfig:
     ik_iters: int = 2
     v_max: float = 2.0
     a_max: float = 20.0
+    mode: str = "absrel"
     tau_range: tuple[float, float] = (0.4, 4.0)
     s_range: tuple[float, float] = (0.15, 0.8)
     beta_max: float = 1.2
@@ -71,6 +72,13 @@ class ControllerConfig:
             raise ValueError(f"speed_smoothing must be in [0, 1), got {self.speed_smoothing!r}")
         if self.sensor_dt < self.control_dt:
             raise ValueError("sensor_dt must be >= control_dt")
+        if self.mode not in ("absrel", "separate"):
+            raise ValueError(f"mode must be 'absrel' (84 outputs) or 'separate' (164 outputs), got {self.mode!r}")
+
+    @property
+    def n_out(self) -> int:
+        n = self.dmp.n_basis
+        return 3 * n + 9 if self.mode == "absrel" else 2 * (3 * n + 7)
 
 
 @struct.dataclass
@@ -84,7 +92,10 @@ class StreamingModel:
 
 @struct.dataclass
 class Plan:
-    """The running receiving motion: absolute position / orientation and relative position DMPs."""
+    """The running receiving motion. Mode "absrel": absolute position DMP (``abs_pos``), absolute orientation
+    (``abs_rot``) and relative position in the object's yaw frame (``rel_pos``). Mode "separate" (Eqs. 12-13):
+    ``abs_pos`` / ``rel_pos`` hold arm 0's / arm 1's world-frame position DMPs, ``abs_rot`` the common
+    orientation (both grippers end at the absolute orientation)."""
 
     abs_pos: dmp.PositionDMP
     abs_rot: dmp.QuaternionDMP
@@ -161,6 +172,8 @@ class Controller:
         """Decode and sanitise a prediction into the three running DMPs (never NaN, always in the workspace)."""
         cfg = self.cfg
         y84 = jnp.where(jnp.isfinite(y84), y84, 0.0)
+        if cfg.mode == "separate":
+            return self._plan_separate(y84, start_abs, start_rel, q_grip)
         a = tg.decode_absolute(y84, cfg.dmp.n_basis)
         tau = jnp.clip(a.dmp.tau, *cfg.tau_range)
         goal = jnp.clip(a.dmp.goal, jnp.asarray(cfg.goal_low), jnp.asarray(cfg.goal_high))
@@ -172,6 +185,19 @@ class Controller:
         rel_goal = jnp.stack([jnp.zeros_like(s), -s, jnp.zeros_like(s)])
         rel = self._generic_rel.replace(start=start_rel, goal=rel_goal, tau=tau)
         return Plan(abs_pos=abs_pos, abs_rot=rot, rel_pos=rel)
+
+    def _plan_separate(self, y164: Array, start_0: Array, start_1: Array, q_grip: Array) -> Plan:
+        """Two arm DMPs from a D_s prediction; the orientation goal from the yaw of the predicted goals."""
+        cfg = self.cfg
+        p = tg.decode_separate(y164, cfg.dmp.n_basis)
+        lo, hi = jnp.asarray(cfg.goal_low), jnp.asarray(cfg.goal_high)
+        goals = jnp.clip(p.goal, lo - 0.3 * jnp.array([0.0, 1, 0]), hi + 0.3 * jnp.array([0.0, 1, 0]))
+        tau = jnp.clip(p.tau, *cfg.tau_range)
+        d = goals[0] - goals[1]  # arm 0 holds the giver's right hand: d plays right − left
+        beta = jnp.clip(jnp.arctan2(-d[0], d[1]), -cfg.beta_max, cfg.beta_max)
+        arm = lambda i, start: dmp.PositionDMP(start=start, goal=goals[i], tau=tau[i], weights=p.weights[i])
+        rot = self._generic_rot.replace(start=q_grip, goal=quat.mul(quat.from_yaw(beta), q_grip), tau=tau.mean())
+        return Plan(abs_pos=arm(0, start_0), abs_rot=rot, rel_pos=arm(1, start_1))
 
     def init(self, q0: Array, R: Array, t: Array, speed_gate=None, model_params=None) -> ControllerState:
         """Controller state at rest at configuration q0 (nq,), camera extrinsics R (3, 3), t (3,) of Eq. 1.
@@ -186,6 +212,9 @@ class Controller:
         dtype = q0.dtype
         d0 = jnp.linalg.norm(rp)
         rel_yaw = jnp.stack([jnp.zeros_like(d0), -d0, jnp.zeros_like(d0)])
+        if cfg.mode == "separate":  # the two DMPs hold the arms' world positions
+            poses = kinematics.ee_poses(self.robot, q0)
+            ap, rel_yaw = poses[0, :3], poses[1, :3]
         plan = Plan(
             abs_pos=dmp.PositionDMP(start=ap, goal=ap, tau=jnp.asarray(1.0, dtype), weights=jnp.zeros((cfg.dmp.n_basis, 3), dtype)),
             abs_rot=self._generic_rot.replace(start=q_grip, goal=q_grip, tau=jnp.asarray(1.0, dtype),
@@ -200,7 +229,7 @@ class Controller:
             t=z, q=q0, qd=jnp.zeros_like(q0), last_good=jnp.zeros((12,), dtype), have_good=jnp.asarray(False),
             hands_ema=jnp.zeros((6,), dtype), speed=z, publishing=jnp.asarray(False), started=jnp.asarray(False),
             carry=self.model.carry0, plan=plan, plan_state=ps, n_switches=jnp.zeros((), jnp.int32),
-            last_pred=jnp.zeros((3 * cfg.dmp.n_basis + 9,), dtype),
+            last_pred=jnp.zeros((cfg.n_out,), dtype),
             R=jnp.asarray(R, dtype), tcam=jnp.asarray(t, dtype), q_grip=q_grip, rel_quat=self.reference(q0)[1],
             gate=jnp.asarray(cfg.speed_gate if speed_gate is None else speed_gate, dtype),
             model_params=self.model.params if model_params is None else model_params,
@@ -249,6 +278,9 @@ class Controller:
         """Absolute/relative IK targets of the current plan state: (abs_pos, abs_quat, rel_pos, rel_quat)."""
         ps = s.plan_state
         q_abs = ps.abs_rot.q
+        if self.cfg.mode == "separate":
+            y0, y1 = ps.abs_pos.y, ps.rel_pos.y
+            return 0.5 * (y0 + y1), q_abs, y1 - y0, rel_quat
         # the relative position lives in the object's yaw frame: rotate it with the absolute yaw so far
         yaw = quat.mul(q_abs, quat.conj(s.plan.abs_rot.start))
         return ps.abs_pos.y, q_abs, quat.rotate(yaw, ps.rel_pos.y), rel_quat

@@ -118,3 +118,19 @@ def test_metrics_on_a_perfect_and_a_late_run():
         assert bool(m["success"])
         np.testing.assert_allclose(float(m["time_to_ready"]), expect - 0.5, atol=1e-6)
         assert bool(m["clear"])
+
+
+def test_separate_arm_mode_with_oracle_reaches_grasp(setup):
+    """Mode 'separate' (Eqs. 12-13, 164 outputs): two arm DMPs; same grasp poses as the abs/rel oracle."""
+    ds, robot, q0 = setup["ds"], setup["robot"], setup["q0"]
+    tau = (ds.lengths - 1) / ds.rate_hz
+    y164 = tg.separate_targets(tg.TargetConfig(), ds.final_hands, tau)
+    cfg = control.ControllerConfig(mode="separate")
+    ctrl = control.Controller(robot, sim.constant_model(y164[0]), cfg)
+    out = jax.jit(lambda: ctrl.run(q0, ds.landmarks[0], ds.lengths[0], ds.R[0], ds.t[0], DURATION))()
+    grasp = np.asarray(sim.grasp_poses(setup["ctrl"], q0, setup["y"][0]))
+    ee = np.asarray(out["ee"][-1])
+    assert np.all(np.isfinite(np.asarray(out["q"])))
+    assert np.all(np.linalg.norm(ee[:, :3] - grasp[:, :3], axis=-1) < 0.03)
+    with pytest.raises(ValueError, match="mode"):
+        control.ControllerConfig(mode="both")
