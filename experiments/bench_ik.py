@@ -152,17 +152,21 @@ def bench_jaxho(robot, q_home, targets, batches, n_single, reps):
             ap = targets[0][k] + 0.002 * step / np.linalg.norm(step)
             rot = np.concatenate([[1.0], 0.005 * rng.normal(size=3) / np.sqrt(3)])
             aq = np.asarray(bimanual.quat.normalize(bimanual.quat.mul(rot, targets[1][k])))
-            args = (solved_q[k], ap, aq, targets[2][k], targets[3][k])
+            # device-resident float32 inputs, as inside a jitted controller tick
+            args = jax.device_put(tuple(np.asarray(a, np.float32) for a in (solved_q[k], ap, aq, targets[2][k], targets[3][k])))
+            jax.block_until_ready(args)
             if j == 0:
                 t = time.perf_counter()
                 jax.block_until_ready(track(*args))
                 compile_s = time.perf_counter() - t
-            t = time.perf_counter()
-            q, info = jax.block_until_ready(track(*args))
-            lat.append(time.perf_counter() - t)
+            for _ in range(10):  # repeated: the tick is short and the machine may be shared
+                t = time.perf_counter()
+                q, info = jax.block_until_ready(track(*args))
+                lat.append(time.perf_counter() - t)
             oks.append(bool(np.all(np.asarray(info.pos_err) <= POS_OK) and np.all(np.asarray(info.rot_err) <= ROT_OK)))
         tick[n_iters] = dict(latency_ms_median=1e3 * float(np.median(lat)), latency_ms_p90=1e3 * float(np.percentile(lat, 90)),
-                             within_tol=float(np.mean(oks)), n=len(lat), compile_s=compile_s)
+                             latency_ms_p10=1e3 * float(np.percentile(lat, 10)), within_tol=float(np.mean(oks)),
+                             n_calls=len(lat), n_targets=len(oks), compile_s=compile_s)
     res["tick"] = tick
     return res
 
@@ -264,8 +268,9 @@ def table(res):
                      f"{r['iters_mean']:.1f} / {r['iters_p50']:.0f} / {r['iters_max']} | "
                      + (f"{100 * m['success']:.1f} %, {m['iters_mean']:.1f} / – / {m['iters_max']}" if m else "–") + " |")
     for n, t in j["tick"].items():
-        lines.append(f"| warm-started tick, {n} iteration(s): latency median (p90), within tol | "
-                     f"{t['latency_ms_median']:.3f} ms ({t['latency_ms_p90']:.3f}), {100 * t['within_tol']:.0f} % | – |")
+        lines.append(f"| warm-started tick, {n} iteration(s): latency median (p10 / p90), within 1 mm / 0.01 rad | "
+                     f"{t['latency_ms_median']:.3f} ms ({t['latency_ms_p10']:.3f} / {t['latency_ms_p90']:.3f}), "
+                     f"{100 * t['within_tol']:.0f} % | – |")
     comp = ", ".join(f"{b}: {r['compile_s']:.0f} s" for b, r in j["batched"].items())
     lines.append(f"| compile time (jit, once per shape) | single {s['compile_s']:.0f} s; batches {comp} | – |")
     return "\n".join(lines)
