@@ -12,15 +12,22 @@ with the exact Eq. 3 Jacobian (:func:`jaxho.bimanual.task_jacobian`), weights or
     (Jᵀ J + λ I) Δ = Jᵀ e,   λ = μ · ½|e|² + λ_0
 
 (error-scaled damping, Sugihara 2011, times an adaptive factor μ: divided by ``mu_down`` after a step that lowers
-the cost, multiplied by ``mu_up`` and the step rejected otherwise). Joint limits are always respected: joints at a
-limit whose step points outwards are frozen for that step (their column is removed and the step recomputed) and
-the result is clipped into [q_low, q_high]. A fixed iteration budget with early exit runs under
-``lax.while_loop``; under ``vmap`` each lane stops changing once it has converged (per-lane convergence mask) and
-the loop ends when every lane is done. Lanes that stall restart from the next configuration of a fixed seed list
-(``cfg.restarts``); the best configuration seen is returned, so an unreachable target yields the closest
-reachable pose and its residual. Steps are guarded against non-finite values: the result is never NaN.
+the cost, multiplied by ``mu_up`` and the step rejected otherwise), solved by an unrolled 12 × 12 Cholesky. Joint
+limits are always respected: joints at a limit whose descent direction Jᵀe points outwards are frozen for that
+step (their column removed) and the result is clipped into [q_low, q_high] (rounded inwards in float32).
 
-``track_bimanual`` / ``track_arm``: a few undamped-restart-free iterations from a warm start, for a control tick.
+Starts and restarts (per arm): each arm's target pose (from Eq. 2 inverted, :func:`jaxho.bimanual.per_arm`) is
+looked up in a fixed table of ``cfg.table_size`` uniform arm configurations and their C-MuJoCo end-effector poses
+(voxel-indexed, built once per process). After evaluating q0, an arm whose nearest table pose is closer to its
+target than q0's pose starts from that table configuration; an arm that has not converged ``cfg.stall_iters``
+iterations after its last start restarts from the next-nearest one (up to ``cfg.restarts``). A fixed iteration
+budget with early exit runs under ``lax.while_loop``; under ``vmap`` each lane stops changing once it has
+converged (per-lane convergence mask) and the loop ends when every lane is done. The best configuration seen is
+returned, so an unreachable target yields the closest reachable pose found and its residual. Steps are guarded
+against non-finite values: the result is never NaN.
+
+``track_bimanual`` / ``track_arm``: ``n_iters`` damped steps from a warm start (no rejection, no restarts), for
+a control tick.
 
 All functions are pure and un-jitted (callers jit). Inputs may carry matching/broadcastable leading batch
 dimensions; the solver is vmapped over them.
