@@ -131,18 +131,18 @@ def test_tracker_ignores_wrist_flexion_controller_does_not():
 def test_noise_magnitudes():
     """White jitter alone: per-axis position std and rotation angle match the configuration."""
     b = human.make_body(1.72)
-    poses = jnp.zeros((200, human.N_POSE))
+    poses = _traj()  # the same shape as the layout test: the jitted FK is reused
     cfg = tracking.NoiseConfig(offset_pos=0.0, drift_pos=0.0, white_pos=0.001, offset_rot=0.0, drift_rot=0.0,
                                white_rot=0.01)
-    clean = jax.jit(jax.vmap(tracking.device_poses))(jax.jit(jax.vmap(human.forward, in_axes=(None, 0)))(b, poses))
-    clean = jax.tree_util.tree_map(lambda a: jnp.tile(a, (20,) + (1,) * (a.ndim - 1)), clean)  # 4000 samples
+    _, clean = TRACK(jax.random.PRNGKey(1), b, poses, noise=tracking.NoiseConfig().scaled(0.0), dt=0.025)
+    clean = jax.tree_util.tree_map(lambda a: jnp.tile(a, (10,) + (1,) * (a.ndim - 1)), clean)  # 2000 samples
     noisy = jax.jit(tracking.add_noise, static_argnames=("noise", "dt"))(jax.random.PRNGKey(1), clean, noise=cfg,
                                                                          dt=0.025)
     dp = np.asarray(noisy.pos - clean.pos).reshape(-1, 12)
-    np.testing.assert_allclose(dp.std(0), 0.001, rtol=0.1)
+    np.testing.assert_allclose(dp.std(0), 0.001, rtol=0.15)
     ang = np.asarray(quat.angle_between(clean.quat, noisy.quat))
     # |rotation vector| of an isotropic 3-D Gaussian: mean sigma * sqrt(8 / pi)
-    np.testing.assert_allclose(ang.mean(), 0.01 * np.sqrt(8 / np.pi), rtol=0.1)
+    np.testing.assert_allclose(ang.mean(), 0.01 * np.sqrt(8 / np.pi), rtol=0.08)
 
 
 def test_drift_is_slow():

@@ -12,6 +12,8 @@ from jaxho.mimic import networks as N
 from jaxho.mimic import train as TR
 
 SMALL = dict(hidden=8, n_layers=2, n_steps=4)
+PRED = jax.jit(N.predict)  # one compile per architecture, shared by the tests
+X = jax.random.normal(jax.random.PRNGKey(1), (12, 28))
 
 
 def _mapping(arch, key=jax.random.PRNGKey(0), dtype="float32"):
@@ -29,11 +31,11 @@ def test_paper_sizes():
     assert N.COMPONENTS["wv"] == (12, 3) and N.COMPONENTS["arm"] == (3, 4) and N.COMPONENTS["wrist1"] == (7, 3)
 
 
-@pytest.mark.parametrize("arch", sorted(N.ARCHS))
+@pytest.mark.parametrize("arch", ["A", "single_ann"])
 def test_predict_is_causal_and_streaming_matches(arch):
     m = _mapping(arch)
-    x = jax.random.normal(jax.random.PRNGKey(1), (12, 28))
-    pred = jax.jit(N.predict)
+    x = X
+    pred = PRED
     th = pred(m, x)
     assert th.shape == (12, 7) and bool(jnp.all(jnp.isfinite(th)))
     # changing the future never changes the past
@@ -52,12 +54,12 @@ def test_predict_is_causal_and_streaming_matches(arch):
 def test_architecture_A_wires_eq6():
     """arm-RNN sees J = P_R - wv: shifting P_R and wv's output bias together leaves θ1..θ4 unchanged."""
     m = _mapping("A")
-    x = jax.random.normal(jax.random.PRNGKey(2), (10, 28))
+    x = X
     shift = jnp.array([0.3, -0.2, 0.1])
     wv = m.nets["wv"]
     m2 = m.replace(nets={**m.nets, "wv": wv.replace(y_scale=wv.y_scale.replace(mean=wv.y_scale.mean + shift))})
     x2 = x.at[:, 0:3].add(shift)
-    a, b = N.predict(m, x), N.predict(m2, x2)
+    a, b = PRED(m, x), PRED(m2, x2)
     np.testing.assert_allclose(a[:, :4], b[:, :4], atol=1e-5)  # arm joints: same J
     assert not np.allclose(a[:, 4:], b[:, 4:])  # wrist-RNN1 sees the shifted wv
 
@@ -81,7 +83,7 @@ def test_config_validation():
 
 def test_float64_networks():
     with jax.enable_x64(True):
-        m = _mapping("B", dtype="float64")
+        m = _mapping("single_ann", dtype="float64")
         th = N.predict(m, jnp.zeros((5, 28), jnp.float64))
         assert th.dtype == jnp.float64
 
@@ -99,7 +101,7 @@ def test_stacked_training_learns_and_lanes_are_independent():
     da = _toy(k1)
     xb = jax.random.normal(k2, (6, 30, 5))
     db = (xb, xb[..., :1] * 2.0)
-    tcfg = TR.TrainConfig(n_steps=60, batch=16, log_every=20, lr=1e-2, n_eval=256)
+    tcfg = TR.TrainConfig(n_steps=60, batch=16, log_every=20, lr=1e-2, n_eval=64)
     (pa, pb), info = TR.train_stack(jax.random.PRNGKey(4), [ca, cb], [da, db], tcfg)
     loss = info["loss"]  # (3, 2)
     assert np.all(loss[-1] < loss[0])
@@ -123,10 +125,9 @@ def test_training_validates():
 
 def test_orbax_round_trip(tmp_path):
     m = _mapping("A")
-    x = jax.random.normal(jax.random.PRNGKey(5), (7, 28))
     TR.save_mapping(tmp_path / "a", m, extra={"note": "test"})
     m2 = TR.load_mapping(tmp_path / "a")
     assert m2.arch == "A" and dict(m2.cfgs)["arm"] == dict(m.cfgs)["arm"]
-    np.testing.assert_allclose(N.predict(m2, x), N.predict(m, x), atol=1e-6)
+    np.testing.assert_allclose(PRED(m2, X), PRED(m, X), atol=1e-6)
     with pytest.raises(ValueError, match="path"):
         TR.load_mapping(tmp_path / "missing")

@@ -64,10 +64,13 @@ def angle(q1: jax.Array, q2: jax.Array) -> jax.Array:
     return 2.0 * jnp.arctan2(v, jnp.abs(rel[..., 0]))
 
 
-def task_metrics(p: jax.Array, dt: float, v_start: float = 0.05, v_stop: float = 0.05) -> dict:
+def task_metrics(p: jax.Array, dt: float, v_start: float = 0.05, v_stop: float = 0.05,
+                 min_duration: float = 0.1) -> dict:
     """Table 3 for one path p (T, 3): dict St, Et, Tt (s) and Td (m), as numpy floats (times from sample 0).
 
-    Speeds are central differences of p; the path is smoothed by nothing (jitter adds distance, as in the paper).
+    Speeds are central differences of p; moving means faster than the threshold for at least
+    ``min_duration`` s in a row (so single jitter spikes do not start a mission). The path is not smoothed:
+    jitter adds distance, as in the paper.
     """
     p = np.asarray(p, np.float64)
     if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 3:
@@ -75,12 +78,18 @@ def task_metrics(p: jax.Array, dt: float, v_start: float = 0.05, v_stop: float =
     if not dt > 0:
         raise ValueError(f"dt must be positive, got {dt!r}")
     v = np.linalg.norm(np.gradient(p, dt, axis=0), axis=-1)
-    moving = np.where(v > v_start)[0]
+    k = max(1, int(round(min_duration / dt)))
+
+    def sustained(mask):  # start indices of runs of >= k True samples
+        run = np.convolve(mask.astype(int), np.ones(k, int), mode="valid") == k
+        return np.where(run)[0]
+
+    moving = sustained(v > v_start)
     if len(moving) == 0:
         return {"St": float("nan"), "Et": float("nan"), "Tt": float("nan"), "Td": 0.0}
     i0 = int(moving[0])
-    fast = np.where(v > v_stop)[0]
-    i1 = int(min(fast[-1] + 1, len(p) - 1))
+    fast = sustained(v > v_stop)
+    i1 = int(min(fast[-1] + k, len(p) - 1))
     seg = np.linalg.norm(np.diff(p[i0 : i1 + 1], axis=0), axis=-1).sum()
     return {"St": i0 * dt, "Et": i1 * dt, "Tt": (i1 - i0) * dt, "Td": float(seg)}
 

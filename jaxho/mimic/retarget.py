@@ -27,8 +27,11 @@ squares, Siciliano & Slotine 1991, specialised to a 1-D null space):
 ``jaxho.ik`` solves the end-effector task only (no secondary task), so this module adds the null-space step
 on top of ``mjx.kinematics`` (:func:`jaxho.kinematics.forward`); the first sample of a trajectory gets
 ``n_init_iters`` iterations from q_home; later samples warm-start from the
-previous solution, so joint trajectories are continuous, except where the tracked solution gets stuck at joint
-limits (residual above ``fallback_tol``): then the sample is re-solved from q_home and the better result kept.
+previous solution, so joint trajectories are continuous. Optionally (``n_fallback_iters`` > 0) a sample whose
+tracked solution is stuck at joint limits (residual above ``fallback_tol``) is re-solved from q_home and the
+better result kept; this is off by default: the restarts land on other IK branches, and labels that jump
+between branches (wrist flips) make the human→joint mapping multi-valued and unlearnable (measured: with
+restarts 93 % of 8 s trajectories had a joint jump > 0.5 rad and every network regressed to the mean).
 """
 
 from __future__ import annotations
@@ -67,7 +70,7 @@ class RetargetConfig:
     max_null_step: float = flax.struct.field(pytree_node=False, default=0.03)
     max_step: float = flax.struct.field(pytree_node=False, default=0.4)
     fallback_tol: float = flax.struct.field(pytree_node=False, default=0.01)
-    n_fallback_iters: int = flax.struct.field(pytree_node=False, default=25)
+    n_fallback_iters: int = flax.struct.field(pytree_node=False, default=0)
 
 
 @flax.struct.dataclass
@@ -218,7 +221,7 @@ def solve_trajectory(robot: Robot, pos: jax.Array, rot: jax.Array, elbow_dir: ja
             best_q = jnp.where(at_check | (better & (i > n_it)), q, best_q)
             best_err = jnp.where(at_check | (better & (i > n_it)), err, best_err)
             errs = jnp.where(at_check | (better & (i > n_it)), jnp.stack([pe, re, ee]), errs)
-            stuck = at_check & (pe > cfg.fallback_tol)
+            stuck = at_check & (pe > cfg.fallback_tol) & (n_fb > 0)
             q_next = jnp.where(i < n_it, q_new, jnp.where(stuck, home, jnp.where(at_check, q, q_new)))
             # a lane that is not stuck stops moving after the check
             q_next = jnp.where((i >= n_it) & (best_err <= cfg.fallback_tol) & ~stuck, q, q_next)
