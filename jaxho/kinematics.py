@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from mujoco import mjx
+from jaxho._mjx import mjx
 
 from jaxho import quat
 from jaxho.robots import Robot

@@ -127,7 +127,7 @@ def load(name: str) -> Robot:
 @functools.lru_cache(maxsize=None)
 def _load_cached(name: str, x64: bool) -> Robot:
     del x64  # cache key only
-    from mujoco import mjx  # imported lazily: importing mjx prints warnings about the optional warp backend
+    from jaxho._mjx import mjx  # imported lazily (mjx is slow to import)
 
     spec = _SPECS[name]
     mj_model = mujoco.MjModel.from_xml_path(xml_path(name))
