@@ -18,6 +18,7 @@ every mapping under runs/mimic/<tag>/.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import platform
@@ -143,7 +144,9 @@ def main(argv=None) -> int:
     timings = {}
 
     # ---------------------------------------------------------------- data (cached: runs/mimic/data_*.npz)
-    cache = ROOT / "runs" / "mimic" / f"data_{tag or 'full'}_{n_vec}_{n_test}_{args.seed}.npz"
+    # the key hashes the whole collection config (retargeting settings included): a changed config recollects
+    ckey = hashlib.sha1(repr(ccfg).encode()).hexdigest()[:10]
+    cache = ROOT / "runs" / "mimic" / f"data_{tag or 'full'}_{n_vec}_{n_test}_{args.seed}_{ckey}.npz"
     if cache.exists():
         z = np.load(cache)
         unpack = lambda p: demos.Pairs(**{f: jnp.asarray(z[f"{p}.{f}"]) for f in demos.Pairs.__dataclass_fields__})  # noqa: E731
@@ -176,6 +179,8 @@ def main(argv=None) -> int:
         s = metrics.summary(p.hand_pos, p.hand_quat, ee[..., :3], ee[..., 3:])
         s["hidden_fraction"] = float(jnp.mean(p.hidden))
         s["ik_fail_fraction_1cm"] = float(jnp.mean(p.ik_pos_err > 0.01))
+        # label continuity: trajectories whose recorded joints jump > 0.5 rad in one tick (IK branch changes)
+        s["jump_traj_fraction_0.5rad"] = float(jnp.mean(jnp.max(jnp.abs(jnp.diff(p.theta, axis=1)), (1, 2)) > 0.5))
         return s
 
     data_q = {"lfd": label_quality(lfd), "lfdr": label_quality(lfdr), "hybrid": label_quality(hyb),
@@ -308,10 +313,12 @@ def render_md(res: dict) -> str:
          f"{m['net']['n_layers']}x{m['net']['hidden']} LSTM / {m['net']['n_steps']} steps; "
          f"{m['n_test_traj']} held-out rallies.", "",
          "## Recorded-label quality (end effector of the recorded joints vs the tracked hand)", "",
-         "| set | pos Eq.12 (m) | quat Eq.13 | mean θ Eq.14 (rad) | hidden | IK > 1 cm |", "|---|---|---|---|---|---|"]
+         "| set | pos Eq.12 (m) | mean dist (m) | quat Eq.13 | mean θ Eq.14 (rad) | hidden | IK > 1 cm | "
+         "traj. with a joint jump > 0.5 rad |", "|---|---|---|---|---|---|---|---|"]
     for k, v in res["data_quality"].items():
-        L.append(f"| {k} | {v['pos']:.4f} | {v['quat']:.4f} | {v['angle_mean']:.4f} | {v['hidden_fraction']:.3f} | "
-                 f"{v['ik_fail_fraction_1cm']:.3f} |")
+        L.append(f"| {k} | {v['pos']:.4f} | {v['pos_mean']:.4f} | {v['quat']:.4f} | {v['angle_mean']:.4f} | "
+                 f"{v['hidden_fraction']:.3f} | {v['ik_fail_fraction_1cm']:.3f} | "
+                 f"{v.get('jump_traj_fraction_0.5rad', float('nan')):.3f} |")
     L += ["", "## Table 1: training error (mean absolute, rad; wv in m)", "", "| component | error |", "|---|---|"]
     for k, v in res["table1_mean"].items():
         L.append(f"| {k} | {v:.3g} |")

@@ -44,13 +44,17 @@ def test_trajectory_ik_reaches_reachable_targets_within_limits():
     q_path = q_a + s * (q_b - q_a)
     ee = _fk(q_path)[2]
     elbow = jnp.tile(jnp.array([0.3, -0.5, -0.8]), (T, 1))
-    cfg = retarget.RetargetConfig(n_iters=4, n_init_iters=16, n_fallback_iters=4)
-    solve = jax.jit(lambda p, r, u: retarget.solve_trajectory(ROBOT, p, r, u, cfg))
+    # the defaults (what the data uses): heavier damping and the wrist-roll posture term trade exact tracking
+    # for continuous labels; one compile
+    solve = jax.jit(lambda p, r, u: retarget.solve_trajectory(ROBOT, p, r, u, retarget.RetargetConfig()))
     q, info = solve(ee[:, :3], ee[:, 3:], elbow)
     q = np.asarray(q)
     assert np.all(np.isfinite(q)) and np.all(q >= ROBOT.q_low - 1e-6) and np.all(q <= ROBOT.q_high + 1e-6)
-    assert float(np.max(info.pos_err)) < 2e-3 and float(np.max(info.rot_err)) < 1e-2
+    # the first sample (q_home's pose, rolls at 0: no posture bias) converges from q_home
+    assert float(info.pos_err[0]) < 2e-3 and float(info.rot_err[0]) < 2e-2
+    # along the path (w0, w2 up to 0.5 rad, pulled toward 0) within a centimetre and 0.1 rad
+    assert float(np.max(info.pos_err)) < 1e-2 and float(np.max(info.rot_err)) < 0.1
     got = _fk(jnp.asarray(q, jnp.float32))[2]
-    np.testing.assert_allclose(np.asarray(got[:, :3]), np.asarray(ee[:, :3]), atol=2e-3)
-    assert float(np.max(np.asarray(quat.angle_between(got[:, 3:], ee[:, 3:])))) < 1e-2
+    np.testing.assert_allclose(np.asarray(got[:, :3]), np.asarray(ee[:, :3]), atol=1e-2)
+    assert float(np.max(np.asarray(quat.angle_between(got[:, 3:], ee[:, 3:])))) < 0.1
     assert np.max(np.abs(np.diff(q, axis=0))) < 0.5  # continuous: warm-started

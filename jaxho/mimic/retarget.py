@@ -32,6 +32,24 @@ tracked solution is stuck at joint limits (residual above ``fallback_tol``) is r
 better result kept; this is off by default: the restarts land on other IK branches, and labels that jump
 between branches (wrist flips) make the human→joint mapping multi-valued and unlearnable (measured: with
 restarts 93 % of 8 s trajectories had a joint jump > 0.5 rad and every network regressed to the mean).
+
+Damping. Many tracked hand poses (the backswing, low or far reaches) are outside Baxter's workspace; with
+light damping (λ₁ = 1e-4) and large steps the warm-started solver chatters between joint limits there, and
+the labels jump by up to 1 rad from one tick to the next even without restarts. The defaults
+(λ₁ = 3e-2 m², steps ≤ 0.15 rad, 6 iterations per tick) trade a little convergence on reachable targets for
+continuity; measured on 16 clean 8 s rallies: trajectories with a jump > 0.5 rad 81 % → 12 %, RMS
+end-effector residual 10.2 → 6.3 cm (more iterations per tick make the chatter worse again).
+
+Wrist posture. With the hand's axis as the approach axis, a straight human wrist puts Baxter's wrist at its
+singularity (w1 ≈ 0), where only w0 + w2 is fixed: w0 − w2 drifted with the history and the two rolls ran
+into their ±3.06 limits and flipped (w0 and w2 spread over their whole range, std ≈ 2 rad, a third of the
+samples at a limit), so the same hand pose got labels a full turn apart. The end-effector step therefore
+carries a small posture term (``posture_gain`` μ on ``posture_joints``, w0 and w2, pulled toward 0):
+
+    Δq₁ = (Jᵀ J + λ₁ I + μ D)⁻¹ (Jᵀ e_pose − μ D q)
+
+which fixes the free combination and keeps the rolls mid-range (measured, 16 clean rallies: w0 / w2 std
+1.98 / 1.87 → 0.25 / 0.43 rad, none within 0.26 rad of a limit; RMS residual 6.3 → 4.2 cm).
 """
 
 from __future__ import annotations
@@ -63,14 +81,16 @@ class RetargetConfig:
     n_iters: int = flax.struct.field(pytree_node=False, default=6)
     n_init_iters: int = flax.struct.field(pytree_node=False, default=40)
     rot_weight: float = flax.struct.field(pytree_node=False, default=0.3)
-    lam_pose: float = flax.struct.field(pytree_node=False, default=1e-4)
+    lam_pose: float = flax.struct.field(pytree_node=False, default=3e-2)
     lam_elbow: float = flax.struct.field(pytree_node=False, default=1e-3)
     elbow_gain: float = flax.struct.field(pytree_node=False, default=0.1)
     limit_gain: float = flax.struct.field(pytree_node=False, default=0.05)
     max_null_step: float = flax.struct.field(pytree_node=False, default=0.03)
-    max_step: float = flax.struct.field(pytree_node=False, default=0.4)
+    max_step: float = flax.struct.field(pytree_node=False, default=0.15)
     fallback_tol: float = flax.struct.field(pytree_node=False, default=0.01)
     n_fallback_iters: int = flax.struct.field(pytree_node=False, default=0)
+    posture_gain: float = flax.struct.field(pytree_node=False, default=0.01)
+    posture_joints: tuple = flax.struct.field(pytree_node=False, default=(4, 6))
 
 
 @flax.struct.dataclass
@@ -155,13 +175,23 @@ def ik_step(robot: Robot, cfg: RetargetConfig, q, pos, rot, elbow_dir, null_on=T
     x = q[idx]
     eye6 = cfg.lam_pose * jnp.eye(6, dtype=dt)
 
-    def dls(Jm):
+    # posture term (posture_gain > 0): the wrist rolls are pulled toward 0 with weight mu, which fixes the
+    # otherwise free w0 - w2 at the wrist singularity (w1 ~ 0) and keeps the rolls away from their limits:
+    # dq = (J^T J + lam I + mu D)^-1 (J^T e - mu D x)
+    D = jnp.zeros((n,), dt).at[jnp.array(cfg.posture_joints, jnp.int32)].set(cfg.posture_gain)
+
+    def dls(Jm, free):
+        if cfg.posture_gain > 0:
+            Dm = D * free
+            A = Jm.T @ Jm + cfg.lam_pose * jnp.eye(n, dtype=dt) + jnp.diag(Dm)
+            return jnp.linalg.solve(A, Jm.T @ e - Dm * x)
         return Jm.T @ jnp.linalg.solve(Jm @ Jm.T + eye6, e)
 
-    dq1 = dls(J)
+    dq1 = dls(J, jnp.ones((n,), dt))
     # joints at a limit whose step points outward are frozen and the step recomputed (as jaxho.ik does)
     blocked = ((x <= lo) & (dq1 < 0)) | ((x >= hi) & (dq1 > 0))
-    dq1 = jnp.where(blocked, 0.0, dls(J * (~blocked)[None, :].astype(dt)))
+    free = (~blocked).astype(dt)
+    dq1 = jnp.where(blocked, 0.0, dls(J * free[None, :], free))
     # self-motion: the 1-D null space of the 6 x 7 Jacobian
     nvec = jnp.linalg.svd(J, full_matrices=True)[2][-1]  # (n,)
     # elbow task: the e1 origin moves with the joints proximal to it only
