@@ -50,14 +50,22 @@ def precomputed_model(y_seq):
 def real_motion(data_path: str, motion: int, predictor_path: Path):
     """A real giver motion placed in front of the robot: (landmarks (L, 12) 'camera' frame, R, t, y84 per sample,
     true y84, hands (L, 2, 3) robot frame, box width)."""
-    import jax.numpy as jnp
-
     from jaxho import predict
-    from jaxho.data import real, targets as tg
+    from jaxho.data import real
 
     task = real.load_task(data_path)
     if not 0 <= motion < len(task.targets):
         raise ValueError(f"motion must be in [0, {len(task.targets)}), got {motion}")
+    return real_scene(task, motion, predict.load_predictor(predictor_path))
+
+
+def real_scene(task, motion: int, predictor):
+    """:func:`real_motion` for motion ``motion`` of a loaded :class:`jaxho.data.real.HandoverTask`, with the goals
+    from ``predictor`` (a :class:`jaxho.predict.HandoverPredictor`) after every sample."""
+    import jax.numpy as jnp
+
+    from jaxho.data import targets as tg
+
     x = np.asarray(task.inputs[motion], np.float64)  # (L, 12) world frame, keypoints 7, 8, 14, 15
     point = np.asarray(task.targets[motion], np.float64)
     # rigid placement: the giver comes from +x toward the robot, handover point at a reachable spot
@@ -71,8 +79,7 @@ def real_motion(data_path: str, motion: int, predictor_path: Path):
     # Eq. 1 with the dataset's world frame as the 'camera' frame: c = Rᵀ l − Rᵀ t  <=>  R = Rzᵀ, t = point − Rzᵀ spot
     R = Rz.T
     t = point - Rz.T @ spot
-    pr = predict.load_predictor(predictor_path)
-    preds = pr.predict_all(x)  # (L, 3) world frame, after every sample
+    preds = predictor.predict_all(x)  # (L, 3) world frame, after every sample
     tcfg = tg.TargetConfig()
     half = 0.5 * 0.3  # default box half-width: s = 0.3 + offset
     L = len(x)
