@@ -50,6 +50,52 @@ def tick_latency(ctrl, q0, ds, n=600):
     return {"median_ms": float(np.median(ts)), "p99_ms": float(np.percentile(ts, 99)), "n": len(ts)}
 
 
+def three_policies(ctrl, q0, scfg, duration, lm, L, R, t, y_t, y_w, bw, model_params):
+    """One handover run three ways (ours, wait-then-move toward ``y_w``, oracle toward ``y_t``) in one vmap;
+    returns the :func:`jaxho.sim.metrics` dict with a leading axis of 3 (in :data:`NAMES` order)."""
+    ccfg = ctrl.cfg
+    seqs = jnp.stack([lm, sim.wait_landmarks(lm, L), lm])
+    consts = jnp.stack([jnp.zeros_like(y_t), y_w, y_t])
+    use = jnp.array([False, True, True])
+    gates = jnp.array([ccfg.speed_gate, -1.0, ccfg.speed_gate])
+    grasp = sim.grasp_poses(ctrl, q0, y_t)
+    t_stop = (L - 1) / 15.0
+
+    def run(seq, y, u, g):
+        out = ctrl.run(q0, seq, L, R, t, duration, speed_gate=g, model_params=(model_params, y, u))
+        return sim.metrics(scfg, out, grasp, t_stop, bw, ccfg.control_dt)
+
+    return jax.vmap(run)(seqs, consts, use, gates)
+
+
+def summarise(m: dict) -> tuple[dict, dict]:
+    """Per-policy table of concatenated metrics m (n, 3, ...) and the time saved against wait-then-move."""
+    table = {}
+    for j, name in enumerate(NAMES):
+        table[name] = {
+            "success_rate": float(m["success"][:, j].mean()),
+            "median_time_to_ready_s": float(np.median(m["time_to_ready"][:, j])),
+            "median_pos_err_at_stop_m": float(np.median(m["pos_err_stop"][:, j])),
+            "clear_rate": float(m["clear"][:, j].mean()),
+            "median_peak_joint_velocity": float(np.median(m["peak_joint_velocity"][:, j])),
+            "median_rms_jerk": float(np.median(m["rms_jerk"][:, j])),
+            "median_switches": float(np.median(m["n_switches"][:, j])),
+        }
+    both = np.isfinite(m["time_to_ready"][:, 0]) & np.isfinite(m["time_to_ready"][:, 1])
+    saved = m["time_to_ready"][both, 1] - m["time_to_ready"][both, 0]
+    return table, {"time_saved_vs_wait_median_s": float(np.median(saved)) if both.any() else None,
+                   "time_saved_n": int(both.sum())}
+
+
+def print_table(table: dict, res: dict) -> None:
+    print("\n| policy | success | median time to ready after stop (s) | median pos err at stop (m) | clear | median RMS jerk | switches |")
+    print("|---|---|---|---|---|---|---|")
+    for name, r in table.items():
+        print(f"| {name} | {r['success_rate']:.1%} | {r['median_time_to_ready_s']:+.2f} | {r['median_pos_err_at_stop_m']:.3f} | "
+              f"{r['clear_rate']:.1%} | {r['median_rms_jerk']:.0f} | {r['median_switches']:.0f} |")
+    print(f"time saved against wait-then-move (median over {res['time_saved_n']}): {res['time_saved_vs_wait_median_s']}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=1000)
@@ -83,18 +129,7 @@ def main(argv=None):
     def chunk(lm, L, R, t, y_t, bw):
         def one(lm, L, R, t, y_t, bw):
             y_w = sim.wait_inputs(lm, L, R, t, tcfg, scfg.wait_tau)
-            seqs = jnp.stack([lm, sim.wait_landmarks(lm, L), lm])
-            consts = jnp.stack([jnp.zeros_like(y_t), y_w, y_t])
-            use = jnp.array([False, True, True])
-            gates = jnp.array([ccfg.speed_gate, -1.0, ccfg.speed_gate])
-            grasp = sim.grasp_poses(ctrl, q0, y_t)
-            t_stop = (L - 1) / 15.0
-
-            def run(seq, y, u, g):
-                out = ctrl.run(q0, seq, L, R, t, args.duration, speed_gate=g, model_params=(model.params, y, u))
-                return sim.metrics(scfg, out, grasp, t_stop, bw, ccfg.control_dt)
-
-            return jax.vmap(run)(seqs, consts, use, gates)
+            return three_policies(ctrl, q0, scfg, args.duration, lm, L, R, t, y_t, y_w, bw, model.params)
 
         return jax.vmap(one)(lm, L, R, t, y_t, bw)
 
@@ -109,29 +144,9 @@ def main(argv=None):
         print(f"  {done}/{args.n} handovers ({el:.0f} s, {done / el:.1f} handovers/s incl. compile)", flush=True)
     wall = time.perf_counter() - t0
     m = {k: np.concatenate([c[k] for c in ms]) for k in ms[0]}
-    table = {}
-    for j, name in enumerate(NAMES):
-        ready = m["time_to_ready"][:, j]
-        table[name] = {
-            "success_rate": float(m["success"][:, j].mean()),
-            "median_time_to_ready_s": float(np.median(ready)),
-            "median_pos_err_at_stop_m": float(np.median(m["pos_err_stop"][:, j])),
-            "clear_rate": float(m["clear"][:, j].mean()),
-            "median_peak_joint_velocity": float(np.median(m["peak_joint_velocity"][:, j])),
-            "median_rms_jerk": float(np.median(m["rms_jerk"][:, j])),
-            "median_switches": float(np.median(m["n_switches"][:, j])),
-        }
-    both = np.isfinite(m["time_to_ready"][:, 0]) & np.isfinite(m["time_to_ready"][:, 1])
-    saved = m["time_to_ready"][both, 1] - m["time_to_ready"][both, 0]
-    res.update({"n": args.n, "wall_s": wall, "handovers_per_s": args.n / wall, "table": table,
-                "time_saved_vs_wait_median_s": float(np.median(saved)) if both.any() else None,
-                "time_saved_n": int(both.sum())})
-    print("\n| policy | success | median time to ready after stop (s) | median pos err at stop (m) | clear | median RMS jerk | switches |")
-    print("|---|---|---|---|---|---|---|")
-    for name, r in table.items():
-        print(f"| {name} | {r['success_rate']:.1%} | {r['median_time_to_ready_s']:+.2f} | {r['median_pos_err_at_stop_m']:.3f} | "
-              f"{r['clear_rate']:.1%} | {r['median_rms_jerk']:.0f} | {r['median_switches']:.0f} |")
-    print(f"time saved against wait-then-move (median over {res['time_saved_n']}): {res['time_saved_vs_wait_median_s']}")
+    table, saved = summarise(m)
+    res.update({"n": args.n, "wall_s": wall, "handovers_per_s": args.n / wall, "table": table, **saved})
+    print_table(table, res)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(res, indent=1))
 

@@ -25,14 +25,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import machine_info  # noqa: E402
+from closed_loop_eval import NAMES, print_table, summarise, three_policies  # noqa: E402,F401
 
 from jaxho import control, predict, robots, sim  # noqa: E402
-from jaxho.data import real, targets as tg  # noqa: E402
+from jaxho.data import real  # noqa: E402
 from jaxho.demo import precomputed_model, real_scene  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "experiments" / "results"
-NAMES = ("ours", "wait-then-move", "oracle")
 TAU = 81  # index of τ in the D_a layout (start 3, goal 3, 25×3 weights, τ, β, s)
 DEFAULT_DATA = os.environ.get("JAXHO_HANDOVER_DATA", str(ROOT.parent / "shared" / "data" / "dynamic_handover" / "handovers_dev.npz"))
 
@@ -71,7 +71,7 @@ def main(argv=None):
 
     robot = robots.load("nextage")
     q0 = jnp.asarray(robot.q_home)
-    ccfg, scfg, tcfg = control.ControllerConfig(), sim.SimConfig(), tg.TargetConfig()
+    ccfg, scfg = control.ControllerConfig(), sim.SimConfig()
     model = precomputed_model(yseq[0])
     ctrl = control.Controller(robot, sim.with_constant(model), ccfg)
     duration = float((Lmax - 1) / 15.0 + scfg.tail)
@@ -83,18 +83,7 @@ def main(argv=None):
             # wait-then-move: the predictor's goal after the last sample (the hand the giver holds out), τ of the
             # synthetic baseline; the third-order DMP is time-scale invariant, so only the τ entry changes
             y_w = ys[L - 1].at[TAU].set(scfg.wait_tau)
-            seqs = jnp.stack([lm, sim.wait_landmarks(lm, L), lm])
-            consts = jnp.stack([jnp.zeros_like(y_t), y_w, y_t])
-            use = jnp.array([False, True, True])
-            gates = jnp.array([ccfg.speed_gate, -1.0, ccfg.speed_gate])
-            grasp = sim.grasp_poses(ctrl, q0, y_t)
-            t_stop = (L - 1) / 15.0
-
-            def run(seq, y, u, g):
-                out = ctrl.run(q0, seq, L, R, t, duration, speed_gate=g, model_params=(ys, y, u))
-                return sim.metrics(scfg, out, grasp, t_stop, bw, ccfg.control_dt)
-
-            return jax.vmap(run)(seqs, consts, use, gates)
+            return three_policies(ctrl, q0, scfg, duration, lm, L, R, t, y_t, y_w, bw, ys)
 
         return jax.vmap(one)(lm, L, R, t, y_t, ys, bw)
 
@@ -111,28 +100,10 @@ def main(argv=None):
         print(f"  {sl.stop}/{n} motions ({el:.0f} s incl. compile)", flush=True)
     wall = time.perf_counter() - t0
     m = {k: np.concatenate([c[k] for c in ms]) for k in ms[0]}
-    table = {}
-    for j, name in enumerate(NAMES):
-        table[name] = {
-            "success_rate": float(m["success"][:, j].mean()),
-            "median_time_to_ready_s": float(np.median(m["time_to_ready"][:, j])),
-            "median_pos_err_at_stop_m": float(np.median(np.max(m["pos_err_stop"][:, j], -1))),
-            "clear_rate": float(m["clear"][:, j].mean()),
-            "median_rms_jerk": float(np.median(m["rms_jerk"][:, j])),
-            "median_switches": float(np.median(m["n_switches"][:, j])),
-        }
-    both = np.isfinite(m["time_to_ready"][:, 0]) & np.isfinite(m["time_to_ready"][:, 1])
-    saved = m["time_to_ready"][both, 1] - m["time_to_ready"][both, 0]
+    table, saved = summarise(m)
     res = {"machine": info, "n": n, "split": "validation (jaxho.data.real.split_indices defaults)",
-           "predictor": args.predictor, "wall_s": wall, "table": table,
-           "time_saved_vs_wait_median_s": float(np.median(saved)) if both.any() else None,
-           "time_saved_n": int(both.sum())}
-    print("\n| policy | success | median time to ready after stop (s) | median worse-gripper pos err at stop (m) | clear | median RMS jerk | switches |")
-    print("|---|---|---|---|---|---|---|")
-    for name, r in table.items():
-        print(f"| {name} | {r['success_rate']:.1%} | {r['median_time_to_ready_s']:+.2f} | {r['median_pos_err_at_stop_m']:.3f} | "
-              f"{r['clear_rate']:.1%} | {r['median_rms_jerk']:.0f} | {r['median_switches']:.0f} |")
-    print(f"time saved against wait-then-move (median over {res['time_saved_n']}): {res['time_saved_vs_wait_median_s']}")
+           "predictor": args.predictor, "wall_s": wall, "table": table, **saved}
+    print_table(table, res)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(res, indent=1))
 

@@ -59,12 +59,25 @@ def real_motion(data_path: str, motion: int, predictor_path: Path):
     return real_scene(task, motion, predict.load_predictor(predictor_path))
 
 
-def real_scene(task, motion: int, predictor):
+def real_scene(task, motion: int, predictor, spot=None):
     """:func:`real_motion` for motion ``motion`` of a loaded :class:`jaxho.data.real.HandoverTask`, with the goals
-    from ``predictor`` (a :class:`jaxho.predict.HandoverPredictor`) after every sample."""
+    from ``predictor`` (a :class:`jaxho.predict.HandoverPredictor`) after every sample.
+
+    The motion is moved rigidly (a yaw and a shift) so that the giver comes from +x and the true handover point
+    lands on ``spot`` (robot frame, (3,)); by default a spot drawn for this motion index (deterministic) from the
+    synthetic scenes' handover region, so the robot has to move from its home pose.
+    """
     import jax.numpy as jnp
 
     from jaxho.data import targets as tg
+    from jaxho.data.synthetic import SceneConfig
+
+    if spot is None:
+        sc, rng = SceneConfig(), np.random.default_rng(motion)
+        spot = np.array([rng.uniform(*sc.goal_x), rng.uniform(*sc.goal_y), rng.uniform(*sc.goal_z)])
+    spot = np.asarray(spot, np.float64)
+    if spot.shape != (3,) or not np.all(np.isfinite(spot)):
+        raise ValueError(f"spot must be a finite (3,) position, got {spot!r}")
 
     x = np.asarray(task.inputs[motion], np.float64)  # (L, 12) world frame, keypoints 7, 8, 14, 15
     point = np.asarray(task.targets[motion], np.float64)
@@ -74,7 +87,6 @@ def real_scene(task, motion: int, predictor):
     yaw = np.arctan2(d[1], d[0])
     c, s = np.cos(-yaw), np.sin(-yaw)
     Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-    spot = np.array([0.52, 0.0, 1.05])
     to_robot = lambda p: (p - point) @ Rz.T + spot  # world -> robot frame
     # Eq. 1 with the dataset's world frame as the 'camera' frame: c = Rᵀ l − Rᵀ t  <=>  R = Rzᵀ, t = point − Rzᵀ spot
     R = Rz.T

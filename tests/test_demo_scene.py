@@ -26,13 +26,16 @@ def test_real_scene_places_the_handover_point_in_front_of_the_robot():
     x = np.concatenate([path + rng.normal(0, 0.05, (L, 3)) for _ in range(4)], 1).astype(np.float32)
     task = real.HandoverTask(names=("m0",), inputs=(x,), targets=point[None], handover_frame=np.array([L - 1]),
                              giver_hand=np.array([15]), receiver_hand=np.array([8]))
-    lm, R, t, y_seq, y_true, hands, bw = real_scene(task, 0, _Oracle(point))
+    lm, R, t, y_seq, y_true, hands, bw = real_scene(task, 0, _Oracle(point), spot=[0.4, 0.1, 1.0])
     assert lm.shape == (L, 12) and y_seq.shape == (L, 84) and y_true.shape == (84,) and hands.shape == (L, 2, 3)
     # Eq. 1 with (R, t) maps the true point onto the reachable spot, and the giver approaches from +x
     c = to_robot_frame(np.concatenate([point] * 4)[None], R, t)[0].reshape(4, 3)
-    np.testing.assert_allclose(c[0], [0.52, 0.0, 1.05], atol=1e-5)
+    np.testing.assert_allclose(c[0], [0.4, 0.1, 1.0], atol=1e-5)
+    # the default spot is deterministic per motion and inside the synthetic handover region
+    a, b = real_scene(task, 0, _Oracle(point))[1:3], real_scene(task, 0, _Oracle(point))[1:3]
+    np.testing.assert_array_equal(a[1], b[1])
     c0 = to_robot_frame(lm[:1], R, t)[0].reshape(4, 3).mean(0)
-    assert c0[0] > 1.0 and abs(c0[1]) < 0.3
+    assert c0[0] > 1.0 and abs(c0[1] - 0.1) < 0.3
     # an oracle predictor gives the true D_a goal at every sample
     goal = slice(3, 6)
     np.testing.assert_allclose(y_seq[:, goal], np.repeat(y_true[None, goal], L, 0), atol=1e-5)
