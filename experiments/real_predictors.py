@@ -8,11 +8,18 @@ both ensembles and the two reference baselines on the validation part at 20/40/6
 experiments/results/real_predictors.json + real_predictors.png, and (with --ship) the checkpoints
 checkpoints/dynamic_handover_{lstm,transformer}/.
 
-The target after sample t is the handover point relative to the right hand at t (scaled by 0.1 m). The loss is
-the Euclidean error in metres, weighted per motion: half of a motion's weight spread evenly over all its
-prefixes, half on the five prefixes the task scores (ceil(f·(h+1)), f = 20..100 %), so the network sees every
-prefix but is not dominated by mid-motion ones. Augmentation keeps the scene physical: a small rotation about
-the vertical axis through the scene centre and a small translation of the whole scene (inputs and target
+The shipped LSTM (``--head anchor --feature-set 2 --center geomedian --share-weights 1,1,1,2,2``, see
+BENCHMARKS.md) decodes the network's output after sample t as a gate between a prior point (the geometric
+median of the training handover points) and the right hand + the typical hand-to-handover-point offset, plus a
+residual (jaxho.predict.decode). The loss is the Euclidean error in metres, weighted per motion: a share
+(1 − eval_share) of a motion's weight spread evenly over all its prefixes, the rest on the five prefixes the
+task scores (ceil(f·(h+1)), f = 20..100 %, in proportion to ``--share-weights``), so the network sees every
+prefix but is not dominated by mid-motion ones. Weighting the 80 and 100 % prefixes twice trades error at
+40-60 % for error at 100 % (the net cannot tell the handover frame from the ones just before it).
+``--salt`` picks another deterministic split, for cross-validating choices. The shipped LSTM uses these
+options; the shipped transformer (v1) the defaults ("hand" head: the point relative to the current right hand,
+feature set 1, equal share weights). Augmentation keeps the scene physical: a small rotation about the
+vertical axis through the scene centre and a small translation of the whole scene (inputs and target
 together), plus smooth per-keypoint jitter like the tracker's.
 """
 
@@ -23,6 +30,7 @@ import json
 import os
 import platform
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -53,6 +61,7 @@ def pad_task(task: real.HandoverTask):
 
 
 LEFT_ARM_FEATURES = np.r_[0:6, 12:18, 24:30, 36:39]  # positions, velocities, displacements, forearm of 7, 8
+TIME_FEATURE = 42  # the elapsed-time column of jaxho.predict.frame_features
 
 
 def time_warp(task: real.HandoverTask, scales) -> real.HandoverTask:
@@ -74,13 +83,16 @@ def time_warp(task: real.HandoverTask, scales) -> real.HandoverTask:
     return real.HandoverTask(tuple(names), tuple(inputs), np.asarray(targets), z, z, z)
 
 
-def loss_weights(lens: np.ndarray, T: int, eval_share: float) -> np.ndarray:
-    """(M, T): per motion, (1 − eval_share) spread over its prefixes + eval_share over the scored ones."""
+def loss_weights(lens: np.ndarray, T: int, eval_share: float, share_weights=None) -> np.ndarray:
+    """(M, T): per motion, (1 − eval_share) spread over its prefixes + eval_share over the scored ones
+    (split between the five scored prefixes in proportion to ``share_weights``, default equal)."""
+    sw = np.ones(len(real.FRACTIONS)) if share_weights is None else np.asarray(share_weights, np.float64)
+    sw = sw / sw.sum()
     W = np.zeros((len(lens), T), np.float32)
     for i, n in enumerate(lens):
         W[i, :n] += (1.0 - eval_share) / n
-        for f in real.FRACTIONS:
-            W[i, real.prefix_length(f, n) - 1] += eval_share / len(real.FRACTIONS)
+        for f, w in zip(real.FRACTIONS, sw):
+            W[i, real.prefix_length(f, n) - 1] += eval_share * w
     return W
 
 
@@ -90,24 +102,40 @@ def eval_index(lens: np.ndarray) -> np.ndarray:
 
 
 def feature_config(X: np.ndarray, lens: np.ndarray, Y: np.ndarray, vel_lag: int, left_arm: bool = True,
-                   head: str = "hand") -> P.FeatureConfig:
-    """Statistics from the training motions only."""
-    center = Y.mean(0)
+                   head: str = "hand", feature_set: int = 1, center: str = "mean") -> P.FeatureConfig:
+    """Statistics from the training motions only.
+
+    center: "mean" (the mean handover point) or "geomedian" (their geometric median, the point of least mean
+    Euclidean distance: the best constant prediction under the task's metric), the prior of the gated heads.
+    """
+    center = Y.mean(0) if center == "mean" else geometric_median(Y)
     fill = X[:, 0].mean(0)
     time_scale = 2.5  # seconds: typical onset-to-handover time, so the time feature is O(1)
-    allf = P.raw_features_np(X, vel_lag)  # (M, T, F), one vmapped pass
+    allf = P.raw_features_np(X, vel_lag, center=center, feature_set=feature_set)  # (M, T, F), one vmapped pass
     raw = np.concatenate([allf[i, : lens[i]] for i in range(len(lens))])
-    # the raw centre is 0 (features are computed with centre 0 there): positions need the centre removed
-    raw[:, :12] -= np.tile(center, 4)
-    raw[:, -1] /= time_scale
+    raw[:, TIME_FEATURE] /= time_scale
     mean, std = raw.mean(0), raw.std(0) + 1e-3
-    mask = np.ones(P.n_features(), np.float32)
+    mask = np.ones(P.n_features(feature_set), np.float32)
     if not left_arm:
         mask[LEFT_ARM_FEATURES] = 0.0
+    # X is padded with each motion's last sample, so X[:, -1] is the handover frame
+    hand_offset = (Y - X[:, -1, P.RIGHT_HAND]).mean(0) if head == "anchor" else None
     return P.FeatureConfig(center=center.astype(np.float32), fill=fill.astype(np.float32),
                            feat_mean=mean.astype(np.float32), feat_std=std.astype(np.float32),
                            target_scale=0.1, vel_lag=vel_lag, time_scale=time_scale,
-                           feat_mask=None if left_arm else mask, head=head)
+                           feat_mask=None if left_arm else mask, head=head,
+                           hand_offset=None if hand_offset is None else hand_offset.astype(np.float32),
+                           feature_set=feature_set)
+
+
+def geometric_median(Y: np.ndarray, iters: int = 200) -> np.ndarray:
+    """Weiszfeld iterations from the mean: argmin_p Σ ‖Y_i − p‖, Y: (M, 3) → (3,)."""
+    Y = np.asarray(Y, np.float64)
+    g = Y.mean(0)
+    for _ in range(iters):
+        w = 1.0 / np.maximum(np.linalg.norm(Y - g, axis=1), 1e-6)
+        g = (Y * w[:, None]).sum(0) / w.sum()
+    return g
 
 
 def rotz(theta):
@@ -208,25 +236,28 @@ def stack(trees):
 
 def run_kind(kind, task_tr, task_va, args, log):
     Xtr, Ltr, Ytr = pad_task(task_tr)
-    fc = feature_config(Xtr, Ltr, Ytr, args.vel_lag, left_arm=args.left_arm, head=args.head)
+    fc = feature_config(Xtr, Ltr, Ytr, args.vel_lag, left_arm=args.left_arm, head=args.head,
+                        feature_set=args.feature_set, center=args.center)
+    nf = P.n_features(args.feature_set)
     if args.warp > 0:
         scales = [1.0] + [float(v) for v in np.linspace(1 - args.warp, 1 + args.warp, 4)]
         Xtr, Ltr, Ytr = pad_task(time_warp(task_tr, scales))
     Xva, Lva, Yva = pad_task(task_va)
-    Wtr = loss_weights(Ltr, Xtr.shape[1], args.eval_share)
+    sw = None if args.share_weights is None else [float(v) for v in args.share_weights.split(",")]
+    Wtr = loss_weights(Ltr, Xtr.shape[1], args.eval_share, sw)
     Iva = eval_index(Lva)
     if kind == "lstm":
-        cfg = dict(kind="lstm", n_in=P.n_features(), n_out=P.HEADS[args.head], hidden=args.hidden, n_layers=3,
+        cfg = dict(kind="lstm", n_in=nf, n_out=P.HEADS[args.head], hidden=args.hidden, n_layers=3,
                    mlp=[args.hidden], activation="relu", dropout=args.dropout)
     else:
-        cfg = dict(kind="transformer", n_in=P.n_features(), n_out=P.HEADS[args.head], d_model=args.hidden, n_layers=4,
+        cfg = dict(kind="transformer", n_in=nf, n_out=P.HEADS[args.head], d_model=args.hidden, n_layers=4,
                    n_heads=4, ff_dim=2 * args.hidden, mlp=[args.hidden], activation="relu", dropout=args.dropout)
     cfg = models.normalize_config(cfg)
     module = models.build(cfg)
     data = tuple(map(jnp.asarray, (Xtr, Ltr, Ytr, Wtr, Xva, Iva, Yva)))
     members, info = [], []
     for m in range(args.members):
-        init = module.init(jax.random.PRNGKey(args.seed * 100 + m), jnp.zeros((1, 2, P.n_features())))
+        init = module.init(jax.random.PRNGKey(args.seed * 100 + m), jnp.zeros((1, 2, nf)))
         score, params, it, e = train_member(module, init, fc, data, args, args.seed * 100 + m, log)
         log(f"{kind} member {m}: best step {it}, val mean {score * 100:.2f} cm")
         members.append(params)
@@ -262,12 +293,16 @@ def main(argv=None):
     ap.add_argument("--jitter", type=float, default=0.003, help="metres, std per keypoint (smooth)")
     ap.add_argument("--vel-lag", type=int, default=2)
     ap.add_argument("--head", default="hand", choices=sorted(P.HEADS), help="output decoding, see jaxho.predict")
+    ap.add_argument("--feature-set", type=int, default=1, choices=(1, 2), help="see jaxho.predict.n_features")
+    ap.add_argument("--center", default="mean", choices=("mean", "geomedian"), help="prior point of the gated heads")
     ap.add_argument("--left-arm", action="store_true", help="keep the left-arm features (off by default)")
     ap.add_argument("--warp", type=float, default=0.15, help="time-warp copies at speed 1 ± warp (0: none)")
     ap.add_argument("--eval-share", type=float, default=0.7)
+    ap.add_argument("--share-weights", default=None, help="loss weights of the 20..100 %% prefixes, e.g. 1,1,1,1,2")
     ap.add_argument("--eval-every", type=int, default=20)
     ap.add_argument("--ema", type=float, default=0.9, help="decay of the parameter average that is evaluated")
     ap.add_argument("--val-fraction", type=float, default=real.DEFAULT_VAL_FRACTION)
+    ap.add_argument("--salt", default=real.DEFAULT_SPLIT_SALT, help="split salt (other salts: cross-validation)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--ship", action="store_true", help="write checkpoints/dynamic_handover_<kind>/")
     ap.add_argument("--tag", default="real_predictors")
@@ -284,7 +319,7 @@ def main(argv=None):
         logf.flush()
 
     task = real.load_task(args.data)
-    tr, va = real.split_indices(task.names, args.val_fraction)
+    tr, va = real.split_indices(task.names, args.val_fraction, args.salt)
     task_tr, task_va = task.subset(tr), task.subset(va)
     log(f"{len(tr)} training / {len(va)} validation motions; args {vars(args)}")
 
@@ -295,7 +330,7 @@ def main(argv=None):
     }
     log("baselines on validation: " + json.dumps({k: [round(v * 100, 1) for v in b] for k, b in base.items()}))
     results = {"fractions": list(real.FRACTIONS), "n_train": len(tr), "n_val": len(va),
-               "split": {"val_fraction": args.val_fraction, "salt": real.DEFAULT_SPLIT_SALT},
+               "split": {"val_fraction": args.val_fraction, "salt": args.salt},
                "baselines_val_mean_m": base, "args": vars(args), "models": {},
                "machine": {"platform": platform.platform(), "python": sys.version.split()[0],
                            "jax": jax.__version__, "cpus": os.cpu_count()}}
@@ -317,8 +352,9 @@ def main(argv=None):
         t0 = time.time()
         cfg, params, fc, info = run_kind(kind, task_tr, task_va, args, log)
         train_s = time.time() - t0
-        out = ROOT / "checkpoints" / f"dynamic_handover_{kind}" if args.ship else RESULTS / f"_tmp_{kind}"
-        extra = {"trained_on": f"{len(tr)} motions of handovers_dev.npz (split salt {real.DEFAULT_SPLIT_SALT})",
+        tmp = Path(tempfile.gettempdir()) / f"jaxho_{args.tag}_{kind}"
+        out = ROOT / "checkpoints" / f"dynamic_handover_{kind}" if args.ship else tmp
+        extra = {"trained_on": f"{len(tr)} motions of handovers_dev.npz (split salt {args.salt})",
                  "members": info, "script": "experiments/real_predictors.py", "args": vars(args)}
         P.save_predictor(out, cfg, params, fc, extra)
         pred = P.load_predictor(out)
@@ -326,7 +362,8 @@ def main(argv=None):
         size = sum(f.stat().st_size for f in out.iterdir())
         results["models"][kind] = {"val_mean_m": errs.mean(1).tolist(), "val_median_m": np.median(errs, 1).tolist(),
                                    "members": info, "train_seconds": train_s, "checkpoint_bytes": size,
-                                   "config": cfg, "checkpoint": str(out.relative_to(ROOT))}
+                                   "config": cfg,
+                                   "checkpoint": str(out.relative_to(ROOT)) if out.is_relative_to(ROOT) else str(out)}
         log(f"{kind} ensemble on validation: " + " ".join(f"{v * 100:5.1f}" for v in errs.mean(1))
             + f"  (train {train_s:.0f}s, checkpoint {size / 1e6:.2f} MB)")
     (RESULTS / f"{args.tag}.json").write_text(json.dumps(results, indent=1))

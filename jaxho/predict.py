@@ -9,11 +9,15 @@ Pipeline (all of it stored in the checkpoint's ``config.json``, so :func:`load_p
 1. **Dropouts** (NaN or inf): each keypoint holds its last finite value; a keypoint never seen yet takes its
    training-set mean at frame 0 (``fill``). Causal, so batch and streaming agree.
 2. **Features** per frame t (:func:`frame_features`): positions relative to a scene centre; velocities over
-   ``vel_lag`` frames; displacement since frame 0; the two forearm directions (hand − wrist); elapsed time.
-   Standardised with the training statistics ``feat_mean``/``feat_std``; ``feat_mask`` switches features off.
+   ``vel_lag`` frames; displacement since frame 0; the two forearm directions (hand − wrist); elapsed time;
+   with ``feature_set`` 2 also the right hand's speed, distance to the scene centre, distance moved since
+   frame 0 and its velocity over ``LONG_LAG_FACTOR · vel_lag`` frames (+ norm). Standardised with the training
+   statistics ``feat_mean``/``feat_std``; ``feat_mask`` switches features off.
 3. **Network**: an ensemble of ``jaxho.models`` sequence models (LSTM or causal transformer) predicting after
-   every sample either the handover point relative to the current right hand (head "hand") or a gate between
-   the prior mean point and the current right hand plus a residual (head "gated"); see :func:`decode`.
+   every sample either the handover point relative to the current right hand (head "hand"), a gate between
+   the prior point and the current right hand plus a residual (head "gated"), or a gate between the prior
+   point and the right hand + the typical hand-to-handover-point offset plus a residual (head "anchor");
+   see :func:`decode`.
 4. **Output** = the mean over the ensemble of the decoded points.
 
 Checkpoint folder: ``config.json`` (``{"format": ..., "model": <jaxho.models config>, "n_members": K,
@@ -62,6 +66,17 @@ class FeatureConfig:
     time_scale: float = flax.struct.field(pytree_node=False, default=1.0)
     feat_mask: Any = None  # (F,) 0/1: features switched off (set to 0 after standardising); None = all on
     head: str = flax.struct.field(pytree_node=False, default="hand")
+    hand_offset: Any = None  # (3,) head "anchor": training mean of (handover point − right hand at the handover)
+    feature_set: int = flax.struct.field(pytree_node=False, default=1)  # 1: 43 features; 2: + 7 right-hand ones
+
+    @property
+    def n_features(self) -> int:
+        return n_features(self.feature_set)
+
+    @property
+    def max_lag(self) -> int:
+        """Samples of history a feature row needs (streaming keeps this many)."""
+        return self.vel_lag * (LONG_LAG_FACTOR if self.feature_set >= 2 else 1)
 
     def to_json(self) -> dict:
         return {
@@ -74,6 +89,8 @@ class FeatureConfig:
             "time_scale": float(self.time_scale),
             "feat_mask": None if self.feat_mask is None else np.asarray(self.feat_mask, np.float64).tolist(),
             "head": self.head,
+            "hand_offset": None if self.hand_offset is None else np.asarray(self.hand_offset, np.float64).tolist(),
+            "feature_set": int(self.feature_set),
         }
 
     @staticmethod
@@ -89,20 +106,27 @@ class FeatureConfig:
             time_scale=float(d.get("time_scale", 1.0)),
             feat_mask=None if d.get("feat_mask") is None else arr("feat_mask"),
             head=str(d.get("head", "hand")),
+            hand_offset=None if d.get("hand_offset") is None else arr("hand_offset", 3),
+            feature_set=int(d.get("feature_set", 1)),
         )
+        if fc.feature_set not in (1, 2):
+            raise ValueError(f"config features: feature_set must be 1 or 2, got {fc.feature_set}")
         if fc.head not in HEADS:
             raise ValueError(f"config features: head must be one of {sorted(HEADS)}, got {fc.head!r}")
-        if fc.feat_mean.shape != fc.feat_std.shape or fc.feat_mean.shape[0] != n_features():
-            raise ValueError(f"config features: feat_mean/feat_std must be ({n_features()},)")
+        if fc.head == "anchor" and fc.hand_offset is None:
+            raise ValueError("config features: head 'anchor' needs hand_offset (3,)")
+        nf = fc.n_features
+        if fc.feat_mean.shape != fc.feat_std.shape or fc.feat_mean.shape[0] != nf:
+            raise ValueError(f"config features: feat_mean/feat_std must be ({nf},)")
         if fc.feat_mask is not None and fc.feat_mask.shape != fc.feat_mean.shape:
-            raise ValueError(f"config features: feat_mask must be ({n_features()},)")
+            raise ValueError(f"config features: feat_mask must be ({nf},)")
         if not np.all(np.asarray(fc.feat_std) > 0):
             raise ValueError("config features: feat_std must be positive")
         return fc
 
 
 #: Output heads: network outputs per member and how they decode to a point (see :func:`decode`).
-HEADS = {"hand": 3, "gated": 4}
+HEADS = {"hand": 3, "gated": 4, "anchor": 4}
 GATE_SHIFT = 3.0  # the gate starts near 0 (σ(−3) ≈ 0.05): an untrained or unsure network gives the prior
 
 
@@ -112,17 +136,31 @@ def decode(fc: FeatureConfig, hand: jax.Array, out: jax.Array) -> jax.Array:
     "hand":  point = hand + target_scale · out
     "gated": point = c + σ(out₀ − 3) · (hand − c) + target_scale · out₁..₃, c = ``center`` (the training mean
              handover point): a learned blend between the prior and the current hand, plus a residual.
+    "anchor": as "gated" with the anchor hand + o in place of the hand, o = ``hand_offset`` (the training mean of
+             handover point − hand at the handover frame), so that a closed gate (≈ 0) gives the prior mean
+             point and an open gate (1) gives "the handing hand + the typical hand-to-midpoint offset".
     """
     if fc.head == "hand":
         return hand + fc.target_scale * out
     c = jnp.asarray(fc.center, hand.dtype)
     g = jax.nn.sigmoid(out[..., :1] - GATE_SHIFT)
-    return c + g * (hand - c) + fc.target_scale * out[..., 1:4]
+    anchor = hand
+    if fc.head == "anchor":
+        anchor = hand + jnp.asarray(fc.hand_offset, hand.dtype)
+    return c + g * (anchor - c) + fc.target_scale * out[..., 1:4]
 
 
-def n_features() -> int:
-    """Width F of :func:`frame_features`: 12 positions + 12 velocities + 12 displacements + 6 forearms + 1 time."""
-    return 43
+LONG_LAG_FACTOR = 3  # feature set 2: the slow velocity is taken over LONG_LAG_FACTOR · vel_lag frames
+
+
+def n_features(feature_set: int = 1) -> int:
+    """Width F of :func:`frame_features`.
+
+    Set 1: 12 positions + 12 velocities + 12 displacements + 6 forearms + 1 time = 43.
+    Set 2: set 1 + 7 of the right hand: speed, distance to the scene centre, distance moved since frame 0,
+    velocity over LONG_LAG_FACTOR · vel_lag frames (3) and its norm = 50.
+    """
+    return 43 if feature_set == 1 else 50
 
 
 def fill_dropouts(x: jax.Array, fill: jax.Array) -> jax.Array:
@@ -154,11 +192,14 @@ def frame_features(x: jax.Array, fc: FeatureConfig, t0: jax.Array | int = 0) -> 
     idx = jnp.arange(T)
     prev = x[jnp.maximum(idx - lag, 0)]
     steps = jnp.minimum(idx, lag)
-    return _features_from_parts(x, prev, steps, x[0], idx + t0, fc)
+    llag = fc.max_lag
+    prev_long = x[jnp.maximum(idx - llag, 0)]
+    steps_long = jnp.minimum(idx, llag)
+    return _features_from_parts(x, prev, steps, x[0], idx + t0, fc, prev_long, steps_long)
 
 
-def _features_from_parts(x, prev, steps, first, t_index, fc: FeatureConfig):
-    """x, prev: (..., 12); steps, t_index: (...,) ints; first: (12,) → (..., F)."""
+def _features_from_parts(x, prev, steps, first, t_index, fc: FeatureConfig, prev_long=None, steps_long=None):
+    """x, prev, prev_long: (..., 12); steps, steps_long, t_index: (...,) ints; first: (12,) → (..., F)."""
     dtype = x.dtype
     center = jnp.tile(jnp.asarray(fc.center, dtype), 4)
     denom = jnp.maximum(steps, 1).astype(dtype)[..., None] * DT
@@ -166,19 +207,35 @@ def _features_from_parts(x, prev, steps, first, t_index, fc: FeatureConfig):
     disp = x - first
     fore = jnp.concatenate([x[..., 3:6] - x[..., 0:3], x[..., 9:12] - x[..., 6:9]], axis=-1) * 5.0
     t = (t_index.astype(dtype) * DT / fc.time_scale)[..., None]
-    f = jnp.concatenate([x - center, vel, disp, fore, t], axis=-1)
+    parts = [x - center, vel, disp, fore, t]
+    if fc.feature_set >= 2:
+        rh, c = x[..., RIGHT_HAND], center[:3]
+        dl = jnp.maximum(steps_long, 1).astype(dtype)[..., None] * DT
+        vlong = jnp.where((steps_long > 0)[..., None], (rh - prev_long[..., RIGHT_HAND]) / dl, 0.0)
+        parts += [_norm(vel[..., RIGHT_HAND]), _norm(rh - c), _norm(disp[..., RIGHT_HAND]), vlong, _norm(vlong)]
+    f = jnp.concatenate(parts, axis=-1)
     f = (f - jnp.asarray(fc.feat_mean, dtype)) / jnp.asarray(fc.feat_std, dtype)
     if fc.feat_mask is not None:
         f = f * jnp.asarray(fc.feat_mask, dtype)
     return f
 
 
-def raw_features_np(x: np.ndarray, vel_lag: int) -> np.ndarray:
-    """Unstandardised features of finite sequences (for computing statistics), x: (*B, T, 12) → (*B, T, F)."""
+def _norm(v):
+    """Euclidean norm over the last axis, keeping it (…, 1); smooth at 0."""
+    return jnp.sqrt(jnp.sum(v * v, axis=-1, keepdims=True) + 1e-8)
+
+
+def raw_features_np(x: np.ndarray, vel_lag: int, center=None, feature_set: int = 1) -> np.ndarray:
+    """Unstandardised features of finite sequences (for computing statistics), x: (*B, T, 12) → (*B, T, F).
+
+    center: (3,) scene centre (default 0, then the positions are absolute).
+    """
+    nf = n_features(feature_set)
     fc = FeatureConfig(
-        center=np.zeros(3, np.float32), fill=np.zeros(12, np.float32),
-        feat_mean=np.zeros(n_features(), np.float32), feat_std=np.ones(n_features(), np.float32),
-        vel_lag=vel_lag,
+        center=np.zeros(3, np.float32) if center is None else np.asarray(center, np.float32),
+        fill=np.zeros(12, np.float32),
+        feat_mean=np.zeros(nf, np.float32), feat_std=np.ones(nf, np.float32),
+        vel_lag=vel_lag, feature_set=feature_set,
     )
     x = jnp.asarray(x, jnp.float32)
     fn = lambda s: frame_features(s, fc)  # noqa: E731
@@ -312,7 +369,7 @@ def _predict_all(module, params, fc: FeatureConfig, x):
 class PredictorStream:
     """Per-sample stepper: ``update(sample (12,))`` → (3,) handover point after that sample.
 
-    Carries the dropout-filled last sample, frame 0, the last ``vel_lag`` samples, the sample count and the
+    Carries the dropout-filled last sample, frame 0, the last ``max_lag`` samples, the sample count and the
     network state (LSTM: its carry, O(1) per sample; transformer: the feature rows so far, one causal pass).
     ``update`` after samples s_0..s_t equals ``predictor(s_0..s_t)``.
     """
@@ -321,6 +378,7 @@ class PredictorStream:
         self._p = predictor
         self._module = predictor._module()
         self._lag = predictor.features.vel_lag
+        self._llag = predictor.features.max_lag
         self._last = np.asarray(predictor.features.fill, np.float32).reshape(4, 3).copy()
         self._hist: list[np.ndarray] = []  # last vel_lag + 1 filled samples
         self._first: np.ndarray | None = None
@@ -341,11 +399,14 @@ class PredictorStream:
         x = self._last.reshape(-1).copy()
         if self._first is None:
             self._first = x
-        self._hist = (self._hist + [x])[-(self._lag + 1) :]
+        self._hist = (self._hist + [x])[-(self._llag + 1) :]
         steps = min(self._t, self._lag)
         prev = self._hist[-1 - steps]
+        steps_long = min(self._t, self._llag)
+        prev_long = self._hist[-1 - steps_long]
         fc = self._p.features
-        feat = _stream_feature(fc, jnp.asarray(x), jnp.asarray(prev), steps, jnp.asarray(self._first), self._t)
+        feat = _stream_feature(fc, jnp.asarray(x), jnp.asarray(prev), steps, jnp.asarray(self._first), self._t,
+                               jnp.asarray(prev_long), steps_long)
         self._t += 1
         if self._carry is not None:
             self._carry, res = _lstm_step(self._module, self._p.params, self._carry, feat)
@@ -364,8 +425,9 @@ def _decode_mean(fc, hand, res):
 
 
 @jax.jit
-def _stream_feature(fc, x, prev, steps, first, t):
-    return _features_from_parts(x, prev, jnp.asarray(steps), first, jnp.asarray(t), fc)
+def _stream_feature(fc, x, prev, steps, first, t, prev_long, steps_long):
+    return _features_from_parts(x, prev, jnp.asarray(steps), first, jnp.asarray(t), fc, prev_long,
+                                jnp.asarray(steps_long))
 
 
 @partial(jax.jit, static_argnums=(0,))
@@ -394,15 +456,16 @@ def load_predictor(path: str | Path) -> HandoverPredictor:
         raise ValueError(f"path: {cfg_path} is not a {FORMAT} checkpoint (format={cfg.get('format')!r})")
     model_config = _models.normalize_config(_portable(cfg["model"]))
     features = FeatureConfig.from_json(cfg["features"])
-    if model_config["n_in"] != n_features() or model_config["n_out"] != HEADS[features.head]:
-        raise ValueError(f"path: model config must have n_in={n_features()} and n_out={HEADS[features.head]}")
+    nf = features.n_features
+    if model_config["n_in"] != nf or model_config["n_out"] != HEADS[features.head]:
+        raise ValueError(f"path: model config must have n_in={nf} and n_out={HEADS[features.head]}")
     with np.load(par_path, allow_pickle=False) as d:
         flat = {k: np.asarray(d[k], np.float32) for k in d.files}
     params = jax.tree_util.tree_map(jnp.asarray, _unflatten(flat))
     k = int(cfg["n_members"])
     # check the tree against a freshly initialised member
     module = _models.build(model_config)
-    ref = jax.eval_shape(module.init, jax.random.PRNGKey(0), jnp.zeros((1, 2, n_features()), jnp.float32))
+    ref = jax.eval_shape(module.init, jax.random.PRNGKey(0), jnp.zeros((1, 2, nf), jnp.float32))
     ref_shapes = jax.tree_util.tree_map(lambda a: (k,) + tuple(a.shape), flax.core.unfreeze(ref))
     got_shapes = jax.tree_util.tree_map(lambda a: tuple(a.shape), params)
     if ref_shapes != got_shapes:

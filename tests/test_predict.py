@@ -27,31 +27,36 @@ def motion(n=23, seed=0):
     return np.concatenate([lw, lw + fore, rw, rw + fore], -1).astype(np.float32)
 
 
-def tiny_predictor(tmp_path, kind, members=2, head="hand"):
+def tiny_predictor(tmp_path, kind, members=2, head="hand", feature_set=1):
     n_out = P.HEADS[head]
+    nf = P.n_features(feature_set)
     if kind == "lstm":
-        cfg = dict(kind="lstm", n_in=P.n_features(), n_out=n_out, hidden=8, n_layers=3, mlp=[8])
+        cfg = dict(kind="lstm", n_in=nf, n_out=n_out, hidden=8, n_layers=3, mlp=[8])
     else:
-        cfg = dict(kind="transformer", n_in=P.n_features(), n_out=n_out, d_model=8, n_layers=2, n_heads=2,
+        cfg = dict(kind="transformer", n_in=nf, n_out=n_out, d_model=8, n_layers=2, n_heads=2,
                    ff_dim=16, mlp=[8])
     cfg = models.normalize_config(cfg)
     module = models.build(cfg)
-    ps = [module.init(jax.random.PRNGKey(k), np.zeros((1, 2, P.n_features()), np.float32)) for k in range(members)]
+    ps = [module.init(jax.random.PRNGKey(k), np.zeros((1, 2, nf), np.float32)) for k in range(members)]
     params = jax.tree_util.tree_map(lambda *a: np.stack(a), *ps)
     x = motion(40)
-    raw = P.raw_features_np(x, 2)
-    fc = P.FeatureConfig(center=np.array([0.24, -0.6, 1.14], np.float32), fill=x[0],
+    center = np.array([0.24, -0.6, 1.14], np.float32)
+    raw = P.raw_features_np(x, 2, center=center, feature_set=feature_set)
+    fc = P.FeatureConfig(center=center, fill=x[0],
                          feat_mean=raw.mean(0).astype(np.float32), feat_std=(raw.std(0) + 0.01).astype(np.float32),
-                         feat_mask=np.r_[np.zeros(6), np.ones(37)].astype(np.float32), head=head)
-    path = tmp_path / f"pred_{kind}_{head}"
+                         feat_mask=np.r_[np.zeros(6), np.ones(nf - 6)].astype(np.float32), head=head,
+                         hand_offset=np.array([0.02, -0.03, 0.04], np.float32) if head == "anchor" else None,
+                         feature_set=feature_set)
+    path = tmp_path / f"pred_{kind}_{head}_{feature_set}"
     P.save_predictor(path, cfg, params, fc, {"note": "test"})
     return path
 
 
-@pytest.fixture(scope="module", params=[("lstm", "hand"), ("transformer", "gated")], ids=lambda p: "-".join(p))
+@pytest.fixture(scope="module", params=[("lstm", "hand", 1), ("lstm", "anchor", 2), ("transformer", "anchor", 2)],
+                ids=lambda p: "-".join(map(str, p)))
 def tiny(request, tmp_path_factory):
-    kind, head = request.param
-    return P.load_predictor(tiny_predictor(tmp_path_factory.mktemp("ckpt"), kind, head=head))
+    kind, head, fs = request.param
+    return P.load_predictor(tiny_predictor(tmp_path_factory.mktemp("ckpt"), kind, head=head, feature_set=fs))
 
 
 def test_gated_head_starts_at_the_prior():
@@ -62,6 +67,40 @@ def test_gated_head_starts_at_the_prior():
     np.testing.assert_allclose(y, fc.center + (hand - fc.center) / (1 + np.exp(P.GATE_SHIFT)), atol=1e-6)
     y = np.asarray(P.decode(fc, hand, np.array([100.0, 0.1, 0, 0], np.float32)))
     np.testing.assert_allclose(y, hand + [0.1 * fc.target_scale, 0, 0], atol=1e-6)
+
+
+def test_anchor_head_is_prior_or_hand_plus_offset():
+    fc = P.FeatureConfig(center=np.array([0.2, -0.6, 1.1], np.float32), fill=np.zeros(12, np.float32),
+                         feat_mean=np.zeros(50, np.float32), feat_std=np.ones(50, np.float32), head="anchor",
+                         hand_offset=np.array([0.02, -0.03, 0.04], np.float32), feature_set=2)
+    hand = np.array([0.3, -0.3, 1.0], np.float32)
+    y = np.asarray(P.decode(fc, hand, np.array([-100.0, 0, 0, 0], np.float32)))
+    np.testing.assert_allclose(y, fc.center, atol=1e-6)  # gate closed: the prior mean point
+    y = np.asarray(P.decode(fc, hand, np.array([100.0, 0, 0, 0], np.float32)))
+    np.testing.assert_allclose(y, hand + fc.hand_offset, atol=1e-6)  # gate open: hand + typical offset
+    d = fc.to_json()
+    assert P.FeatureConfig.from_json(d).feature_set == 2
+    d.pop("hand_offset")
+    with pytest.raises(ValueError, match="hand_offset"):
+        P.FeatureConfig.from_json(d)
+
+
+def test_feature_set_2_columns():
+    """The 7 extra right-hand columns: speed, distance to the centre, distance moved, slow velocity and its norm."""
+    x = motion(30).astype(np.float64)
+    c = np.array([0.24, -0.6, 1.14])
+    f1 = P.raw_features_np(x, 2, center=c, feature_set=1)
+    f2 = P.raw_features_np(x, 2, center=c, feature_set=2)
+    assert f2.shape == (30, 50)
+    np.testing.assert_allclose(f2[:, :43], f1, atol=1e-6)
+    rh = x[:, 9:12]
+    np.testing.assert_allclose(f2[:, 43], np.linalg.norm(f1[:, 21:24], axis=1), atol=1e-4)
+    np.testing.assert_allclose(f2[:, 44], np.linalg.norm(rh - c, axis=1), atol=1e-4)
+    np.testing.assert_allclose(f2[:, 45], np.linalg.norm(rh - rh[0], axis=1), atol=1e-4)
+    lag = 2 * P.LONG_LAG_FACTOR
+    np.testing.assert_allclose(f2[10, 46:49], (rh[10] - rh[10 - lag]) * 15.0 / lag, atol=1e-4)
+    np.testing.assert_allclose(f2[2, 46:49], (rh[2] - rh[0]) * 15.0 / 2, atol=1e-4)
+    np.testing.assert_allclose(f2[0, 46:49], 0.0, atol=1e-6)
 
 
 def test_shape_and_finite(tiny):
