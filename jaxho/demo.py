@@ -20,7 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-CKPT = Path(__file__).resolve().parents[1] / "checkpoints"
+from jaxho.shipped import CHECKPOINTS
+
+CKPT = CHECKPOINTS
 
 
 def _models(path):

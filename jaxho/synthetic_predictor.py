@@ -36,6 +36,7 @@ import numpy as np
 
 from jaxho import checkpoint, dmp, models
 from jaxho.data import targets as targets_lib
+from jaxho.shipped import CHECKPOINTS
 
 __all__ = [
     "PredictorStats", "PredictorCarry", "SyntheticPredictor", "load_synthetic_predictor", "save_synthetic_predictor",
@@ -43,7 +44,7 @@ __all__ = [
 ]
 
 #: Where the shipped checkpoint lives (repository root / checkpoints / synthetic_absrel_lstm).
-DEFAULT_PATH = Path(__file__).resolve().parents[1] / "checkpoints" / "synthetic_absrel_lstm"
+DEFAULT_PATH = CHECKPOINTS / "synthetic_absrel_lstm"
 
 _N_IN = 12
 
