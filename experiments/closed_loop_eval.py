@@ -33,21 +33,28 @@ NAMES = ("ours", "wait-then-move", "oracle")
 
 
 def tick_latency(ctrl, q0, ds, n=600):
-    """Median / p99 of one jitted control tick (prediction + switch + integration + IK), batch 1, this device."""
+    """Median / p99 of one jitted control tick (prediction + switch + integration + IK), batch 1, this device:
+    the real-time form ``Controller.tick_params`` (model parameters outside the state) and, for reference, the
+    plain ``Controller.tick`` (state with the parameters), interleaved in one run."""
     s = ctrl.init(q0, ds.R[0], ds.t[0])
-    tick = jax.jit(ctrl.tick)
-    x = ds.landmarks[0, 5]
-    s, q = tick(s, x, jnp.asarray(True), jnp.asarray(0.0))
-    jax.block_until_ready(q)
-    ts = []
+    params, light = ctrl.split_params(s)
+    fns = {"tick_params": (jax.jit(ctrl.tick_params), lambda st, *a: (params, st, *a), light),
+           "tick": (jax.jit(ctrl.tick), lambda st, *a: (st, *a), s)}
+    state = {k: v[2] for k, v in fns.items()}
+    ts = {k: [] for k in fns}
     for k in range(n):
         has = jnp.asarray(k % 7 == 0)  # a 15 Hz sample about every 7th 100 Hz tick
-        t0 = time.perf_counter()
-        s, q = tick(s, ds.landmarks[0, 5 + (k // 7) % 10], has, jnp.asarray(k * 0.01))
-        q.block_until_ready()
-        ts.append(time.perf_counter() - t0)
-    ts = np.array(ts[50:]) * 1e3
-    return {"median_ms": float(np.median(ts)), "p99_ms": float(np.percentile(ts, 99)), "n": len(ts)}
+        x, t = ds.landmarks[0, 5 + (k // 7) % 10], jnp.asarray(k * 0.01)
+        for name, (f, args, _) in fns.items():
+            t0 = time.perf_counter()
+            state[name], q = f(*args(state[name], x, has, t))
+            q.block_until_ready()
+            ts[name].append(time.perf_counter() - t0)
+    out = {}
+    for name, v in ts.items():
+        v = np.array(v[50:]) * 1e3
+        out[name] = {"median_ms": float(np.median(v)), "p99_ms": float(np.percentile(v, 99)), "n": len(v)}
+    return {**out["tick_params"], "plain_tick": out["tick"]}
 
 
 def three_policies(ctrl, q0, scfg, duration, lm, L, R, t, y_t, y_w, bw, model_params):

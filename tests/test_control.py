@@ -103,6 +103,16 @@ def test_python_step_with_none_and_bad_sample(setup):
     assert control.Controller.check_sample(np.full((4, 3), np.nan)).shape == (12,)
     with pytest.raises(ValueError, match="q0"):
         ctrl.init(q0[:3], ds.R[0], ds.t[0])
+    # the real-time variant (parameters outside the state) gives the same command and state
+    s0 = ctrl.init(q0, ds.R[0], ds.t[0])
+    x, has, t = ds.landmarks[0, 3], jnp.asarray(True), jnp.asarray(0.02)
+    s1, q1 = ctrl.tick(s0, x, has, t)
+    params, light = ctrl.split_params(s0)
+    assert light.model_params is None
+    s2, q2 = ctrl.tick_params(params, light, x, has, t)
+    np.testing.assert_allclose(np.asarray(q2), np.asarray(q1), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(s2.last_pred), np.asarray(s1.last_pred), atol=1e-6)
+    assert s2.model_params is None
 
 
 def test_metrics_on_a_perfect_and_a_late_run():
