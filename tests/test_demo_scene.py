@@ -40,3 +40,34 @@ def test_real_scene_places_the_handover_point_in_front_of_the_robot():
     goal = slice(3, 6)
     np.testing.assert_allclose(y_seq[:, goal], np.repeat(y_true[None, goal], L, 0), atol=1e-5)
     assert bw > 0
+
+
+def test_render_strip_with_a_stand_in_renderer(tmp_path, monkeypatch):
+    """The frame-strip path of `jaxho demo` (needs a GL backend there) with a stand-in mujoco.Renderer."""
+    import mujoco
+
+    from jaxho import demo, robots
+
+    calls = []
+
+    class FakeRenderer:
+        def __init__(self, model, height, width):
+            self.shape = (height, width, 3)
+
+        def update_scene(self, data):
+            calls.append(float(data.qpos[3]))
+
+        def render(self):
+            return np.full(self.shape, 128, np.uint8)
+
+    monkeypatch.setenv("MUJOCO_GL", "egl")
+    monkeypatch.setattr(mujoco, "Renderer", FakeRenderer)
+    robot = robots.load("nextage")
+    n = 12
+    q = np.repeat(np.asarray(robot.q_home, np.float64)[None], n, 0)
+    q[:, 3] += np.linspace(0, 0.3, n)  # the robot moves: each frame shows a new configuration
+    out = {"q": q, "t": np.arange(n) * 0.01}
+    hands = np.repeat(np.array([[[1.5, 0.15, 1.0], [1.5, -0.15, 1.0]]]), 3, 0)
+    paths = demo._render(tmp_path, out, hands, 0.3)
+    assert paths and (tmp_path / "handover_frames.png").is_file()
+    assert len(calls) == 6 and calls == sorted(calls) and calls[0] < calls[-1]
