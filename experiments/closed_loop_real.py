@@ -25,22 +25,22 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import machine_info  # noqa: E402
-from closed_loop_eval import NAMES, print_table, summarise, three_policies  # noqa: E402,F401
+from closed_loop_eval import print_table, summarise, three_policies  # noqa: E402
 
 from jaxho import control, predict, robots, sim  # noqa: E402
-from jaxho.data import real  # noqa: E402
+from jaxho.data import real, targets as tg  # noqa: E402
 from jaxho.demo import precomputed_model, real_scene  # noqa: E402
+from jaxho.shipped import CHECKPOINTS  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "experiments" / "results"
-TAU = 81  # index of τ in the D_a layout (start 3, goal 3, 25×3 weights, τ, β, s)
 DEFAULT_DATA = os.environ.get("JAXHO_HANDOVER_DATA", str(ROOT.parent / "shared" / "data" / "dynamic_handover" / "handovers_dev.npz"))
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", default=DEFAULT_DATA, help="handovers_dev.npz or the dataset's whole_motions folder")
-    ap.add_argument("--predictor", default=str(ROOT / "checkpoints" / "dynamic_handover_lstm"))
+    ap.add_argument("--predictor", default=str(CHECKPOINTS / "dynamic_handover_lstm"))
     ap.add_argument("--n", type=int, default=0, help="at most this many validation motions (0 = all)")
     ap.add_argument("--chunk", type=int, default=32)
     ap.add_argument("--out", default=str(RESULTS / "closed_loop_real.json"))
@@ -59,11 +59,10 @@ def main(argv=None):
     Ls = np.array([len(s[0]) for s in scenes])
     Lmax = int(Ls.max())
     lm = np.full((len(val), Lmax, 12), np.nan)
-    yseq = np.zeros((len(val), Lmax, 84))
-    for j, (x, *_rest) in enumerate(scenes):
+    yseq = np.zeros((len(val), Lmax, scenes[0][3].shape[-1]))
+    for j, (x, _, _, ys, *_) in enumerate(scenes):
         lm[j, : len(x)] = x
-        yseq[j, : len(x)] = scenes[j][3]
-        yseq[j, len(x):] = scenes[j][3][-1]
+        yseq[j] = np.concatenate([ys, np.repeat(ys[-1:], Lmax - len(x), 0)])  # hold the last prediction
     R = np.stack([s[1] for s in scenes])
     t = np.stack([s[2] for s in scenes])
     ytrue = np.stack([s[4] for s in scenes])
@@ -76,13 +75,14 @@ def main(argv=None):
     ctrl = control.Controller(robot, sim.with_constant(model), ccfg)
     duration = float((Lmax - 1) / 15.0 + scfg.tail)
     f = jnp.float32 if not jax.config.jax_enable_x64 else jnp.float64
+    tau_at = tg.absolute_layout(ccfg.dmp.n_basis).slice("tau").start  # τ's index in the D_a vector
 
     @jax.jit
     def chunk(lm, L, R, t, y_t, ys, bw):
         def one(lm, L, R, t, y_t, ys, bw):
             # wait-then-move: the predictor's goal after the last sample (the hand the giver holds out), τ of the
             # synthetic baseline; the third-order DMP is time-scale invariant, so only the τ entry changes
-            y_w = ys[L - 1].at[TAU].set(scfg.wait_tau)
+            y_w = ys[L - 1].at[tau_at].set(scfg.wait_tau)
             return three_policies(ctrl, q0, scfg, duration, lm, L, R, t, y_t, y_w, bw, ys)
 
         return jax.vmap(one)(lm, L, R, t, y_t, ys, bw)
@@ -92,7 +92,7 @@ def main(argv=None):
     for i in range(0, n, args.chunk):
         sl = slice(i, min(n, i + args.chunk))
         pad = args.chunk - (sl.stop - sl.start)  # keep one compiled shape
-        take = lambda a: jnp.asarray(np.concatenate([a[sl], np.repeat(a[sl][-1:], pad, 0)]), )
+        take = lambda a: jnp.asarray(np.concatenate([a[sl], np.repeat(a[sl][-1:], pad, 0)]))
         m = chunk(take(lm).astype(f), jnp.asarray(np.concatenate([Ls[sl], np.repeat(Ls[sl][-1:], pad)])),
                   take(R).astype(f), take(t).astype(f), take(ytrue).astype(f), take(yseq).astype(f), take(bw).astype(f))
         ms.append(jax.tree_util.tree_map(lambda a: np.asarray(a)[: sl.stop - sl.start], m))

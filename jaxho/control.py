@@ -331,7 +331,7 @@ class Controller:
     def tick_params(self, params, s: ControllerState, sample: Array, has: Array, t: Array) -> tuple[ControllerState, Array]:
         """:meth:`tick` for the real-time loop: the model parameters come in as an argument and the state
         (from :meth:`split_params`) carries none, so a jitted call does not copy ~0.4 M parameters in and out
-        every tick (measured on the 2-core dev VM: 0.98 → 0.78 ms median per tick). Same numbers as :meth:`tick`."""
+        every tick (measured on the 2-core dev VM: 0.96 → 0.77 ms median per tick). Same numbers as :meth:`tick`."""
         s2, q = self.tick(s.replace(model_params=params), sample, has, t)
         return s2.replace(model_params=None), q
 

@@ -198,7 +198,7 @@ def frame_features(x: jax.Array, fc: FeatureConfig, t0: jax.Array | int = 0) -> 
     return _features_from_parts(x, prev, steps, x[0], idx + t0, fc, prev_long, steps_long)
 
 
-def _features_from_parts(x, prev, steps, first, t_index, fc: FeatureConfig, prev_long=None, steps_long=None):
+def _features_from_parts(x, prev, steps, first, t_index, fc: FeatureConfig, prev_long, steps_long):
     """x, prev, prev_long: (..., 12); steps, steps_long, t_index: (...,) ints; first: (12,) → (..., F)."""
     dtype = x.dtype
     center = jnp.tile(jnp.asarray(fc.center, dtype), 4)
@@ -380,7 +380,7 @@ class PredictorStream:
         self._lag = predictor.features.vel_lag
         self._llag = predictor.features.max_lag
         self._last = np.asarray(predictor.features.fill, np.float32).reshape(4, 3).copy()
-        self._hist: list[np.ndarray] = []  # last vel_lag + 1 filled samples
+        self._hist: list[np.ndarray] = []  # last max_lag + 1 filled samples
         self._first: np.ndarray | None = None
         self._t = 0
         self._feats: list[np.ndarray] = []
