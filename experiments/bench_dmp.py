@@ -2,20 +2,26 @@
 
 Side by side in one run: movement_primitives ``CartesianDMP.open_loop`` (its Cython RK4 position step and
 Cython quaternion step, 1 s, 25 weights per dimension, 1 ms integration step) against our vmapped Cartesian
-(position + quaternion) third-order rollouts of 1 s with a random 3-switch schedule, outputs at 100 Hz, at
+(position + quaternion) third-order rollouts of 1 s with a random 3-switch schedule (parameters are inputs,
+generated once outside the timing), outputs at 100 Hz, at
 integration steps of 1 ms (same as the reference) and 10 ms (our default accuracy class: RK4/RKMK4 with the phase
 and filtered goal in closed form). Compile time is reported apart; medians of repeats.
 
     python experiments/bench_dmp.py                      # CPU, batches 1 64 1024 4096
     python experiments/bench_dmp.py --batch 65536 262144 --int-dt 0.01   # on a GPU
+    python experiments/bench_dmp.py --against 7548386 --batch 1 1024 --int-dt 0.01   # + an older jaxho.dmp,
+                                                                          # interleaved in the same process
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib.util
 import json
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -42,14 +48,49 @@ def _rand_cart(key, tau=1.0):
     return dmp.CartesianDMP(pos=pos, rot=rot)
 
 
-def make_rollout(cfg):
+def random_problems(B: int, seed: int = 0):
+    """B random Cartesian DMPs, each with a 3-set switching schedule (taking over at steps 20, 40, 60): inputs
+    of the timed function, generated once outside the timing."""
     def one(key):
         ks = jax.random.split(key, 4)
-        p0 = _rand_cart(ks[0])
-        sched = dmp.Schedule(params=jax.vmap(_rand_cart)(ks[1:]), steps=jnp.array([20, 40, 60]))
-        return dmp.rollout_cartesian(cfg, p0, 0.01, 100, sched)
+        return _rand_cart(ks[0]), jax.vmap(_rand_cart)(ks[1:])
+
+    return jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(seed), B))
+
+
+def make_rollout(cfg, mod=dmp):
+    def one(p0, sched_params):
+        sched = mod.Schedule(params=sched_params, steps=jnp.array([20, 40, 60]))
+        return mod.rollout_cartesian(cfg, p0, 0.01, 100, sched)
 
     return jax.jit(jax.vmap(one))
+
+
+def dmp_at_commit(commit: str):
+    """``jaxho/dmp.py`` as it was at a git commit, imported as a separate module (same jaxho otherwise)."""
+    root = Path(__file__).resolve().parents[1]
+    src = subprocess.run(["git", "show", f"{commit}:jaxho/dmp.py"], cwd=root, check=True, capture_output=True,
+                         text=True).stdout
+    path = Path(tempfile.mkdtemp()) / f"dmp_{commit}.py"
+    path.write_text(src)
+    spec = importlib.util.spec_from_file_location(f"dmp_{commit}", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def interleaved(fns: dict, args, rounds: int) -> dict:
+    """Median seconds per call of each function, timed round-robin (the machine is noisy)."""
+    for f in fns.values():
+        jax.block_until_ready(f(*args))
+    ts = {k: [] for k in fns}
+    for _ in range(rounds):
+        for k, f in fns.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(f(*args))
+            ts[k].append(time.perf_counter() - t0)
+    return {k: float(np.median(v)) for k, v in ts.items()}
 
 
 def time_fn(fn, *args, repeats=5, min_time=1.0):
@@ -105,6 +146,8 @@ def main(argv=None):
     ap.add_argument("--batch", type=int, nargs="+", default=[1, 64, 1024, 4096])
     ap.add_argument("--int-dt", type=float, nargs="+", default=[0.001, 0.01])
     ap.add_argument("--no-reference", action="store_true")
+    ap.add_argument("--against", metavar="COMMIT", help="also time jaxho/dmp.py of this git commit, interleaved")
+    ap.add_argument("--rounds", type=int, default=15, help="interleaved rounds for --against")
     ap.add_argument("--out", default=str(RESULTS / "bench_dmp.json"))
     args = ap.parse_args(argv)
     info = machine_info()
@@ -118,11 +161,21 @@ def main(argv=None):
         res["accuracy"][str(int_dt)] = accuracy(cfg)
         fn = make_rollout(cfg)
         for B in args.batch:
-            keys = jax.random.split(jax.random.PRNGKey(0), B)
-            c, med = time_fn(fn, keys)
+            c, med = time_fn(fn, *random_problems(B))
             row = {"int_dt": int_dt, "batch": B, "compile_s": c, "median_s": med, "rollouts_per_s": B / med}
             res["ours"].append(row)
             print(json.dumps(row), flush=True)
+    if args.against:
+        old = dmp_at_commit(args.against)
+        res["against"] = {"commit": args.against, "rows": []}
+        for int_dt in args.int_dt:
+            fns = {"this": make_rollout(dataclasses.replace(dmp.DMPConfig(), max_dt=int_dt), dmp),
+                   args.against: make_rollout(dataclasses.replace(old.DMPConfig(), max_dt=int_dt), old)}
+            for B in args.batch:
+                med = interleaved(fns, random_problems(B), args.rounds if B > 64 else 10 * args.rounds)
+                row = {"int_dt": int_dt, "batch": B, "median_s": med, "speedup": med[args.against] / med["this"]}
+                res["against"]["rows"].append(row)
+                print("against", json.dumps(row), flush=True)
     mp = res.get("movement_primitives", {}).get("rollouts_per_s")
     print("\n| integration step | batch | compile s | median ms | rollouts/s | × movement_primitives |")
     print("|---|---|---|---|---|---|")

@@ -142,7 +142,16 @@ def main(argv=None) -> int:
     ap.add_argument("--models", nargs="+", default=[name_of(*m) for m in MODELS])
     ap.add_argument("--tag", default="", help="suffix of the result files")
     ap.add_argument("--quick", action="store_true", help="CI smoke run: 64 motions, width 16, 12 steps, 1 seed")
+    ap.add_argument("--out-dir", default=str(RESULTS), help="where the JSON and PNG go (default experiments/results)")
+    ap.add_argument("--merge", nargs="+", metavar="JSON",
+                    help="combine result files of runs that split the models or seeds (same data and sizes) "
+                         "into one result, then exit")
     a = ap.parse_args(argv)
+    out_dir = Path(a.out_dir)
+    if a.merge:
+        result = merge([json.loads(Path(f).read_text()) for f in a.merge])
+        write(result, out_dir, a.tag or result["config"].get("tag", ""))
+        return 0
     if a.quick:
         a.n, a.hidden, a.steps, a.batch, a.seeds, a.tf_layers, a.lstm_layers = 64, 16, 12, 16, [0], 1, 2
         a.tag = a.tag or "quick"
@@ -197,27 +206,72 @@ def main(argv=None) -> int:
             shown = " ".join(f"{k}={100 * np.asarray(per_seed[str(seed)][k])[[0, 2, 4]].round(4)}"
                              for k in ("goal", "distance"))
             log(f"  {name} seed {seed}: final loss {hist[-1]['loss']:.3g}, {walls[str(seed)]} s; cm at 20/60/100 %: {shown}")
-        arr = {k: np.asarray([per_seed[s][k] for s in per_seed]) for k in ev.METRICS}
         result["models"][name] = {
             "net": net, "kind": kind, "label": f"{'LSTM' if net == 'lstm' else 'transformer'} {LABEL[kind]}",
             "model_config": models.normalize_config(mcfg), "seeds": per_seed, "wall_s": walls,
-            "mean": {k: v.mean(0).tolist() for k, v in arr.items()},
-            "std": {k: (v.std(0, ddof=1) if len(v) > 1 else np.zeros(v.shape[1])).tolist() for k, v in arr.items()}}
+            **seed_stats(per_seed)}
+        result["wall_s"] = round(time.perf_counter() - t0, 1)
+        result["machine"] = machine_info()
+        write(result, out_dir, a.tag, quiet=True)  # partial results survive a kill
     if len(result["models"]) == len(MODELS):
         result["findings"] = findings({n: {k: np.asarray(v) for k, v in r["mean"].items()}
                                        for n, r in result["models"].items()})
     result["wall_s"] = round(time.perf_counter() - t0, 1)
-    result["machine"] = machine_info()
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    stem = "fig3_prediction_errors" + (f"_{a.tag}" if a.tag else "")
-    (RESULTS / f"{stem}.json").write_text(json.dumps(result, indent=1) + "\n")
-    plot(result, RESULTS / f"{stem}.png")
-    log(f"wrote {RESULTS / stem}.json/.png in {result['wall_s']} s")
+    write(result, out_dir, a.tag)
+    return 0
+
+
+def seed_stats(per_seed: dict) -> dict:
+    """Mean and standard deviation over seeds of per_seed[seed][metric] (S,) lists."""
+    arr = {k: np.asarray([per_seed[s][k] for s in per_seed]) for k in ev.METRICS}
+    return {"mean": {k: v.mean(0).tolist() for k, v in arr.items()},
+            "std": {k: (v.std(0, ddof=1) if len(v) > 1 else np.zeros(v.shape[1])).tolist() for k, v in arr.items()}}
+
+
+def merge(results: list) -> dict:
+    """One result from runs that split the models or the seeds; their data and sizes must agree."""
+    keys = ("n", "test_frac", "hidden", "lstm_layers", "tf_layers", "heads", "steps", "lr", "batch", "alpha_g",
+            "alpha_s", "data_seed")
+    base = results[0]
+    for r in results[1:]:
+        bad = [k for k in keys if r["config"].get(k) != base["config"].get(k)]
+        if bad:
+            raise ValueError(f"--merge: the runs differ in {bad}; only runs of one configuration can be merged")
+    out = json.loads(json.dumps(base))
+    out["models"], seeds = {}, set()
+    for r in results:
+        for name, m in r["models"].items():
+            dst = out["models"].setdefault(name, {**m, "seeds": {}, "wall_s": {}})
+            dst["seeds"].update(m["seeds"])
+            dst["wall_s"].update(m["wall_s"])
+            seeds.update(int(s) for s in m["seeds"])
+    for m in out["models"].values():
+        m.update(seed_stats(m["seeds"]))
+    out["config"]["seeds"] = sorted(seeds)
+    out["config"]["models"] = sorted(out["models"])
+    out["wall_s"] = round(sum(r["wall_s"] for r in results), 1)
+    out["merged_from"] = [{"wall_s": r["wall_s"], "models": sorted(r["models"]), "seeds": r["config"]["seeds"],
+                           "machine": r.get("machine")} for r in results]
+    out.pop("findings", None)
+    if len(out["models"]) == len(MODELS):
+        out["findings"] = findings({n: {k: np.asarray(v) for k, v in r["mean"].items()}
+                                    for n, r in out["models"].items()})
+    return out
+
+
+def write(result: dict, out_dir: Path, tag: str, quiet: bool = False) -> None:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    result.setdefault("machine", machine_info())
+    stem = "fig3_prediction_errors" + (f"_{tag}" if tag else "")
+    (out_dir / f"{stem}.json").write_text(json.dumps(result, indent=1) + "\n")
+    if quiet:
+        return
+    plot(result, out_dir / f"{stem}.png")
+    log(f"wrote {out_dir / stem}.json/.png ({result['wall_s']} s of runs)")
     if "findings" in result:
         f = result["findings"]
         print(json.dumps({k: f[k] for k in ("all_errors_fall", "absrel_smaller_distance_everywhere",
                                              "lstm_better_late_80_100", "transformer_better_mid_40_60")}, indent=1))
-    return 0
 
 
 if __name__ == "__main__":

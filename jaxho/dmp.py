@@ -25,13 +25,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Optional
+from typing import Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxho import _quat_soa as qs
 from jaxho import quat
 
 Array = jnp.ndarray
@@ -202,7 +203,8 @@ def basis(cfg: DMPConfig, x: Array) -> Array:
     c = jnp.asarray(cfg.centers(), dtype=x.dtype)
     h = jnp.asarray(cfg.widths(), dtype=x.dtype)
     logpsi = -h * (x[..., None] - c) ** 2
-    return x[..., None] * jax.nn.softmax(logpsi, axis=-1)
+    e = jnp.exp(logpsi - jax.lax.stop_gradient(jnp.max(logpsi, axis=-1, keepdims=True)))
+    return x[..., None] * e / jnp.sum(e, axis=-1, keepdims=True)
 
 
 def forcing(cfg: DMPConfig, weights: Array, x: Array) -> Array:
@@ -375,38 +377,187 @@ def _take(tree, i):
     return jax.tree_util.tree_map(lambda a: a[i], tree)
 
 
-def _rollout(cfg, p, state0, dt, n_steps, schedule, substep, switch, out):
-    n_steps = int(n_steps)
-    if n_steps < 0:
-        raise ValueError(f"n_steps must be >= 0, got {n_steps}")
-    _check_dt(dt)
+# The rollouts below run one ``lax.scan`` over output steps whose body only integrates: everything that does not
+# depend on the integration state — which parameter set is active at each step, the phase at every RK stage
+# (closed form), the forcing terms of Eq. 7 at those phases, goals, τ ratios, goal-filter decays — is computed up
+# front in a few large vectorised operations. The quaternion part runs on component tuples (``_quat_soa``), so
+# under ``vmap`` the scan body is dense element-wise work. Same equations and integrator as ``step_*`` and
+# ``switch_*`` (RK4 / RKMK4 sub-steps, Eqs. 8-9 and the positional switch), to rounding.
 
+
+def _plan(cfg: DMPConfig, p_tau, x0, dt, n_steps: int, schedule, sched_tau):
+    """Per-step quantities of a (switching) rollout that do not depend on the integration state.
+
+    Args: p_tau () τ of the initial parameter set (it sets the phase), x0 () the start phase, ``schedule`` as in
+        :func:`rollout_position`, ``sched_tau(params)`` (S,) the τ of the stacked schedule sets.
+    Returns: (n sub-steps, h sub-step length, seg (n_steps,) index of the active set (0 = initial), prev
+        (n_steps,) that of the step before, b (n_steps, 2n + 1, N) the basis rows (:func:`basis`) at the phases
+        of the RK stages of every step).
+    """
+    n = _n_sub(cfg, dt)
+    h = dt / n
+    k = jnp.arange(n_steps)
+    taus = jnp.reshape(p_tau, (1,))
     if schedule is None:
-
-        def body(s, _):
-            s = _integrate(substep, cfg, p, s, dt)
-            return s, out(s)
-
-        _, traj = jax.lax.scan(body, state0, None, length=n_steps)
+        seg = jnp.zeros((n_steps,), jnp.int32)
     else:
         steps = jnp.asarray(schedule.steps)
         if steps.ndim != 1:
             raise ValueError(f"schedule.steps must be 1-D (S,), got shape {steps.shape}")
+        seg = jnp.sum(steps[None, :] <= k[:, None], axis=1).astype(jnp.int32)
+        taus = jnp.concatenate([taus, sched_tau(schedule.params)])
+    prev = jnp.concatenate([jnp.zeros((1,), jnp.int32), seg])[:n_steps]
+    rate = cfg.alpha_x / taus[seg]  # phase decay rate during each step
+    start = x0 * jnp.exp(-(n * h) * (jnp.cumsum(rate) - rate))  # phase at the start of each step
+    m = jnp.arange(2 * n + 1, dtype=rate.dtype)
+    return n, h, seg, prev, basis(cfg, start[:, None] * jnp.exp(-(0.5 * h) * rate[:, None] * m))
 
-        def body(carry, k):
-            s, cur, idx = carry
-            new_idx = jnp.sum(steps <= k).astype(jnp.int32)  # 0 = the initial DMP
-            cand = _take(schedule.params, jnp.maximum(new_idx - 1, 0))
-            do = new_idx != idx
-            s_sw = switch(cfg, cur, cand, s)
-            s = jax.tree_util.tree_map(lambda a, b: jnp.where(do, a, b), s_sw, s)
-            cur = jax.tree_util.tree_map(lambda a, b: jnp.where(do, a, b), cand, cur)
-            s = _integrate(substep, cfg, cur, s, dt)
-            return (s, cur, new_idx), out(s)
 
-        init = (state0, p, jnp.zeros((), jnp.int32))
-        _, traj = jax.lax.scan(body, init, jnp.arange(n_steps))
-    return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b], axis=0), out(state0), traj)
+def _substeps(n: int, body, carry, f):
+    """Run ``body(carry, f0, f1, f2)`` for the n sub-steps of one output step; f (2n + 1, d)."""
+    if n <= 4:
+        for i in range(n):
+            carry = body(carry, f[2 * i], f[2 * i + 1], f[2 * i + 2])
+        return carry
+    take = lambda i: jax.lax.dynamic_index_in_dim(f, i, keepdims=False)  # noqa: E731
+    return jax.lax.fori_loop(0, n, lambda i, c: body(c, take(2 * i), take(2 * i + 1), take(2 * i + 2)), carry)
+
+
+def _pos_step(cfg: DMPConfig, h, tau, g, eo):
+    """RK4 sub-step of the position DMP with the forcing values given: (y, z, o), f0, f1, f2 -> (y, z, o)."""
+    K, D = cfg.K, cfg.D
+
+    def deriv(y, z, o, f):
+        return z / tau, (K * (o - y) - D * z + K * f) / tau
+
+    def sub(c, f0, f1, f2):
+        y, z, o0 = c
+        o1 = g + (o0 - g) * eo
+        o2 = g + (o0 - g) * (eo * eo)
+        dy1, dz1 = deriv(y, z, o0, f0)
+        dy2, dz2 = deriv(y + 0.5 * h * dy1, z + 0.5 * h * dz1, o1, f1)
+        dy3, dz3 = deriv(y + 0.5 * h * dy2, z + 0.5 * h * dz2, o1, f1)
+        dy4, dz4 = deriv(y + h * dy3, z + h * dz3, o2, f2)
+        return (y + (h / 6.0) * (dy1 + 2 * dy2 + 2 * dy3 + dy4), z + (h / 6.0) * (dz1 + 2 * dz2 + 2 * dz3 + dz4), o2)
+
+    return sub
+
+
+def _pos_switch(cfg: DMPConfig, c, r, f_p, f_n):
+    y, z, o = c
+    return y, r * z, y + r * r * (o - y + f_p) + (1.0 - r) * r * (cfg.D / cfg.K) * z - f_n
+
+
+def _quat_step(cfg: DMPConfig, h, tau, g, eo):
+    """RKMK4 sub-step of the quaternion DMP on component tuples: (q, η, o), f0, f1, f2 -> (q, η, o)."""
+    K, D = cfg.K, cfg.D
+    gbar = qs.conj(g)
+
+    def accel(err, eta, f):
+        return tuple((K * e - D * w + K * fi) / tau for e, w, fi in zip(err, eta, f))
+
+    def sub(c, f0, f1, f2):
+        q0, eta0, o0 = c
+        f0, f1, f2 = qs.unpack(f0), qs.unpack(f1), qs.unpack(f2)
+        lg = qs.log_canonical(qs.mul(o0, gbar))
+        o1 = qs.mul(qs.exp(qs.scale(eo, lg)), g)
+        o2 = qs.mul(qs.exp(qs.scale(eo * eo, lg)), g)
+        q0bar = qs.conj(q0)
+
+        def deriv(theta, eta, o, f):
+            # error of q = exp(θ/2) q0: o q̄ = (o q̄0) exp(−θ/2)
+            err = qs.scale(2.0, qs.log_canonical(qs.mul(qs.mul(o, q0bar), qs.exp(qs.scale(-0.5, theta)))))
+            om = qs.scale(1.0 / tau, eta)
+            cr = qs.cross(theta, om)
+            dth = tuple(w - 0.5 * a + (1.0 / 12.0) * b for w, a, b in zip(om, cr, qs.cross(theta, cr)))
+            return dth, accel(err, eta, f)
+
+        err0 = qs.scale(2.0, qs.log_canonical(qs.mul(o0, q0bar)))
+        dt1, de1 = qs.scale(1.0 / tau, eta0), accel(err0, eta0, f0)
+        dt2, de2 = deriv(qs.scale(0.5 * h, dt1), qs.axpy(0.5 * h, de1, eta0), o1, f1)
+        dt3, de3 = deriv(qs.scale(0.5 * h, dt2), qs.axpy(0.5 * h, de2, eta0), o1, f1)
+        dt4, de4 = deriv(qs.scale(h, dt3), qs.axpy(h, de3, eta0), o2, f2)
+        theta = tuple((h / 6.0) * (a + 2 * b + 2 * c_ + d) for a, b, c_, d in zip(dt1, dt2, dt3, dt4))
+        eta = tuple(e + (h / 6.0) * (a + 2 * b + 2 * c_ + d) for e, a, b, c_, d in zip(eta0, de1, de2, de3, de4))
+        q = qs.normalize(qs.mul(qs.exp(qs.scale(0.5, theta)), q0))
+        return q, eta, qs.normalize(o2)
+
+    return sub
+
+
+def _quat_switch(cfg: DMPConfig, c, r, f_p, f_n):
+    q, eta, o = c
+    f_p, f_n = qs.unpack(f_p), qs.unpack(f_n)
+    lo = qs.log_canonical(qs.mul(o, qs.conj(q)))
+    k = (1.0 - r) * r * cfg.D / (2.0 * cfg.K)
+    v = tuple(k * e + r * r * (l + 0.5 * a) - 0.5 * b for e, l, a, b in zip(eta, lo, f_p, f_n))
+    return q, qs.scale(r, eta), qs.mul(qs.exp(v), q)
+
+
+class _Part(NamedTuple):
+    """One DMP of a shared-phase rollout: its parameters, initial carry and the functions that integrate it."""
+
+    p: object  # PositionDMP | QuaternionDMP
+    carry: tuple
+    step: Callable  # (cfg, h, tau, goal, decay) -> sub-step function
+    switch: Callable  # (cfg, carry, r, f_prev, f_new) -> carry
+    select: Callable  # stacked schedule params -> this part's stacked params
+    goal: Callable  # params -> goal as integrated (normalised for quaternions)
+    goal_carry: Callable  # packed goal -> the form the sub-step takes
+    out: Callable  # carry -> output row
+
+
+def _rollout_parts(cfg: DMPConfig, parts: list, x0, dt, n_steps: int, schedule) -> list:
+    """Rollout of DMP parts sharing one phase (set by the first part's τ): per part (n_steps + 1, …) outputs."""
+    n_steps = int(n_steps)
+    if n_steps < 0:
+        raise ValueError(f"n_steps must be >= 0, got {n_steps}")
+    _check_dt(dt)
+    dims = np.cumsum([0] + [int(pt.p.weights.shape[-1]) for pt in parts])
+    n, h, seg, prev, b = _plan(cfg, parts[0].p.tau, x0, dt, n_steps, schedule, lambda sp: parts[0].select(sp).tau)
+    ws = jnp.concatenate([pt.p.weights for pt in parts], axis=-1)[None]  # (S + 1, N, d), all parts' columns
+    per = []
+    for pt in parts:
+        taus, goals = jnp.reshape(pt.p.tau, (1,)), pt.goal(pt.p)[None]
+        if schedule is not None:
+            sp = pt.select(schedule.params)
+            taus, goals = jnp.concatenate([taus, sp.tau]), jnp.concatenate([goals, pt.goal(sp)])
+        tau_k = taus[seg]
+        r = tau_k / taus[prev]  # τ_new / τ_old at a switch
+        per.append((tau_k, r, goals[seg], jnp.exp(-cfg.H * 0.5 * h / tau_k)))
+    if schedule is not None:
+        ws = jnp.concatenate([ws, jnp.concatenate([pt.select(schedule.params).weights for pt in parts], axis=-1)])
+
+    # forcing of every parameter set at every stage phase in one contraction, then the active set's rows
+    f_all = jnp.einsum("kmn,snd->kmsd", b, ws)  # (n_steps, 2n + 1, S + 1, d)
+    f = jnp.take_along_axis(f_all, seg[:, None, None, None], axis=2)[:, :, 0]
+    f_prev = jnp.take_along_axis(f_all[:, 0], prev[:, None, None], axis=1)[:, 0]
+
+    def body(carries, x):
+        do_k, f_k, fp_k, per_k = x
+        new = []
+        for i, (pt, c, (tau, r, g, eo)) in enumerate(zip(parts, carries, per_k)):
+            fi = f_k[:, dims[i]:dims[i + 1]]
+            if schedule is not None:
+                sw = pt.switch(cfg, c, r, fp_k[dims[i]:dims[i + 1]], fi[0])
+                c = jax.tree_util.tree_map(lambda a, b: jnp.where(do_k, a, b), sw, c)
+            new.append(_substeps(n, pt.step(cfg, h, tau, pt.goal_carry(g), eo), c, fi))
+        return new, [pt.out(c) for pt, c in zip(parts, new)]
+
+    c0 = [pt.carry for pt in parts]
+    _, traj = jax.lax.scan(body, c0, (seg != prev, f, f_prev, per), length=n_steps)
+    return [jnp.concatenate([pt.out(c)[None], tr], axis=0) for pt, c, tr in zip(parts, c0, traj)]
+
+
+def _pos_part(p: PositionDMP, s: PositionState, select=lambda sp: sp) -> _Part:
+    return _Part(p=p, carry=(s.y, s.z, s.o), step=_pos_step, switch=_pos_switch, select=select,
+                 goal=lambda q: q.goal, goal_carry=lambda g: g, out=lambda c: c[0])
+
+
+def _quat_part(p: QuaternionDMP, s: QuaternionState, select=lambda sp: sp) -> _Part:
+    return _Part(p=p, carry=(qs.unpack(s.q), qs.unpack(s.eta), qs.unpack(s.o)), step=_quat_step,
+                 switch=_quat_switch, select=select, goal=lambda q: quat.normalize(q.goal), goal_carry=qs.unpack,
+                 out=lambda c: qs.pack(c[0]))
 
 
 @struct.dataclass
@@ -423,33 +574,25 @@ class CartesianState:
     rot: QuaternionState
 
 
-def _cart_substep(cfg: DMPConfig, p: CartesianDMP, s: CartesianState, h) -> CartesianState:
-    stages = _stage_phases(cfg, s.pos.x, p.pos.tau, h)  # one phase and basis for all six dimensions
-    return CartesianState(pos=_pos_substep(cfg, p.pos, s.pos, h, stages), rot=_quat_substep(cfg, p.rot, s.rot, h, stages))
-
-
-def _cart_switch(cfg: DMPConfig, a: CartesianDMP, b: CartesianDMP, s: CartesianState) -> CartesianState:
-    return CartesianState(pos=switch_position(cfg, a.pos, b.pos, s.pos), rot=switch_quaternion(cfg, a.rot, b.rot, s.rot))
-
-
 def rollout_cartesian(cfg: DMPConfig, p: CartesianDMP, dt, n_steps: int, schedule: Optional[Schedule] = None):
     """Position (n_steps + 1, 3) and orientation (n_steps + 1, 4) of a Cartesian DMP with one shared phase and
-    basis evaluation; ``schedule.params`` is a stacked :class:`CartesianDMP`."""
+    basis evaluation (set by ``p.pos.tau``); ``schedule.params`` is a stacked :class:`CartesianDMP`."""
     _check_params(cfg, p.pos, "p.pos", quaternion=False)
     _check_params(cfg, p.rot, "p.rot", quaternion=True)
-    s0 = CartesianState(pos=init_position(cfg, p.pos), rot=init_quaternion(cfg, p.rot))
-    out = _rollout(cfg, p, s0, dt, n_steps, schedule, _cart_substep, _cart_switch, lambda s: (s.pos.y, s.rot.q))
-    return out
+    parts = [_pos_part(p.pos, init_position(cfg, p.pos), lambda sp: sp.pos),
+             _quat_part(p.rot, init_quaternion(cfg, p.rot), lambda sp: sp.rot)]
+    y, q = _rollout_parts(cfg, parts, jnp.ones_like(p.pos.tau), dt, n_steps, schedule)
+    return y, q
 
 
 def integrate_position(cfg: DMPConfig, p: PositionDMP, state: PositionState, dt, n_steps: int) -> Array:
     """Positions from an arbitrary state (e.g. right after a switch): (n_steps + 1, 3)."""
-    return _rollout(cfg, p, state, dt, n_steps, None, _pos_substep, switch_position, lambda s: s.y)
+    return _rollout_parts(cfg, [_pos_part(p, state)], state.x, dt, n_steps, None)[0]
 
 
 def integrate_quaternion(cfg: DMPConfig, p: QuaternionDMP, state: QuaternionState, dt, n_steps: int) -> Array:
     """Orientations from an arbitrary state: (n_steps + 1, 4)."""
-    return _rollout(cfg, p, state, dt, n_steps, None, _quat_substep, switch_quaternion, lambda s: s.q)
+    return _rollout_parts(cfg, [_quat_part(p, state)], state.x, dt, n_steps, None)[0]
 
 
 def rollout_position(cfg: DMPConfig, p: PositionDMP, dt, n_steps: int, schedule: Optional[Schedule] = None) -> Array:
@@ -459,14 +602,15 @@ def rollout_position(cfg: DMPConfig, p: PositionDMP, dt, n_steps: int, schedule:
     is applied at time steps[j]·dt, before integrating on), all inside one ``lax.scan``.
     """
     _check_params(cfg, p, "p", quaternion=False)
-    return _rollout(cfg, p, init_position(cfg, p), dt, n_steps, schedule, _pos_substep, switch_position, lambda s: s.y)
+    return _rollout_parts(cfg, [_pos_part(p, init_position(cfg, p))], jnp.ones_like(p.tau), dt, n_steps, schedule)[0]
 
 
 def rollout_quaternion(cfg: DMPConfig, p: QuaternionDMP, dt, n_steps: int, schedule: Optional[Schedule] = None) -> Array:
     """Orientations at t = 0, dt, …, n_steps·dt: (n_steps + 1, 4), unit-norm; ``schedule`` as in
     :func:`rollout_position`."""
     _check_params(cfg, p, "p", quaternion=True)
-    return _rollout(cfg, p, init_quaternion(cfg, p), dt, n_steps, schedule, _quat_substep, switch_quaternion, lambda s: s.q)
+    return _rollout_parts(cfg, [_quat_part(p, init_quaternion(cfg, p))], jnp.ones_like(p.tau), dt, n_steps,
+                          schedule)[0]
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -132,11 +132,7 @@ def _bimanual_residual(robot: Robot, q_fixed: Array, target: tuple[Array, ...], 
         q = q_fixed.at[idx].set(x)
         poses, jacs = kinematics.ee_poses_and_jacobians(robot, q)
         p1, p2 = poses[0], poses[1]
-        ya, qa, yr, qr = bimanual.absolute_relative(p1, p2)
-        e_ap = abs_pos - ya
-        e_ar = quat.to_rotvec(quat.mul(abs_quat, quat.conj(qa)))
-        e_rp = rel_pos - yr
-        e_rr = bimanual.relative_error_world(p1[3:], qr, rel_quat)
+        e_ap, e_ar, e_rp, e_rr = _bimanual_errors(target, p1, p2)
         e = jnp.concatenate([e_ap, e_ar, e_rp, e_rr])
         J = bimanual.task_jacobian(p1, p2, jacs[0], jacs[1])
         pos_err = jnp.stack([jnp.linalg.norm(e_ap), jnp.linalg.norm(e_rp)])
@@ -144,6 +140,39 @@ def _bimanual_residual(robot: Robot, q_fixed: Array, target: tuple[Array, ...], 
         arm_ok = jnp.stack([_within(cfg, *_pose_err(t, p)) for t, p in zip(arm_targets, (p1, p2))])
         arm_dist = jnp.stack([_pose_dist(cfg, t, p) for t, p in zip(arm_targets, (p1, p2))])
         return e, J, pos_err, rot_err, arm_ok, arm_dist
+
+    return fn
+
+
+def _bimanual_errors(target: tuple[Array, ...], p1: Array, p2: Array) -> tuple[Array, ...]:
+    """Absolute position, absolute rotation-vector, relative position and relative rotation errors (3,) each."""
+    abs_pos, abs_quat, rel_pos, rel_quat = target
+    ya, qa, yr, qr = bimanual.absolute_relative(p1, p2)
+    return (abs_pos - ya, quat.to_rotvec(quat.mul(abs_quat, quat.conj(qa))), rel_pos - yr,
+            bimanual.relative_error_world(p1[3:], qr, rel_quat))
+
+
+def _bimanual_final(robot: Robot, q_fixed: Array, target: tuple[Array, ...]):
+    """x (12,) → (pos_err (2,), rot_err (2,)) [absolute, relative], forward kinematics only."""
+    idx = jnp.array(robot.arm_qpos_flat)
+
+    def fn(x):
+        poses = kinematics.ee_poses(robot, q_fixed.at[idx].set(x))
+        e_ap, e_ar, e_rp, e_rr = _bimanual_errors(target, poses[0], poses[1])
+        return jnp.stack([jnp.linalg.norm(e_ap), jnp.linalg.norm(e_rp)]), jnp.stack([_norm(e_ar), _norm(e_rr)])
+
+    return fn
+
+
+def _arm_final(robot: Robot, arm: int, q_fixed: Array, target: tuple[Array, ...]):
+    """x (n,) → (pos_err (1,), rot_err (1,)), forward kinematics only."""
+    pos, rot = target
+    idx = jnp.array(robot.arm_qpos[arm])
+
+    def fn(x):
+        pose = kinematics.ee_poses(robot, q_fixed.at[idx].set(x))[arm]
+        return (jnp.linalg.norm(pos - pose[:3])[None],
+                _norm(quat.to_rotvec(quat.mul(rot, quat.conj(pose[3:]))))[None])
 
     return fn
 
@@ -408,28 +437,29 @@ def _solve(cfg: IKConfig, residual: Callable, x0: Array, lo: Array, hi: Array, s
     return s.best_x, info
 
 
-def _track(cfg: IKConfig, residual: Callable, x0: Array, lo: Array, hi: Array, k: int, n_iters: int, mu: float):
+def _track(cfg: IKConfig, residual: Callable, x0: Array, lo: Array, hi: Array, k: int, n_iters: int, mu: float,
+           final: Callable):
     """``n_iters`` damped steps from a warm start, every step accepted; residual at the final configuration.
 
-    One ``lax.fori_loop`` of n_iters + 1 evaluations (the last one only records the residual), so the
-    kinematics is traced once.
+    The steps run in one ``lax.fori_loop`` (unrolled they are slower on CPU); the final residual comes from
+    ``final(x)`` → (pos_err, rot_err), forward kinematics only, outside the loop, so a caller that drops the info
+    (the controller) lets XLA remove it.
     """
     w = _weights(k, cfg.rot_weight, x0.dtype)
-    inf_k = jnp.full((k,), jnp.inf, x0.dtype)
 
-    def body(i, carry):
-        x, _, _ = carry
-        e, J, pe, re, _, _ = residual(x)
+    def body(_, x):
+        e, J = residual(x)[:2]
         e = e * w
         J = J * w[:, None]
         good = jnp.all(jnp.isfinite(e)) & jnp.all(jnp.isfinite(J))
         e = jnp.where(good, e, 0.0)
         J = jnp.where(good, J, 0.0)
-        x_new = _lm_step(cfg, x, e, J, 0.5 * jnp.sum(e * e), mu, lo, hi)
-        x = jnp.where(good & (i < n_iters), x_new, x)
-        return x, jnp.where(good, pe, jnp.inf), jnp.where(good, re, jnp.inf)
+        return jnp.where(good, _lm_step(cfg, x, e, J, 0.5 * jnp.sum(e * e), mu, lo, hi), x)
 
-    x, pe, re = lax.fori_loop(0, n_iters + 1, body, (jnp.clip(x0, lo, hi), inf_k, inf_k))
+    x = lax.fori_loop(0, int(n_iters), body, jnp.clip(x0, lo, hi))
+    pe, re = final(x)
+    good = jnp.isfinite(pe) & jnp.isfinite(re)
+    pe, re = jnp.where(good, pe, jnp.inf), jnp.where(good, re, jnp.inf)
     return x, IKInfo(pos_err=pe, rot_err=re, converged=_within(cfg, pe, re), iterations=jnp.int32(n_iters))
 
 
@@ -583,7 +613,8 @@ def track_bimanual(
     """Warm-started dual-arm IK update for a control tick: ``n_iters`` (static, 1-3) damped steps from ``q``.
 
     Same arguments and outputs as :func:`solve_bimanual`; residuals are those at the returned configuration.
-    No step rejection and no restarts: one FK + Jacobian per iteration plus one for the residual.
+    No step rejection and no restarts: one FK + Jacobian per iteration plus one FK for the residual (which XLA
+    drops when the caller ignores the info, as the controller does).
     ``mu`` is the fixed damping factor (λ = mu · ½|e|² + λ_0).
     """
     batch, dtype, args = _bimanual_args(robot, q, abs_pos, abs_quat, rel_pos, rel_quat, "q")
@@ -592,9 +623,10 @@ def track_bimanual(
 
     def one(q, ap, aq, rp, rq):
         q = jnp.clip(q, lo, hi)
-        res = _bimanual_residual(robot, q, (ap, quat.normalize(aq), rp, quat.normalize(rq)), cfg)
+        target = (ap, quat.normalize(aq), rp, quat.normalize(rq))
+        res = _bimanual_residual(robot, q, target, cfg)
         ix = jnp.array(idx)
-        x, info = _track(cfg, res, q[ix], lo[ix], hi[ix], 2, int(n_iters), mu)
+        x, info = _track(cfg, res, q[ix], lo[ix], hi[ix], 2, int(n_iters), mu, _bimanual_final(robot, q, target))
         return q.at[ix].set(x), info
 
     return _unflatten(batch, jax.vmap(one)(*_flatten(batch, args)))
@@ -655,9 +687,10 @@ def track_arm(
 
     def one(q, p, r):
         q = jnp.clip(q, lo, hi)
-        res = _arm_residual(robot, arm, q, (p, quat.normalize(r)), cfg)
+        target = (p, quat.normalize(r))
+        res = _arm_residual(robot, arm, q, target, cfg)
         ix = jnp.array(idx)
-        x, info = _track(cfg, res, q[ix], lo[ix], hi[ix], 1, int(n_iters), mu)
+        x, info = _track(cfg, res, q[ix], lo[ix], hi[ix], 1, int(n_iters), mu, _arm_final(robot, arm, q, target))
         return q.at[ix].set(x), info
 
     return _unflatten(batch, jax.vmap(one)(*_flatten(batch, args)))

@@ -1,3 +1,4 @@
+import dataclasses
 import functools
 import subprocess
 import sys
@@ -169,6 +170,70 @@ def test_schedule_rollout_is_smooth_in_one_scan():
 def test_vmapped_schedule_batch():
     ys, _ = jax.vmap(_scheduled)(jnp.arange(8))
     assert ys.shape == (8, 201, 3) and bool(jnp.all(jnp.isfinite(ys)))
+
+
+def _rand_cart(key, tau):
+    k = jax.random.split(key, 4)
+    pos = dmp.PositionDMP(start=jax.random.normal(k[0], (3,)) * 0.2, goal=jax.random.normal(k[0], (3,)) * 0.3,
+                          tau=jnp.asarray(tau), weights=jax.random.normal(k[1], (CFG.n_basis, 3)) * 0.2)
+    rot = dmp.QuaternionDMP(start=quat.from_rotvec(jax.random.normal(k[3], (3,))),
+                            goal=quat.from_rotvec(jax.random.normal(k[2], (3,)) * 1.5), tau=jnp.asarray(tau),
+                            weights=jax.random.normal(k[3], (CFG.n_basis, 3)) * 0.2)
+    return dmp.CartesianDMP(pos=pos, rot=rot)
+
+
+_CFG_SUB = dataclasses.replace(CFG, max_dt=0.004)  # dt = 0.01 -> 3 sub-steps; 0.002 -> 1
+_SWITCH_STEPS = (7, 8, 19)  # two switches on consecutive steps
+
+
+@jax.jit
+def _cart_problem(seed):
+    keys = jax.random.split(jax.random.PRNGKey(seed), 4)
+    return _rand_cart(keys[0], 1.2), jax.vmap(_rand_cart)(keys[1:], jnp.array([0.7, 1.9, 1.1]))
+
+
+@functools.partial(jax.jit, static_argnums=(2, 3))
+def _cart_scanned(p0, sp, dt, n_steps):
+    return dmp.rollout_cartesian(_CFG_SUB, p0, dt, n_steps, dmp.Schedule(params=sp, steps=jnp.array(_SWITCH_STEPS)))
+
+
+@functools.partial(jax.jit, static_argnums=(4,))
+def _ref_step(p, ps, qs_, sw, dt):
+    """One output step of the public API: optional switch to ``sw`` = (old, new), then step_* by dt."""
+    if sw is not None:
+        old, p = sw
+        ps = dmp.switch_position(_CFG_SUB, old.pos, p.pos, ps)
+        qs_ = dmp.switch_quaternion(_CFG_SUB, old.rot, p.rot, qs_)
+    return dmp.step_position(_CFG_SUB, p.pos, ps, dt), dmp.step_quaternion(_CFG_SUB, p.rot, qs_, dt)
+
+
+def _cart_reference(p0, sp, dt, n_steps):
+    """A Python loop of the public ``step_*`` / ``switch_*`` functions over the same schedule."""
+    ps, qs_ = dmp.init_position(_CFG_SUB, p0.pos), dmp.init_quaternion(_CFG_SUB, p0.rot)
+    cur, ys, qs, active = p0, [ps.y], [qs_.q], 0
+    for k in range(n_steps):
+        idx = sum(int(k >= s) for s in _SWITCH_STEPS)
+        sw = None
+        if idx != active:
+            new = jax.tree_util.tree_map(lambda a: a[idx - 1], sp)
+            sw, cur, active = (cur, new), new, idx
+        ps, qs_ = _ref_step(cur, ps, qs_, sw, dt)
+        ys.append(ps.y)
+        qs.append(qs_.q)
+    return np.stack(ys), np.stack(qs)
+
+
+@pytest.mark.parametrize("dt", [0.002, 0.01])
+def test_scanned_cartesian_rollout_matches_public_step_and_switch(dt):
+    """The scanned rollout (phases and forcing up front, component-tuple quaternions) is the public step/switch
+    semantics, switches on consecutive steps and sub-stepping included."""
+    p0, sp = _cart_problem(0)
+    y, q = _cart_scanned(p0, sp, dt, 25)
+    y_ref, q_ref = _cart_reference(p0, sp, dt, 25)
+    assert y.shape == (26, 3) and q.shape == (26, 4)
+    np.testing.assert_allclose(np.asarray(y), np.asarray(y_ref), atol=2e-5)
+    np.testing.assert_allclose(np.asarray(q), np.asarray(q_ref), atol=2e-5)
+    assert float(jnp.max(jnp.abs(y - y[0]))) > 1e-3  # it moved
 
 
 # ---------------------------------------------------------------- bad input at the boundary

@@ -50,8 +50,13 @@ def c_poses(robot, q):
 
 
 def angle(qa, qb):
-    dot = np.clip(np.abs(np.sum(qa * qb, axis=-1)), 0.0, 1.0)
-    return 2 * np.arccos(dot)
+    """Rotation angle between unit quaternions, float64, from the vector part of qa q̄b (precise near 0)."""
+    qa, qb = np.asarray(qa, np.float64), np.asarray(qb, np.float64)
+    aw, av = qa[..., :1], qa[..., 1:]
+    bw, bv = qb[..., :1], -qb[..., 1:]
+    w = aw[..., 0] * bw[..., 0] - np.sum(av * bv, axis=-1)
+    v = aw * bv + bw * av + np.cross(av, bv)
+    return 2 * np.arctan2(np.linalg.norm(v, axis=-1), np.abs(w))
 
 
 def abs_rel_errors(q, targets):
@@ -143,7 +148,10 @@ def test_track_follows_a_moving_target():
     pos, rot = abs_rel_errors(q2, [ap, aq, rp, rq])
     ok = np.all(pos <= POS_OK, axis=-1) & np.all(rot <= ROT_OK, axis=-1)
     assert ok.mean() >= 0.95, ok.mean()
+    # the reported residuals are those of the returned configuration (checked with C kinematics)
     np.testing.assert_allclose(np.asarray(info.pos_err), pos, atol=2e-5)
+    np.testing.assert_allclose(np.asarray(info.rot_err), rot, atol=1e-4)
+    np.testing.assert_array_equal(np.asarray(info.converged), ok)
 
 
 @pytest.mark.parametrize("x64", [False, True], ids=["float32", "float64"])
