@@ -67,13 +67,16 @@ def make_rollout(cfg, mod=dmp):
 
 
 def dmp_at_commit(commit: str):
-    """``jaxho/dmp.py`` as it was at a git commit, imported as a separate module (same jaxho otherwise)."""
-    root = Path(__file__).resolve().parents[1]
-    src = subprocess.run(["git", "show", f"{commit}:jaxho/dmp.py"], cwd=root, check=True, capture_output=True,
-                         text=True).stdout
-    path = Path(tempfile.mkdtemp()) / f"dmp_{commit}.py"
-    path.write_text(src)
-    spec = importlib.util.spec_from_file_location(f"dmp_{commit}", path)
+    """``jaxho/dmp.py`` as it was at a git commit (or a file holding it), imported as a separate module."""
+    if Path(commit).is_file():  # a saved copy (e.g. on a machine without the git history)
+        path = Path(commit)
+    else:
+        root = Path(__file__).resolve().parents[1]
+        src = subprocess.run(["git", "show", f"{commit}:jaxho/dmp.py"], cwd=root, check=True, capture_output=True,
+                             text=True).stdout
+        path = Path(tempfile.mkdtemp()) / f"dmp_{commit}.py"
+        path.write_text(src)
+    spec = importlib.util.spec_from_file_location(f"dmp_{path.stem}", path)
     mod = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = mod
     spec.loader.exec_module(mod)
