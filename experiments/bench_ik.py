@@ -146,7 +146,9 @@ def bench_jaxho(robot, q_home, targets, batches, n_single, reps):
     tick = {}
     for n_iters in (1, 2, 3):
         track = jax.jit(lambda q, ap, aq, rp, rq, n=n_iters: ik.track_bimanual(robot, q, ap, aq, rp, rq, n_iters=n))
-        lat, oks = [], []
+        # the controller's form: only q is used, so XLA drops the residual's extra forward kinematics
+        track_q = jax.jit(lambda q, ap, aq, rp, rq, n=n_iters: ik.track_bimanual(robot, q, ap, aq, rp, rq, n_iters=n)[0])
+        lat, lat_q, oks = [], [], []
         for j, k in enumerate(k_ok):
             step = rng.normal(size=3)
             ap = targets[0][k] + 0.002 * step / np.linalg.norm(step)
@@ -159,13 +161,19 @@ def bench_jaxho(robot, q_home, targets, batches, n_single, reps):
                 t = time.perf_counter()
                 jax.block_until_ready(track(*args))
                 compile_s = time.perf_counter() - t
-            for _ in range(10):  # repeated: the tick is short and the machine may be shared
+                jax.block_until_ready(track_q(*args))
+            for _ in range(10):  # repeated and interleaved: the tick is short and the machine may be shared
                 t = time.perf_counter()
                 q, info = jax.block_until_ready(track(*args))
                 lat.append(time.perf_counter() - t)
+                t = time.perf_counter()
+                jax.block_until_ready(track_q(*args))
+                lat_q.append(time.perf_counter() - t)
             oks.append(bool(np.all(np.asarray(info.pos_err) <= POS_OK) and np.all(np.asarray(info.rot_err) <= ROT_OK)))
         tick[n_iters] = dict(latency_ms_median=1e3 * float(np.median(lat)), latency_ms_p90=1e3 * float(np.percentile(lat, 90)),
                              latency_ms_p10=1e3 * float(np.percentile(lat, 10)), within_tol=float(np.mean(oks)),
+                             q_only_latency_ms_median=1e3 * float(np.median(lat_q)),
+                             q_only_latency_ms_p10=1e3 * float(np.percentile(lat_q, 10)),
                              n_calls=len(lat), n_targets=len(oks), compile_s=compile_s)
     res["tick"] = tick
     return res
@@ -271,6 +279,9 @@ def table(res):
         lines.append(f"| warm-started tick, {n} iteration(s): latency median (p10 / p90), within 1 mm / 0.01 rad | "
                      f"{t['latency_ms_median']:.3f} ms ({t['latency_ms_p10']:.3f} / {t['latency_ms_p90']:.3f}), "
                      f"{100 * t['within_tol']:.0f} % | – |")
+        if "q_only_latency_ms_median" in t:
+            lines.append(f"| same, controller form (q only, residual dropped): median (p10) | "
+                         f"{t['q_only_latency_ms_median']:.3f} ms ({t['q_only_latency_ms_p10']:.3f}) | – |")
     comp = ", ".join(f"{b}: {r['compile_s']:.0f} s" for b, r in j["batched"].items())
     lines.append(f"| compile time (jit, once per shape) | single {s['compile_s']:.0f} s; batches {comp} | – |")
     return "\n".join(lines)
