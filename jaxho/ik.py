@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from typing import Callable
 
 import flax.struct
@@ -68,6 +69,10 @@ class IKConfig:
                    are nearest the arm's target, nearest first.
     stall_iters:   an arm restarts when it has not converged this many iterations after its last start.
     table_size:    size of that table per arm.
+    compact_after, compact_fraction: batched solves (vmapped lanes stop together, at the slowest one) run every
+                   lane for ``compact_after`` iterations, then only the ``ceil(compact_fraction · batch)``
+                   lanes that have not converged (slowest first) go on to ``max_iters``; lanes beyond that
+                   count keep their best configuration so far. ``compact_after = 0`` disables it.
     """
 
     max_iters: int = 80
@@ -84,6 +89,8 @@ class IKConfig:
     restarts: int = 8
     stall_iters: int = 8
     table_size: int = 16384
+    compact_after: int = 16
+    compact_fraction: float = 0.25
 
 
 @flax.struct.dataclass
@@ -357,10 +364,12 @@ def _chol_solve(A: Array, b: Array) -> Array:
 
 
 def _solve(cfg: IKConfig, residual: Callable, x0: Array, lo: Array, hi: Array, seeds: Array, seed_dist: Array,
-           segments, k: int):
+           segments, k: int, state=None, budget: int | None = None):
     """LM with per-arm restarts. seeds: ``(S, n)``; on its r-th restart arm a's joints (``segments[a]``, a
     (start, stop) pair) are set to ``seeds[r, start:stop]``. seed_dist ``(S, n_arms)``: pose distance of each
-    seed; after evaluating x0, an arm whose first seed is closer to its target than x0 starts from that seed."""
+    seed; after evaluating x0, an arm whose first seed is closer to its target than x0 starts from that seed.
+    ``state`` (a :class:`_State` from an earlier call with the same arguments) resumes a solve; ``budget``
+    (default ``cfg.max_iters``) caps its iterations. Returns (x, info, state)."""
     w = _weights(k, cfg.rot_weight, x0.dtype)
     n_arms = len(segments)
     n_seeds = seeds.shape[0]
@@ -388,7 +397,7 @@ def _solve(cfg: IKConfig, residual: Callable, x0: Array, lo: Array, hi: Array, s
     zero = jnp.zeros((), x0.dtype)
     inf_k = jnp.full((k,), jnp.inf, x0.dtype)
     zi = jnp.zeros((n_arms,), jnp.int32)
-    s = _State(
+    s = state if state is not None else _State(
         x=x0, e=jnp.zeros((m,), x0.dtype), J=jnp.zeros((m, x0.shape[-1]), x0.dtype), cost=zero + jnp.inf,
         pos_err=inf_k, rot_err=inf_k, arm_ok=jnp.zeros((n_arms,), bool),
         arm_dist=jnp.full((n_arms,), jnp.inf, x0.dtype), mu=zero + cfg.mu0,
@@ -396,8 +405,10 @@ def _solve(cfg: IKConfig, residual: Callable, x0: Array, lo: Array, hi: Array, s
         best_x=x0, best_cost=zero + jnp.inf, best_pos=inf_k, best_rot=inf_k, done=jnp.zeros((), bool),
     )
 
+    budget = cfg.max_iters if budget is None else int(budget)
+
     def cond(s):
-        return (~s.done) & (s.it < cfg.max_iters + 1)
+        return (~s.done) & (s.it < budget + 1)
 
     def body(s):
         stalled = s.since_start >= cfg.stall_iters
@@ -434,7 +445,25 @@ def _solve(cfg: IKConfig, residual: Callable, x0: Array, lo: Array, hi: Array, s
         pos_err=s.best_pos, rot_err=s.best_rot, converged=_within(cfg, s.best_pos, s.best_rot),
         iterations=s.it - 1,
     )
-    return s.best_x, info
+    return s.best_x, info, s
+
+
+def _compacted(cfg: IKConfig, run: Callable, inputs: tuple, m: int):
+    """vmap ``run(*lane_inputs, state, budget) -> (q, info, state)`` over m lanes, compacting slow lanes.
+
+    Under ``vmap`` a while loop runs until its slowest lane stops (p50 4 iterations, some lanes 80): all lanes run
+    ``cfg.compact_after`` iterations, then the ``ceil(cfg.compact_fraction · m)`` unconverged lanes are gathered
+    and resumed to ``cfg.max_iters``, and scattered back.
+    """
+    n_keep = int(math.ceil(m * cfg.compact_fraction))
+    if not 0 < cfg.compact_after < cfg.max_iters or n_keep >= m:
+        return jax.vmap(lambda *a: run(*a, None, cfg.max_iters))(*inputs)[:2]
+    q1, info1, s1 = jax.vmap(lambda *a: run(*a, None, cfg.compact_after))(*inputs)
+    sel = jnp.argsort(s1.done, stable=True)[:n_keep]  # unconverged lanes first
+    take = lambda t: jax.tree_util.tree_map(lambda a: a[sel], t)  # noqa: E731
+    q2, info2, _ = jax.vmap(lambda *a: run(*a[:-1], a[-1], cfg.max_iters))(*take(inputs), take(s1))
+    put = lambda a, b: a.at[sel].set(b)  # noqa: E731
+    return jax.tree_util.tree_map(put, q1, q2), jax.tree_util.tree_map(put, info1, info2)
 
 
 def _track(cfg: IKConfig, residual: Callable, x0: Array, lo: Array, hi: Array, k: int, n_iters: int, mu: float,
@@ -589,14 +618,14 @@ def solve_bimanual(
         seeds = jnp.clip(q0, lo, hi)[:, None, jnp.array(idx)]
         seed_dist = jnp.full((m, 1, 2), jnp.inf, dtype)
 
-    def one(q0, ap, aq, rp, rq, seeds, seed_dist):
+    def one(q0, ap, aq, rp, rq, seeds, seed_dist, state, budget):
         q0 = jnp.clip(q0, lo, hi)
         res = _bimanual_residual(robot, q0, (ap, aq, rp, rq), cfg)
         ix = jnp.array(idx)
-        x, info = _solve(cfg, res, q0[ix], lo[ix], hi[ix], seeds, seed_dist, segments, 2)
-        return q0.at[ix].set(x), info
+        x, info, s = _solve(cfg, res, q0[ix], lo[ix], hi[ix], seeds, seed_dist, segments, 2, state, budget)
+        return q0.at[ix].set(x), info, s
 
-    return _unflatten(batch, jax.vmap(one)(q0, ap, aq, rp, rq, seeds, seed_dist))
+    return _unflatten(batch, _compacted(cfg, one, (q0, ap, aq, rp, rq, seeds, seed_dist), m))
 
 
 def track_bimanual(
@@ -660,14 +689,14 @@ def solve_arm(
         seeds = jnp.clip(q0, lo, hi)[:, None, jnp.array(idx)]
         seed_dist = jnp.full((m, 1, 1), jnp.inf, dtype)
 
-    def one(q0, p, r, seeds, seed_dist):
+    def one(q0, p, r, seeds, seed_dist, state, budget):
         q0 = jnp.clip(q0, lo, hi)
         res = _arm_residual(robot, arm, q0, (p, r), cfg)
         ix = jnp.array(idx)
-        x, info = _solve(cfg, res, q0[ix], lo[ix], hi[ix], seeds, seed_dist, segments, 1)
-        return q0.at[ix].set(x), info
+        x, info, s = _solve(cfg, res, q0[ix], lo[ix], hi[ix], seeds, seed_dist, segments, 1, state, budget)
+        return q0.at[ix].set(x), info, s
 
-    return _unflatten(batch, jax.vmap(one)(q0, p, r, seeds, seed_dist))
+    return _unflatten(batch, _compacted(cfg, one, (q0, p, r, seeds, seed_dist), m))
 
 
 def track_arm(
