@@ -92,6 +92,18 @@ class IKConfig:
     compact_after: int = 16
     compact_fraction: float = 0.25
 
+    def __post_init__(self):
+        for name in ("max_iters", "restarts", "stall_iters", "table_size", "compact_after"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or v < (1 if name in ("max_iters", "table_size") else 0):
+                raise ValueError(f"IKConfig.{name} must be a non-negative int (max_iters, table_size ≥ 1), got {v!r}")
+        if not 0.0 < self.compact_fraction <= 1.0:
+            raise ValueError(f"IKConfig.compact_fraction must be in (0, 1], got {self.compact_fraction!r}")
+        for name in ("pos_tol", "rot_tol", "rot_weight", "mu0", "mu_down", "mu_up", "mu_min", "mu_max", "max_step"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"IKConfig.{name} must be a finite positive number, got {v!r}")
+
 
 @flax.struct.dataclass
 class IKInfo:

@@ -238,3 +238,10 @@ def test_other_validation():
         ik.solve_bimanual(NEXTAGE, np.tile(NEXTAGE.q_home, (2, 1)), np.zeros((3, 3)), *list(GOOD.values())[2:])
     with pytest.raises(ValueError, match="pos"):
         ik.track_arm(BAXTER, BAXTER.q_home, np.full(3, np.nan), np.array([1.0, 0, 0, 0]))
+
+
+@pytest.mark.parametrize("bad", [dict(compact_fraction=0.0), dict(compact_after=-1), dict(max_iters=0),
+                                 dict(pos_tol=float("nan")), dict(restarts=1.5)])
+def test_bad_config_raises_naming_the_field(bad):
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        ik.IKConfig(**bad)
