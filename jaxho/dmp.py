@@ -239,28 +239,88 @@ def _stage_phases(cfg: DMPConfig, x, tau, h):
     return xs, tuple(basis(cfg, xi) for xi in xs)
 
 
-def _pos_substep(cfg: DMPConfig, p: PositionDMP, s: PositionState, h, stages=None) -> PositionState:
-    """One RK4 sub-step of length h; phase and filtered goal propagated in closed form."""
-    tau = p.tau
-    K, D, H = cfg.K, cfg.D, cfg.H
-    xs, bs = stages if stages is not None else _stage_phases(cfg, s.x, tau, h)
-    eo_half = jnp.exp(-H * 0.5 * h / tau)
-    f0, f1, f2 = (b @ p.weights for b in bs)
-    g = p.goal
-    o0 = s.o
-    o1 = g + (o0 - g) * eo_half
-    o2 = g + (o0 - g) * (eo_half * eo_half)
+def _pos_step(cfg: DMPConfig, h, tau, g, eo):
+    """RK4 sub-step of the position DMP with the forcing values given: (y, z, o), f0, f1, f2 -> (y, z, o)."""
+    K, D = cfg.K, cfg.D
 
     def deriv(y, z, o, f):
         return z / tau, (K * (o - y) - D * z + K * f) / tau
 
-    dy1, dz1 = deriv(s.y, s.z, o0, f0)
-    dy2, dz2 = deriv(s.y + 0.5 * h * dy1, s.z + 0.5 * h * dz1, o1, f1)
-    dy3, dz3 = deriv(s.y + 0.5 * h * dy2, s.z + 0.5 * h * dz2, o1, f1)
-    dy4, dz4 = deriv(s.y + h * dy3, s.z + h * dz3, o2, f2)
-    y = s.y + (h / 6.0) * (dy1 + 2 * dy2 + 2 * dy3 + dy4)
-    z = s.z + (h / 6.0) * (dz1 + 2 * dz2 + 2 * dz3 + dz4)
-    return PositionState(y=y, z=z, o=o2, x=xs[2])
+    def sub(c, f0, f1, f2):
+        y, z, o0 = c
+        o1 = g + (o0 - g) * eo
+        o2 = g + (o0 - g) * (eo * eo)
+        dy1, dz1 = deriv(y, z, o0, f0)
+        dy2, dz2 = deriv(y + 0.5 * h * dy1, z + 0.5 * h * dz1, o1, f1)
+        dy3, dz3 = deriv(y + 0.5 * h * dy2, z + 0.5 * h * dz2, o1, f1)
+        dy4, dz4 = deriv(y + h * dy3, z + h * dz3, o2, f2)
+        return (y + (h / 6.0) * (dy1 + 2 * dy2 + 2 * dy3 + dy4), z + (h / 6.0) * (dz1 + 2 * dz2 + 2 * dz3 + dz4), o2)
+
+    return sub
+
+
+def _pos_switch(cfg: DMPConfig, c, r, f_p, f_n):
+    y, z, o = c
+    return y, r * z, y + r * r * (o - y + f_p) + (1.0 - r) * r * (cfg.D / cfg.K) * z - f_n
+
+
+def _quat_step(cfg: DMPConfig, h, tau, g, eo):
+    """RKMK4 sub-step of the quaternion DMP on component tuples: (q, η, o), f0, f1, f2 -> (q, η, o).
+
+    The scanned rollouts use this form; :func:`_quat_substep` is the same step on packed ``(…, 4)`` arrays, kept
+    for :func:`step_quaternion` because it is faster unbatched (a jitted switch + 3 controller steps: 0.31 vs
+    0.53 ms on the 2-core dev VM). ``tests/test_dmp.py`` checks the two against each other.
+    """
+    K, D = cfg.K, cfg.D
+    gbar = qs.conj(g)
+
+    def accel(err, eta, f):
+        return tuple((K * e - D * w + K * fi) / tau for e, w, fi in zip(err, eta, f))
+
+    def sub(c, f0, f1, f2):
+        q0, eta0, o0 = c
+        f0, f1, f2 = qs.unpack(f0), qs.unpack(f1), qs.unpack(f2)
+        lg = qs.log_canonical(qs.mul(o0, gbar))
+        o1 = qs.mul(qs.exp(qs.scale(eo, lg)), g)
+        o2 = qs.mul(qs.exp(qs.scale(eo * eo, lg)), g)
+        q0bar = qs.conj(q0)
+
+        def deriv(theta, eta, o, f):
+            # error of q = exp(θ/2) q0: o q̄ = (o q̄0) exp(−θ/2)
+            err = qs.scale(2.0, qs.log_canonical(qs.mul(qs.mul(o, q0bar), qs.exp(qs.scale(-0.5, theta)))))
+            om = qs.scale(1.0 / tau, eta)
+            cr = qs.cross(theta, om)
+            dth = tuple(w - 0.5 * a + (1.0 / 12.0) * b for w, a, b in zip(om, cr, qs.cross(theta, cr)))
+            return dth, accel(err, eta, f)
+
+        err0 = qs.scale(2.0, qs.log_canonical(qs.mul(o0, q0bar)))
+        dt1, de1 = qs.scale(1.0 / tau, eta0), accel(err0, eta0, f0)
+        dt2, de2 = deriv(qs.scale(0.5 * h, dt1), qs.axpy(0.5 * h, de1, eta0), o1, f1)
+        dt3, de3 = deriv(qs.scale(0.5 * h, dt2), qs.axpy(0.5 * h, de2, eta0), o1, f1)
+        dt4, de4 = deriv(qs.scale(h, dt3), qs.axpy(h, de3, eta0), o2, f2)
+        theta = tuple((h / 6.0) * (a + 2 * b + 2 * c_ + d) for a, b, c_, d in zip(dt1, dt2, dt3, dt4))
+        eta = tuple(e + (h / 6.0) * (a + 2 * b + 2 * c_ + d) for e, a, b, c_, d in zip(eta0, de1, de2, de3, de4))
+        q = qs.normalize(qs.mul(qs.exp(qs.scale(0.5, theta)), q0))
+        return q, eta, qs.normalize(o2)
+
+    return sub
+
+
+def _quat_switch(cfg: DMPConfig, c, r, f_p, f_n):
+    q, eta, o = c
+    f_p, f_n = qs.unpack(f_p), qs.unpack(f_n)
+    lo = qs.log_canonical(qs.mul(o, qs.conj(q)))
+    k = (1.0 - r) * r * cfg.D / (2.0 * cfg.K)
+    v = tuple(k * e + r * r * (l + 0.5 * a) - 0.5 * b for e, l, a, b in zip(eta, lo, f_p, f_n))
+    return q, qs.scale(r, eta), qs.mul(qs.exp(v), q)
+
+
+def _pos_substep(cfg: DMPConfig, p: PositionDMP, s: PositionState, h, stages=None) -> PositionState:
+    """One RK4 sub-step of length h (:func:`_pos_step`); phase and filtered goal propagated in closed form."""
+    xs, bs = stages if stages is not None else _stage_phases(cfg, s.x, p.tau, h)
+    sub = _pos_step(cfg, h, p.tau, p.goal, jnp.exp(-cfg.H * 0.5 * h / p.tau))
+    y, z, o = sub((s.y, s.z, s.o), *(b @ p.weights for b in bs))
+    return PositionState(y=y, z=z, o=o, x=xs[2])
 
 
 def _dexpinv(theta: Array, omega: Array) -> Array:
@@ -276,7 +336,7 @@ def _quat_goal_filter(o: Array, g: Array, decays) -> tuple:
 
 
 def _quat_substep(cfg: DMPConfig, p: QuaternionDMP, s: QuaternionState, h, stages=None) -> QuaternionState:
-    """One RKMK4 sub-step on S³ × R³; phase and filtered goal in closed form."""
+    """One RKMK4 sub-step on S³ × R³; phase and filtered goal in closed form (packed twin of :func:`_quat_step`)."""
     tau = p.tau
     K, D, H = cfg.K, cfg.D, cfg.H
     xs, bs = stages if stages is not None else _stage_phases(cfg, s.x, tau, h)
@@ -353,36 +413,29 @@ def switch_position(cfg: DMPConfig, p_old: PositionDMP, p_new: PositionDMP, stat
     r = (p_new.tau / p_old.tau)[..., None]
     f_p = forcing(cfg, p_old.weights, state.x)
     f_n = forcing(cfg, p_new.weights, state.x)
-    y = state.y
-    o = y + r * r * (state.o - y + f_p) + (1.0 - r) * r * (cfg.D / cfg.K) * state.z - f_n
-    return PositionState(y=y, z=r * state.z, o=o, x=state.x)
+    y, z, o = _pos_switch(cfg, (state.y, state.z, state.o), r, f_p, f_n)
+    return PositionState(y=y, z=z, o=o, x=state.x)
 
 
 def switch_quaternion(cfg: DMPConfig, p_old: QuaternionDMP, p_new: QuaternionDMP, state: QuaternionState) -> QuaternionState:
     """Eqs. 8-9: q_n = q_p, η_n = r η_p,
     o_n = exp((1 − r) r D η_p / (2K) + r² (log(o_p ∗ q̄_p) + f_p/2) − f_n/2) ∗ q_n, r = τ_n/τ_p."""
-    r = (p_new.tau / p_old.tau)[..., None]
+    r = p_new.tau / p_old.tau
     f_p = forcing(cfg, p_old.weights, state.x)
     f_n = forcing(cfg, p_new.weights, state.x)
-    q = state.q
-    lo = quat.log(quat.canonical(quat.mul(state.o, quat.conj(q))))
-    v = (1.0 - r) * r * cfg.D * state.eta / (2.0 * cfg.K) + r * r * (lo + 0.5 * f_p) - 0.5 * f_n
-    return QuaternionState(q=q, eta=r * state.eta, o=quat.mul(quat.exp(v), q), x=state.x)
+    _, eta, o = _quat_switch(cfg, (qs.unpack(state.q), qs.unpack(state.eta), qs.unpack(state.o)), r, f_p, f_n)
+    return QuaternionState(q=state.q, eta=qs.pack(eta), o=qs.pack(o), x=state.x)
 
 
 # ----------------------------------------------------------------------------------------------------------
 # Rollouts (optionally with a switching schedule, inside one lax.scan)
 # ----------------------------------------------------------------------------------------------------------
-def _take(tree, i):
-    return jax.tree_util.tree_map(lambda a: a[i], tree)
-
-
 # The rollouts below run one ``lax.scan`` over output steps whose body only integrates: everything that does not
 # depend on the integration state — which parameter set is active at each step, the phase at every RK stage
 # (closed form), the forcing terms of Eq. 7 at those phases, goals, τ ratios, goal-filter decays — is computed up
-# front in a few large vectorised operations. The quaternion part runs on component tuples (``_quat_soa``), so
-# under ``vmap`` the scan body is dense element-wise work. Same equations and integrator as ``step_*`` and
-# ``switch_*`` (RK4 / RKMK4 sub-steps, Eqs. 8-9 and the positional switch), to rounding.
+# front in a few large vectorised operations. The body calls the same sub-step and switch functions as
+# ``step_*`` / ``switch_*`` (``_pos_step``, ``_pos_switch``, ``_quat_switch``), except for the quaternion
+# sub-step, which runs on component tuples here (``_quat_step``) and packed in ``step_quaternion``.
 
 
 def _plan(cfg: DMPConfig, p_tau, x0, dt, n_steps: int, schedule, sched_tau):
@@ -421,77 +474,6 @@ def _substeps(n: int, body, carry, f):
         return carry
     take = lambda i: jax.lax.dynamic_index_in_dim(f, i, keepdims=False)  # noqa: E731
     return jax.lax.fori_loop(0, n, lambda i, c: body(c, take(2 * i), take(2 * i + 1), take(2 * i + 2)), carry)
-
-
-def _pos_step(cfg: DMPConfig, h, tau, g, eo):
-    """RK4 sub-step of the position DMP with the forcing values given: (y, z, o), f0, f1, f2 -> (y, z, o)."""
-    K, D = cfg.K, cfg.D
-
-    def deriv(y, z, o, f):
-        return z / tau, (K * (o - y) - D * z + K * f) / tau
-
-    def sub(c, f0, f1, f2):
-        y, z, o0 = c
-        o1 = g + (o0 - g) * eo
-        o2 = g + (o0 - g) * (eo * eo)
-        dy1, dz1 = deriv(y, z, o0, f0)
-        dy2, dz2 = deriv(y + 0.5 * h * dy1, z + 0.5 * h * dz1, o1, f1)
-        dy3, dz3 = deriv(y + 0.5 * h * dy2, z + 0.5 * h * dz2, o1, f1)
-        dy4, dz4 = deriv(y + h * dy3, z + h * dz3, o2, f2)
-        return (y + (h / 6.0) * (dy1 + 2 * dy2 + 2 * dy3 + dy4), z + (h / 6.0) * (dz1 + 2 * dz2 + 2 * dz3 + dz4), o2)
-
-    return sub
-
-
-def _pos_switch(cfg: DMPConfig, c, r, f_p, f_n):
-    y, z, o = c
-    return y, r * z, y + r * r * (o - y + f_p) + (1.0 - r) * r * (cfg.D / cfg.K) * z - f_n
-
-
-def _quat_step(cfg: DMPConfig, h, tau, g, eo):
-    """RKMK4 sub-step of the quaternion DMP on component tuples: (q, η, o), f0, f1, f2 -> (q, η, o)."""
-    K, D = cfg.K, cfg.D
-    gbar = qs.conj(g)
-
-    def accel(err, eta, f):
-        return tuple((K * e - D * w + K * fi) / tau for e, w, fi in zip(err, eta, f))
-
-    def sub(c, f0, f1, f2):
-        q0, eta0, o0 = c
-        f0, f1, f2 = qs.unpack(f0), qs.unpack(f1), qs.unpack(f2)
-        lg = qs.log_canonical(qs.mul(o0, gbar))
-        o1 = qs.mul(qs.exp(qs.scale(eo, lg)), g)
-        o2 = qs.mul(qs.exp(qs.scale(eo * eo, lg)), g)
-        q0bar = qs.conj(q0)
-
-        def deriv(theta, eta, o, f):
-            # error of q = exp(θ/2) q0: o q̄ = (o q̄0) exp(−θ/2)
-            err = qs.scale(2.0, qs.log_canonical(qs.mul(qs.mul(o, q0bar), qs.exp(qs.scale(-0.5, theta)))))
-            om = qs.scale(1.0 / tau, eta)
-            cr = qs.cross(theta, om)
-            dth = tuple(w - 0.5 * a + (1.0 / 12.0) * b for w, a, b in zip(om, cr, qs.cross(theta, cr)))
-            return dth, accel(err, eta, f)
-
-        err0 = qs.scale(2.0, qs.log_canonical(qs.mul(o0, q0bar)))
-        dt1, de1 = qs.scale(1.0 / tau, eta0), accel(err0, eta0, f0)
-        dt2, de2 = deriv(qs.scale(0.5 * h, dt1), qs.axpy(0.5 * h, de1, eta0), o1, f1)
-        dt3, de3 = deriv(qs.scale(0.5 * h, dt2), qs.axpy(0.5 * h, de2, eta0), o1, f1)
-        dt4, de4 = deriv(qs.scale(h, dt3), qs.axpy(h, de3, eta0), o2, f2)
-        theta = tuple((h / 6.0) * (a + 2 * b + 2 * c_ + d) for a, b, c_, d in zip(dt1, dt2, dt3, dt4))
-        eta = tuple(e + (h / 6.0) * (a + 2 * b + 2 * c_ + d) for e, a, b, c_, d in zip(eta0, de1, de2, de3, de4))
-        q = qs.normalize(qs.mul(qs.exp(qs.scale(0.5, theta)), q0))
-        return q, eta, qs.normalize(o2)
-
-    return sub
-
-
-def _quat_switch(cfg: DMPConfig, c, r, f_p, f_n):
-    q, eta, o = c
-    f_p, f_n = qs.unpack(f_p), qs.unpack(f_n)
-    lo = qs.log_canonical(qs.mul(o, qs.conj(q)))
-    k = (1.0 - r) * r * cfg.D / (2.0 * cfg.K)
-    v = tuple(k * e + r * r * (l + 0.5 * a) - 0.5 * b for e, l, a, b in zip(eta, lo, f_p, f_n))
-    return q, qs.scale(r, eta), qs.mul(qs.exp(v), q)
 
 
 class _Part(NamedTuple):
