@@ -183,15 +183,19 @@ def _bimanual_final(robot: Robot, q_fixed: Array, target: tuple[Array, ...]):
     return fn
 
 
+def _arm_errors(target: tuple[Array, Array], pose: Array) -> tuple[Array, Array]:
+    """Position error (3,) and rotation-vector error (3,) of a 7-vector pose against (pos, rot)."""
+    pos, rot = target
+    return pos - pose[:3], quat.to_rotvec(quat.mul(rot, quat.conj(pose[3:])))
+
+
 def _arm_final(robot: Robot, arm: int, q_fixed: Array, target: tuple[Array, ...]):
     """x (n,) → (pos_err (1,), rot_err (1,)), forward kinematics only."""
-    pos, rot = target
     idx = jnp.array(robot.arm_qpos[arm])
 
     def fn(x):
-        pose = kinematics.ee_poses(robot, q_fixed.at[idx].set(x))[arm]
-        return (jnp.linalg.norm(pos - pose[:3])[None],
-                _norm(quat.to_rotvec(quat.mul(rot, quat.conj(pose[3:]))))[None])
+        e_p, e_r = _arm_errors(target, kinematics.ee_poses(robot, q_fixed.at[idx].set(x))[arm])
+        return jnp.linalg.norm(e_p)[None], _norm(e_r)[None]
 
     return fn
 
@@ -204,8 +208,7 @@ def _arm_residual(robot: Robot, arm: int, q_fixed: Array, target: tuple[Array, .
     def fn(x):
         q = q_fixed.at[idx].set(x)
         poses, jacs = kinematics.ee_poses_and_jacobians(robot, q)
-        e_p = pos - poses[arm, :3]
-        e_r = quat.to_rotvec(quat.mul(rot, quat.conj(poses[arm, 3:])))
+        e_p, e_r = _arm_errors(target, poses[arm])
         pe, re = jnp.linalg.norm(e_p)[None], _norm(e_r)[None]
         dist = _pose_dist(cfg, jnp.concatenate([pos, rot]), poses[arm])[None]
         return jnp.concatenate([e_p, e_r]), jacs[arm], pe, re, _within(cfg, pe, re), dist
