@@ -27,15 +27,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxho import robots
-from jaxho.mimic import demos, metrics, networks, train
+from jaxho.mimic import metrics, networks, train
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mimic_tables import ROOT, RESULTS, ee_of, predict_all  # noqa: E402
-
-
-def load_pairs(path: Path, prefix: str) -> demos.Pairs:
-    z = np.load(path)
-    return demos.Pairs(**{f: jnp.asarray(z[f"{prefix}.{f}"]) for f in demos.Pairs.__dataclass_fields__})
+from mimic_tables import ROOT, RESULTS, cached_pairs, ee_of, predict_all  # noqa: E402
 
 
 def run_component(m: networks.Mapping, name: str, feats: jax.Array, chunk: int = 16) -> jax.Array:
@@ -59,7 +54,8 @@ def main(argv=None) -> int:
     if not data.exists():
         raise FileNotFoundError(f"--data: {data} not found; run experiments/mimic_tables.py first")
     robot = robots.load("baxter")
-    hyb, test = load_pairs(data, "hyb"), load_pairs(data, "test")
+    z = np.load(data)
+    hyb, test = cached_pairs(z, "hyb"), cached_pairs(z, "test")
     base = train.load_mapping(Path(a.checkpoints) / "A")
     tcfg = train.TrainConfig(n_steps=a.steps or meta["train_steps"], batch=a.batch or meta["batch"],
                              log_every=250)

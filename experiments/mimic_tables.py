@@ -47,6 +47,12 @@ def _git_commit() -> str:
         return "unknown"
 
 
+def cached_pairs(z, prefix: str) -> demos.Pairs:
+    """The pair set ``prefix`` ("lfd", "lfdr", "hyb", "test") of a loaded data cache (``np.load`` of
+    runs/mimic/data_*.npz)."""
+    return demos.Pairs(**{f: jnp.asarray(z[f"{prefix}.{f}"]) for f in demos.Pairs.__dataclass_fields__})
+
+
 def build_mapping(arch: str, params: dict, cfgs: dict, prefix: str) -> networks.Mapping:
     names = networks.ARCHS[arch]
     return networks.Mapping(nets={n: params[f"{prefix}/{n}"] for n in names}, arch=arch,
@@ -149,8 +155,7 @@ def main(argv=None) -> int:
     cache = ROOT / "runs" / "mimic" / f"data_{tag or 'full'}_{n_vec}_{n_test}_{args.seed}_{ckey}.npz"
     if cache.exists():
         z = np.load(cache)
-        unpack = lambda p: demos.Pairs(**{f: jnp.asarray(z[f"{p}.{f}"]) for f in demos.Pairs.__dataclass_fields__})  # noqa: E731
-        lfd, lfdr, hyb, test = (unpack(p) for p in ("lfd", "lfdr", "hyb", "test"))
+        lfd, lfdr, hyb, test = (cached_pairs(z, p) for p in ("lfd", "lfdr", "hyb", "test"))
         stroke = {k[len("stroke."):]: jnp.asarray(z[k]) for k in z.files if k.startswith("stroke.")}
         timings["data_from_cache"] = str(cache)
     else:
