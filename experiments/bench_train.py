@@ -43,7 +43,8 @@ def parse(argv=None):
     p.add_argument("--threads", type=int, default=2, help="CPU threads for torch (and CPU affinity if < cores)")
     p.add_argument("--stream-samples", type=int, default=300, help="timed streaming calls")
     p.add_argument("--variants", default="jaxho_f32,jaxho_bf16,flax_rnn,torch_f32,torch_bf16",
-                   help="comma-separated subset of jaxho_f32, jaxho_bf16, flax_rnn, torch_f32, torch_bf16")
+                   help="comma-separated subset of jaxho_f32, jaxho_bf16 (add _hoist or _perstep to force the LSTM "
+                        "schedule; default per backend), flax_rnn, torch_f32, torch_bf16")
     p.add_argument("--unroll", type=int, default=1, help="lax.scan unroll of jaxho's LSTM")
     p.add_argument("--no-torch", action="store_true", help="skip PyTorch even if installed")
     p.add_argument("--omp-wait-policy", default="auto", choices=["auto", "ACTIVE", "PASSIVE", "default"],
@@ -133,9 +134,14 @@ def jax_train_step(variant: str, batch: dict, unroll: int):
     from jaxho import models, train
 
     opt = optax.adam(1e-3)
-    if variant in ("jaxho_f32", "jaxho_bf16"):
+    if variant.startswith("jaxho_"):  # jaxho_{f32|bf16}[_{hoist|perstep}]: default schedule is per backend
+        parts = variant.split("_")
+        if parts[1] not in ("f32", "bf16") or len(parts) > 3 or (len(parts) == 3 and parts[2] not in
+                                                                  ("hoist", "perstep")):
+            raise ValueError(f"unknown jax variant {variant!r}")
+        hoist = "auto" if len(parts) == 2 else parts[2] == "hoist"
         cfg = {"kind": "lstm", "n_in": D_IN, "n_out": N_OUT, "hidden": HIDDEN, "n_layers": N_LAYERS,
-               "unroll": unroll, "matmul_dtype": "bfloat16" if variant == "jaxho_bf16" else None}
+               "unroll": unroll, "matmul_dtype": "bfloat16" if parts[1] == "bf16" else None, "hoist": hoist}
         model = models.build(cfg)
         step = train.make_train_step(model, opt)
         state = train.init_state(model, opt, jax.random.key(0), D_IN)

@@ -100,7 +100,8 @@ def test_transformer_key_mask(tf, x):
     assert np.abs(np.asarray(apply(params, x.at[:, :2].set(100.0)) - y)).max() > 1e-3  # unmasked: it matters
 
 
-def test_lstm_layer_custom_vjp_matches_autodiff():
+@pytest.mark.parametrize("hoist", [False, True])
+def test_lstm_layer_custom_vjp_matches_autodiff(hoist):
     k = jax.random.split(jax.random.key(3), 7)
     H, d = 6, 5
     args = (jax.random.normal(k[0], (d, 4 * H)) * 0.5, jax.random.normal(k[1], (H, 4 * H)) * 0.5,
@@ -112,7 +113,9 @@ def test_lstm_layer_custom_vjp_matches_autodiff():
         return _recurrence(jnp.concatenate([w_x, w_h], 0), b, xs, h0, c0, 1)
 
     argnums = tuple(range(6))
-    g = jax.grad(lambda *a: jnp.sum(models.lstm_layer(*a) * ct), argnums)(*args)
+    layer = lambda *a: models.lstm_layer(*a, 1, None, hoist)
+    np.testing.assert_allclose(layer(*args), ref(*args), atol=1e-5)  # both schedules, same forward values
+    g = jax.grad(lambda *a: jnp.sum(layer(*a) * ct), argnums)(*args)
     g_ref = jax.grad(lambda *a: jnp.sum(ref(*a) * ct), argnums)(*args)
     for a, b_ in zip(g, g_ref):
         np.testing.assert_allclose(a, b_, atol=1e-5, rtol=1e-4)
@@ -179,3 +182,5 @@ def test_build_and_config_validation():
         models.build({"kind": "transformer", "n_in": 12, "n_out": 84, "d_model": 10, "n_heads": 4})
     with pytest.raises(ValueError, match="activation"):
         models.build({"kind": "lstm", "n_in": 12, "n_out": 84, "activation": "nope"})
+    with pytest.raises(ValueError, match="hoist"):
+        models.build({"kind": "lstm", "n_in": 12, "n_out": 84, "hoist": "yes"})

@@ -10,9 +10,9 @@ Speed (measured on XLA:CPU, see ``experiments/bench_train.py`` and BENCHMARKS.md
 fused matmul per step, ``[x_t, h_{t−1}] · [W_x; W_h]``, and the backward pass is hand-written
 (:func:`lstm_layer`, a ``custom_vjp``): one reverse scan whose step does one matmul for ``∂[x_t, h_{t−1}]``
 and accumulates ``∂W`` in the carry, with nothing recomputed. Hoisting the input projections of all steps
-into one large matmul outside the scan (the cuDNN recipe) measured 1.4× slower here: XLA:CPU runs the
-(B·T)-row matmuls, and above all the weight-gradient contractions over B·T rows, far less efficiently
-than the per-step ones that stay in cache. ``matmul_dtype="bfloat16"`` (mixed precision) runs the
+and the weight gradients into large matmuls outside the scans (the cuDNN schedule, ``hoist=True``) measured
+1.4× slower on XLA:CPU, which runs the (B·T)-row contractions far less efficiently than per-step ones that
+stay in cache, but it is the faster schedule on GPUs; ``hoist="auto"`` (the default) picks per backend. ``matmul_dtype="bfloat16"`` (mixed precision) runs the
 matmuls on bf16 units (AMX / AVX512-BF16, GPU tensor cores) with float32 accumulation.
 
 Streaming: :meth:`LSTMNet.init_carry` and :meth:`LSTMNet.step` run the same network one sample at a time with
@@ -82,12 +82,25 @@ def _ein(spec: str, a: jax.Array, b: jax.Array, mm: str | None) -> jax.Array:
     return jnp.einsum(spec, a.astype(mm), b.astype(mm), preferred_element_type=jnp.float32)
 
 
-def _recurrence(w, b, xs, h0, c0, unroll, mm=None, keep=False):
+def _recurrence(w, b, xs, h0, c0, unroll, mm=None, keep=False, hoist=False):
     """Forward scan. w: (d + H, 4H) = [W_x; W_h], xs: (T, B, d) → hs (T, B, H) [, cs (T, B, H), acts (T, B, 4H)].
 
-    One fused matmul per step: z_t = [x_t, h_{t−1}] · [W_x; W_h] + b.
+    Per step (``hoist=False``) one fused matmul, z_t = [x_t, h_{t−1}] · [W_x; W_h] + b; with ``hoist=True`` the
+    input projections of all steps are one (T·B, d) matmul before the scan and a step does only h_{t−1} · W_h.
     """
+    d = xs.shape[-1]
     w_mm = w if mm is None else w.astype(mm)
+    if hoist:
+        zx = _ein("tbd,dk->tbk", xs, w_mm[:d], mm) + b  # (T, B, 4H)
+        w_h = w_mm[d:]
+
+        def body(carry, zx_t):
+            h, c = carry
+            h, c, act = _gates(zx_t + _ein("bh,hk->bk", h, w_h, mm), c)
+            return (h, c), ((h, c, act) if keep else h)
+
+        _, out = jax.lax.scan(body, (h0, c0), zx, unroll=unroll)
+        return out
 
     def body(carry, x_t):
         h, c = carry
@@ -99,53 +112,87 @@ def _recurrence(w, b, xs, h0, c0, unroll, mm=None, keep=False):
     return out
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(6, 7))
-def lstm_layer(w_x, w_h, b, xs, h0, c0, unroll=1, mm=None):
+def _resolve_hoist(hoist: bool | str) -> bool:
+    """``"auto"`` → hoist on accelerators (GPU, TPU), per-step on CPU (where it measured 1.4× faster)."""
+    if hoist == "auto":
+        return jax.default_backend() != "cpu"
+    return bool(hoist)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(6, 7, 8))
+def lstm_layer(w_x, w_h, b, xs, h0, c0, unroll=1, mm=None, hoist="auto"):
     """One LSTM layer over a time-major sequence.
 
     w_x: (d, 4H), w_h: (H, 4H), b: (4H,), xs: (T, B, d), h0, c0: (B, H) → hs: (T, B, H).
     Gates i, f, g, o; c_t = σ(f)·c_{t−1} + σ(i)·tanh(g), h_t = σ(o)·tanh(c_t).
     unroll: scan unroll; mm: None (matmuls in the input dtype) or a dtype name such as "bfloat16" for
     mixed precision: matmul operands in ``mm``, float32 accumulation, gates and cell state in float32.
+    hoist: True — input projections and all weight gradients as large (T·B)-row matmuls outside the scans
+    (the cuDNN schedule; faster on GPUs); False — one fused matmul per step and ∂W accumulated in the reverse
+    scan (faster on XLA:CPU); "auto" (default) picks by backend. Same values to rounding either way.
     """
-    return _recurrence(jnp.concatenate([w_x, w_h], axis=0), b, xs, h0, c0, unroll, mm)
+    return _recurrence(jnp.concatenate([w_x, w_h], axis=0), b, xs, h0, c0, unroll, mm, hoist=_resolve_hoist(hoist))
 
 
-def _lstm_fwd(w_x, w_h, b, xs, h0, c0, unroll, mm):
+def _lstm_fwd(w_x, w_h, b, xs, h0, c0, unroll, mm, hoist):
     w = jnp.concatenate([w_x, w_h], axis=0)
-    hs, cs, acts = _recurrence(w, b, xs, h0, c0, unroll, mm, keep=True)
+    hs, cs, acts = _recurrence(w, b, xs, h0, c0, unroll, mm, keep=True, hoist=_resolve_hoist(hoist))
     return hs, (w, xs, h0, c0, hs, cs, acts)
 
 
-def _lstm_bwd(unroll, mm, res, d_hs):
-    """Reverse scan carrying (∂h, ∂c, ∂W); per step one matmul for ∂[x_t, h_{t−1}] and one for ∂W."""
+def _dz(dh, dc_next, act, c, cp, H):
+    """Gate-preactivation gradient of one step: ∂h_t (total), ∂c_{t+1} path, activated gates, c_t, c_{t−1}."""
+    i, f, g, o = act[:, :H], act[:, H : 2 * H], act[:, 2 * H : 3 * H], act[:, 3 * H :]
+    tc = jnp.tanh(c)
+    dc = dc_next + dh * o * (1.0 - tc * tc)
+    dz = jnp.concatenate(
+        [
+            dc * g * i * (1.0 - i),
+            dc * cp * f * (1.0 - f),
+            dc * i * (1.0 - g * g),
+            dh * tc * o * (1.0 - o),
+        ],
+        axis=-1,
+    )  # (B, 4H)
+    return dz, dc * f
+
+
+def _lstm_bwd(unroll, mm, hoist, res, d_hs):
+    """Reverse scan. Per-step schedule: carry (∂h, ∂c, ∂W), one matmul for ∂[x_t, h_{t−1}] and one for ∂W per
+    step. Hoisted schedule: carry (∂h, ∂c), one ∂h_{t−1} matmul per step, ∂z of all steps stacked, then ∂W_x,
+    ∂W_h and ∂x as three large contractions over T·B rows."""
     w, xs, h0, c0, hs, cs, acts = res
     H, d = h0.shape[-1], xs.shape[-1]
     c_prev = jnp.concatenate([c0[None], cs[:-1]], axis=0)  # (T, B, H)
     h_prev = jnp.concatenate([h0[None], hs[:-1]], axis=0)  # (T, B, H)
     w_t = w.T if mm is None else w.T.astype(mm)  # (4H, d + H)
+    zeros = jnp.zeros_like(h0)
+
+    if _resolve_hoist(hoist):
+        w_h_t = w_t[:, d:]  # (4H, H)
+
+        def body_h(carry, inp):
+            dh_next, dc_next = carry
+            dh_out, act, c, cp = inp
+            dz, dc = _dz(dh_out + dh_next, dc_next, act, c, cp, H)
+            # stacked in the matmul dtype: the contractions below read it in that dtype anyway (half the bytes)
+            return (_ein("bk,kh->bh", dz, w_h_t, mm), dc), (dz if mm is None else dz.astype(mm))
+
+        (dh0, dc0), dzs = jax.lax.scan(body_h, (zeros, zeros), (d_hs, acts, cs, c_prev), reverse=True, unroll=unroll)
+        dw_x = _ein("tbd,tbk->dk", xs, dzs, mm)
+        dw_h = _ein("tbh,tbk->hk", h_prev, dzs, mm)
+        d_xs = _ein("tbk,kd->tbd", dzs, w_t[:, :d], mm)
+        return (dw_x.astype(w.dtype), dw_h.astype(w.dtype), jnp.sum(dzs, axis=(0, 1), dtype=jnp.float32).astype(w.dtype),
+                d_xs.astype(xs.dtype), dh0, dc0)
 
     def body(carry, inp):
         dh_next, dc_next, dw = carry
         dh_out, act, c, cp, x_t, hp = inp
-        i, f, g, o = act[:, :H], act[:, H : 2 * H], act[:, 2 * H : 3 * H], act[:, 3 * H :]
-        dh = dh_out + dh_next
-        tc = jnp.tanh(c)
-        dc = dc_next + dh * o * (1.0 - tc * tc)
-        dz = jnp.concatenate(
-            [
-                dc * g * i * (1.0 - i),
-                dc * cp * f * (1.0 - f),
-                dc * i * (1.0 - g * g),
-                dh * tc * o * (1.0 - o),
-            ],
-            axis=-1,
-        )  # (B, 4H)
+        dz, dc = _dz(dh_out + dh_next, dc_next, act, c, cp, H)
         dw = dw + _ein("bd,bk->dk", jnp.concatenate([x_t, hp], axis=-1), dz, mm)
         dxh = _ein("bk,kd->bd", dz, w_t, mm)  # (B, d + H)
-        return (dxh[:, d:], dc * f, dw), (dxh[:, :d], jnp.sum(dz, axis=0))
+        return (dxh[:, d:], dc, dw), (dxh[:, :d], jnp.sum(dz, axis=0))
 
-    zeros = jnp.zeros_like(h0)
     carry0 = (zeros, zeros, jnp.zeros(w.shape, jnp.result_type(w, jnp.float32)))
     (dh0, dc0, dw), (d_xs, d_bs) = jax.lax.scan(
         body, carry0, (d_hs, acts, cs, c_prev, xs, h_prev), reverse=True, unroll=unroll
@@ -171,6 +218,7 @@ class _LSTMLayer(nn.Module):
     param_dtype: Any = jnp.float32
     unroll: int = 1
     matmul_dtype: str | None = None
+    hoist: bool | str = "auto"
 
     def setup(self):
         H = self.hidden
@@ -193,7 +241,7 @@ class _LSTMLayer(nn.Module):
     def __call__(self, xs: jax.Array, h0: jax.Array, c0: jax.Array) -> jax.Array:
         """xs: (T, B, d_in) time-major, h0, c0: (B, H) → hs (T, B, H)."""
         w_x, w_h, b = self.weights()
-        return lstm_layer(w_x, w_h, b, xs, h0, c0, self.unroll, self.matmul_dtype)
+        return lstm_layer(w_x, w_h, b, xs, h0, c0, self.unroll, self.matmul_dtype, self.hoist)
 
     def cell(self, h: jax.Array, c: jax.Array, x: jax.Array) -> tuple[jax.Array, jax.Array]:
         """One step: h, c (B, H), x (B, d_in) → (h, c)."""
@@ -217,6 +265,7 @@ class LSTMNet(nn.Module):
       matmul_dtype: None (matmuls in ``dtype``) or "bfloat16": mixed precision — LSTM matmul operands in
         bfloat16 with float32 accumulation, gates, cell state, parameters and everything else in float32
         (several times faster on CPUs with AMX/AVX512-BF16 and on GPUs; see BENCHMARKS.md).
+      hoist: LSTM schedule (see :func:`lstm_layer`): "auto" (per backend), True (cuDNN-style, GPUs) or False.
       dtype / param_dtype: compute and parameter dtypes (float32 by default, also with jax_enable_x64).
 
     ``__call__(x, mask=None, deterministic=True)``: x (B, T, n_in) → (B, T, n_out); row t depends on samples
@@ -232,6 +281,7 @@ class LSTMNet(nn.Module):
     dropout: float = 0.0
     unroll: int = 1
     matmul_dtype: str | None = None
+    hoist: bool | str = "auto"
     dtype: Any = jnp.float32
     param_dtype: Any = jnp.float32
 
@@ -240,7 +290,7 @@ class LSTMNet(nn.Module):
         self.embed = nn.Dense(self.hidden, name="embed", **kw)
         self.layers = [
             _LSTMLayer(self.hidden, self.hidden, unroll=self.unroll, matmul_dtype=self.matmul_dtype,
-                       name=f"lstm_{k}", **kw)
+                       hoist=self.hoist, name=f"lstm_{k}", **kw)
             for k in range(self.n_layers)
         ]
         self.head_hidden = [nn.Dense(w, name=f"mlp_{k}", **kw) for k, w in enumerate(self.mlp)]
