@@ -150,7 +150,9 @@ def main(argv=None):
     ap.add_argument("--int-dt", type=float, nargs="+", default=[0.001, 0.01])
     ap.add_argument("--no-reference", action="store_true")
     ap.add_argument("--against", metavar="COMMIT", help="also time jaxho/dmp.py of this git commit, interleaved")
-    ap.add_argument("--rounds", type=int, default=15, help="interleaved rounds for --against")
+    ap.add_argument("--rounds", type=int, default=15, help="interleaved rounds for --against / --unroll")
+    ap.add_argument("--unroll", type=int, nargs="+", metavar="U",
+                    help="also time these DMPConfig.unroll values against each other, interleaved")
     ap.add_argument("--out", default=str(RESULTS / "bench_dmp.json"))
     args = ap.parse_args(argv)
     info = machine_info()
@@ -179,6 +181,17 @@ def main(argv=None):
                 row = {"int_dt": int_dt, "batch": B, "median_s": med, "speedup": med[args.against] / med["this"]}
                 res["against"]["rows"].append(row)
                 print("against", json.dumps(row), flush=True)
+    if args.unroll:
+        res["unroll"] = []
+        for int_dt in args.int_dt:
+            fns = {f"unroll {u}": make_rollout(dataclasses.replace(dmp.DMPConfig(), max_dt=int_dt, unroll=u))
+                   for u in args.unroll}
+            for B in args.batch:
+                med = interleaved(fns, random_problems(B), args.rounds if B > 64 else 10 * args.rounds)
+                row = {"int_dt": int_dt, "batch": B, "median_s": med,
+                       "rollouts_per_s": {k: B / v for k, v in med.items()}}
+                res["unroll"].append(row)
+                print("unroll", json.dumps(row), flush=True)
     mp = res.get("movement_primitives", {}).get("rollouts_per_s")
     print("\n| integration step | batch | compile s | median ms | rollouts/s | × movement_primitives |")
     print("|---|---|---|---|---|---|")

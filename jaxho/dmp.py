@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from typing import Callable, NamedTuple, Optional
 
 import jax
@@ -52,6 +53,8 @@ class DMPConfig:
         width: basis width factor; h_i = width / (c_{i+1} − c_i)².
         max_dt: largest integration sub-step in seconds.
         ridge: relative Tikhonov regularisation of the weight fit.
+        unroll: ``lax.scan`` unroll of the rollouts, a speed knob with the same results (on CPU 1 is fastest:
+            4 makes single rollouts 1.4× slower; ``experiments/bench_dmp.py --unroll`` compares values).
     """
 
     n_basis: int = 25
@@ -60,10 +63,13 @@ class DMPConfig:
     width: float = 1.0
     max_dt: float = 0.005
     ridge: float = 1e-8
+    unroll: int = 1
 
     def __post_init__(self):
         if int(self.n_basis) < 2:
             raise ValueError(f"n_basis must be >= 2, got {self.n_basis}")
+        if isinstance(self.unroll, bool) or not isinstance(self.unroll, numbers.Integral) or self.unroll < 1:
+            raise ValueError(f"unroll must be an int >= 1, got {self.unroll!r}")
         for name in ("K", "alpha_x", "width", "max_dt"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -527,7 +533,7 @@ def _rollout_parts(cfg: DMPConfig, parts: list, x0, dt, n_steps: int, schedule) 
         return new, [pt.out(c) for pt, c in zip(parts, new)]
 
     c0 = [pt.carry for pt in parts]
-    _, traj = jax.lax.scan(body, c0, (seg != prev, f, f_prev, per), length=n_steps)
+    _, traj = jax.lax.scan(body, c0, (seg != prev, f, f_prev, per), length=n_steps, unroll=cfg.unroll)
     return [jnp.concatenate([pt.out(c)[None], tr], axis=0) for pt, c, tr in zip(parts, c0, traj)]
 
 

@@ -236,6 +236,18 @@ def test_scanned_cartesian_rollout_matches_public_step_and_switch(dt):
     assert float(jnp.max(jnp.abs(y - y[0]))) > 1e-3  # it moved
 
 
+def test_scan_unroll_changes_speed_not_results():
+    p0, sp = _cart_problem(1)
+    sched = dmp.Schedule(params=sp, steps=jnp.array(_SWITCH_STEPS))
+    y1, q1 = dmp.rollout_cartesian(_CFG_SUB, p0, 0.01, 11, sched)
+    y3, q3 = dmp.rollout_cartesian(dataclasses.replace(_CFG_SUB, unroll=3), p0, 0.01, 11, sched)  # 11 % 3 != 0
+    np.testing.assert_allclose(np.asarray(y3), np.asarray(y1), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(q3), np.asarray(q1), atol=1e-6)
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="unroll"):
+            dmp.DMPConfig(unroll=bad)
+
+
 # ---------------------------------------------------------------- bad input at the boundary
 def test_bad_input_raises_naming_the_argument():
     good = np.asarray(tr.minimum_jerk(Y0, Y1, 1.0, DT))
