@@ -450,8 +450,9 @@ def _plan(cfg: DMPConfig, p_tau, x0, dt, n_steps: int, schedule, sched_tau):
     Args: p_tau () τ of the initial parameter set (it sets the phase), x0 () the start phase, ``schedule`` as in
         :func:`rollout_position`, ``sched_tau(params)`` (S,) the τ of the stacked schedule sets.
     Returns: (n sub-steps, h sub-step length, seg (n_steps,) index of the active set (0 = initial), prev
-        (n_steps,) that of the step before, b (n_steps, 2n + 1, N) the basis rows (:func:`basis`) at the phases
-        of the RK stages of every step).
+        (n_steps,) that of the step before, b (2n · n_steps + 1, N) the basis rows (:func:`basis`) at the
+        distinct RK-stage phases: row 2n·k + m is stage m of step k, and the last stage of step k is row
+        2n·(k + 1), shared with stage 0 of step k + 1 (the phase is continuous across steps and switches)).
     """
     n = _n_sub(cfg, dt)
     h = dt / n
@@ -468,8 +469,10 @@ def _plan(cfg: DMPConfig, p_tau, x0, dt, n_steps: int, schedule, sched_tau):
     prev = jnp.concatenate([jnp.zeros((1,), jnp.int32), seg])[:n_steps]
     rate = cfg.alpha_x / taus[seg]  # phase decay rate during each step
     start = x0 * jnp.exp(-(n * h) * (jnp.cumsum(rate) - rate))  # phase at the start of each step
-    m = jnp.arange(2 * n + 1, dtype=rate.dtype)
-    return n, h, seg, prev, basis(cfg, start[:, None] * jnp.exp(-(0.5 * h) * rate[:, None] * m))
+    m = jnp.arange(2 * n, dtype=rate.dtype)
+    phases = (start[:, None] * jnp.exp(-(0.5 * h) * rate[:, None] * m)).reshape(-1)
+    end = x0 * jnp.exp(-(n * h) * jnp.sum(rate))  # phase at the end of the last step
+    return n, h, seg, prev, basis(cfg, jnp.concatenate([phases, jnp.reshape(end, (1,))]))
 
 
 def _substeps(n: int, body, carry, f):
@@ -517,9 +520,15 @@ def _rollout_parts(cfg: DMPConfig, parts: list, x0, dt, n_steps: int, schedule) 
         ws = jnp.concatenate([ws, jnp.concatenate([pt.select(schedule.params).weights for pt in parts], axis=-1)])
 
     # forcing of every parameter set at every stage phase in one contraction, then the active set's rows
-    f_all = jnp.einsum("kmn,snd->kmsd", b, ws)  # (n_steps, 2n + 1, S + 1, d)
-    f = jnp.take_along_axis(f_all, seg[:, None, None, None], axis=2)[:, :, 0]
-    f_prev = jnp.take_along_axis(f_all[:, 0], prev[:, None, None], axis=1)[:, 0]
+    f_all = jnp.einsum("jn,snd->jsd", b, ws)  # (2n · n_steps + 1, S + 1, d) at the distinct stage phases
+    f_in = f_all[:-1].reshape((n_steps, 2 * n) + f_all.shape[1:])  # stages 0 … 2n − 1 of each step
+    f_end = f_all[2 * n :: 2 * n]  # (n_steps, S + 1, d) stage 2n of each step
+    f = jnp.concatenate(
+        [jnp.take_along_axis(f_in, seg[:, None, None, None], axis=2)[:, :, 0],
+         jnp.take_along_axis(f_end, seg[:, None, None], axis=1)],
+        axis=1,
+    )  # (n_steps, 2n + 1, d) of the active set
+    f_prev = jnp.take_along_axis(f_in[:, 0], prev[:, None, None], axis=1)[:, 0]
 
     def body(carries, x):
         do_k, f_k, fp_k, per_k = x
