@@ -536,8 +536,10 @@ def _rollout_parts(cfg: DMPConfig, parts: list, x0, dt, n_steps: int, schedule) 
         for i, (pt, c, (tau, r, g, eo)) in enumerate(zip(parts, carries, per_k)):
             fi = f_k[:, dims[i]:dims[i + 1]]
             if schedule is not None:
-                sw = pt.switch(cfg, c, r, fp_k[dims[i]:dims[i + 1]], fi[0])
-                c = jax.tree_util.tree_map(lambda a, b: jnp.where(do_k, a, b), sw, c)
+                # a real branch when the schedule is shared by all lanes (do_k unbatched); a select under vmap
+                # when every lane has its own switch steps
+                c = jax.lax.cond(do_k, lambda c, pt=pt, r=r, i=i: pt.switch(cfg, c, r, fp_k[dims[i]:dims[i + 1]],
+                                                                             fi[0]), lambda c: c, c)
             new.append(_substeps(n, pt.step(cfg, h, tau, pt.goal_carry(g), eo), c, fi))
         return new, [pt.out(c) for pt, c in zip(parts, new)]
 

@@ -236,6 +236,20 @@ def test_scanned_cartesian_rollout_matches_public_step_and_switch(dt):
     assert float(jnp.max(jnp.abs(y - y[0]))) > 1e-3  # it moved
 
 
+def test_per_lane_switch_steps_under_vmap_match_single_rollouts():
+    """With a schedule shared by all lanes the switch is a real branch; with per-lane switch steps it becomes a
+    select under vmap. Both must give each lane's own rollout."""
+    p0, sp = _cart_problem(2)
+    steps = jnp.array([[2, 5, 9], [4, 6, 7]])
+    run = lambda st: dmp.rollout_cartesian(_CFG_SUB, p0, 0.01, 10, dmp.Schedule(params=sp, steps=st))  # noqa: E731
+    y_b, q_b = jax.jit(jax.vmap(run))(steps)
+    for k in range(2):
+        y_k, q_k = jax.jit(run)(steps[k])
+        np.testing.assert_allclose(np.asarray(y_b[k]), np.asarray(y_k), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(q_b[k]), np.asarray(q_k), atol=1e-6)
+    assert float(jnp.max(jnp.abs(y_b[0] - y_b[1]))) > 1e-4  # the lanes really switch at different steps
+
+
 def test_scan_unroll_changes_speed_not_results():
     p0, sp = _cart_problem(1)
     sched = dmp.Schedule(params=sp, steps=jnp.array(_SWITCH_STEPS))
