@@ -45,7 +45,8 @@ def parse(argv=None):
     p.add_argument("--variants", default="jaxho_f32,jaxho_bf16,flax_rnn,torch_f32,torch_bf16",
                    help="comma-separated subset of jaxho_f32, jaxho_bf16 (add _hoist or _perstep to force the LSTM "
                         "schedule; default per backend), flax_rnn, torch_f32, torch_bf16")
-    p.add_argument("--unroll", type=int, default=1, help="lax.scan unroll of jaxho's LSTM")
+    p.add_argument("--unroll", type=lambda v: v if v == "auto" else int(v), default="auto",
+                   help="lax.scan unroll of jaxho's LSTM: an int or auto (1 on CPU, 5 on GPU)")
     p.add_argument("--no-torch", action="store_true", help="skip PyTorch even if installed")
     p.add_argument("--omp-wait-policy", default="auto", choices=["auto", "ACTIVE", "PASSIVE", "default"],
                    help="OMP_WAIT_POLICY for torch's OpenMP threads; auto = PASSIVE when the machine is "

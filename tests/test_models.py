@@ -113,7 +113,7 @@ def test_lstm_layer_custom_vjp_matches_autodiff(hoist):
         return _recurrence(jnp.concatenate([w_x, w_h], 0), b, xs, h0, c0, 1)
 
     argnums = tuple(range(6))
-    layer = lambda *a: models.lstm_layer(*a, 1, None, hoist)
+    layer = lambda *a: models.lstm_layer(*a, 3 if hoist else 1, None, hoist)  # unroll 3 of T: same values
     np.testing.assert_allclose(layer(*args), ref(*args), atol=1e-5)  # both schedules, same forward values
     g = jax.grad(lambda *a: jnp.sum(layer(*a) * ct), argnums)(*args)
     g_ref = jax.grad(lambda *a: jnp.sum(ref(*a) * ct), argnums)(*args)
@@ -184,3 +184,5 @@ def test_build_and_config_validation():
         models.build({"kind": "lstm", "n_in": 12, "n_out": 84, "activation": "nope"})
     with pytest.raises(ValueError, match="hoist"):
         models.build({"kind": "lstm", "n_in": 12, "n_out": 84, "hoist": "yes"})
+    with pytest.raises(ValueError, match="unroll"):
+        models.build({"kind": "lstm", "n_in": 12, "n_out": 84, "unroll": 0})

@@ -32,8 +32,8 @@ KINDS = {"lstm": LSTMNet, "transformer": TransformerNet}
 
 #: Every accepted key per kind with its default (``kind``, ``n_in`` and ``n_out`` are required).
 DEFAULTS: dict[str, dict[str, Any]] = {
-    "lstm": dict(hidden=256, n_layers=3, mlp=[256], activation="relu", dropout=0.0, unroll=1, dtype="float32",
-                 matmul_dtype=None, hoist="auto"),
+    "lstm": dict(hidden=256, n_layers=3, mlp=[256], activation="relu", dropout=0.0, unroll="auto",
+                 dtype="float32", matmul_dtype=None, hoist="auto"),
     "transformer": dict(
         d_model=256, n_layers=4, n_heads=4, ff_dim=512, mlp=[256], activation="relu", dropout=0.0, dtype="float32"
     ),
@@ -67,6 +67,9 @@ def normalize_config(config: dict) -> dict:
         raise ValueError(f"config['matmul_dtype'] must be None, 'float32' or 'bfloat16', got {out['matmul_dtype']!r}")
     if out.get("matmul_dtype") == "float32":
         out["matmul_dtype"] = None
+    u = out.get("unroll")
+    if kind == "lstm" and u != "auto" and (isinstance(u, bool) or not isinstance(u, int) or u < 1):
+        raise ValueError(f"config['unroll'] must be 'auto' or an int >= 1, got {u!r}")
     if kind == "lstm" and out["hoist"] not in ("auto", True, False):
         raise ValueError(f"config['hoist'] must be 'auto', true or false, got {out['hoist']!r}")
     if not 0.0 <= float(out["dropout"]) < 1.0:

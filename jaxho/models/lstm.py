@@ -112,6 +112,17 @@ def _recurrence(w, b, xs, h0, c0, unroll, mm=None, keep=False, hoist=False):
     return out
 
 
+#: Scan unroll that ``unroll="auto"`` takes on accelerators (on an H100 it made a B = 256 train step 1.2× faster;
+#: on CPU unrolling did not help, so "auto" is 1 there). See BENCHMARKS.md, "Training step".
+ACCEL_UNROLL = 5
+
+
+def _resolve_unroll(unroll: int | str) -> int:
+    if unroll == "auto":
+        return 1 if jax.default_backend() == "cpu" else ACCEL_UNROLL
+    return int(unroll)
+
+
 def _resolve_hoist(hoist: bool | str) -> bool:
     """``"auto"`` → hoist on accelerators (GPU, TPU), per-step on CPU (where it measured 1.4× faster)."""
     if hoist == "auto":
@@ -125,18 +136,19 @@ def lstm_layer(w_x, w_h, b, xs, h0, c0, unroll=1, mm=None, hoist="auto"):
 
     w_x: (d, 4H), w_h: (H, 4H), b: (4H,), xs: (T, B, d), h0, c0: (B, H) → hs: (T, B, H).
     Gates i, f, g, o; c_t = σ(f)·c_{t−1} + σ(i)·tanh(g), h_t = σ(o)·tanh(c_t).
-    unroll: scan unroll; mm: None (matmuls in the input dtype) or a dtype name such as "bfloat16" for
+    unroll: scan unroll, or "auto" (1 on CPU, :data:`ACCEL_UNROLL` on GPU/TPU); mm: None (matmuls in the input dtype) or a dtype name such as "bfloat16" for
     mixed precision: matmul operands in ``mm``, float32 accumulation, gates and cell state in float32.
     hoist: True — input projections and all weight gradients as large (T·B)-row matmuls outside the scans
     (the cuDNN schedule; faster on GPUs); False — one fused matmul per step and ∂W accumulated in the reverse
     scan (faster on XLA:CPU); "auto" (default) picks by backend. Same values to rounding either way.
     """
-    return _recurrence(jnp.concatenate([w_x, w_h], axis=0), b, xs, h0, c0, unroll, mm, hoist=_resolve_hoist(hoist))
+    return _recurrence(jnp.concatenate([w_x, w_h], axis=0), b, xs, h0, c0, _resolve_unroll(unroll), mm,
+                       hoist=_resolve_hoist(hoist))
 
 
 def _lstm_fwd(w_x, w_h, b, xs, h0, c0, unroll, mm, hoist):
     w = jnp.concatenate([w_x, w_h], axis=0)
-    hs, cs, acts = _recurrence(w, b, xs, h0, c0, unroll, mm, keep=True, hoist=_resolve_hoist(hoist))
+    hs, cs, acts = _recurrence(w, b, xs, h0, c0, _resolve_unroll(unroll), mm, keep=True, hoist=_resolve_hoist(hoist))
     return hs, (w, xs, h0, c0, hs, cs, acts)
 
 
@@ -163,6 +175,7 @@ def _lstm_bwd(unroll, mm, hoist, res, d_hs):
     ∂W_h and ∂x as three large contractions over T·B rows."""
     w, xs, h0, c0, hs, cs, acts = res
     H, d = h0.shape[-1], xs.shape[-1]
+    unroll = _resolve_unroll(unroll)
     c_prev = jnp.concatenate([c0[None], cs[:-1]], axis=0)  # (T, B, H)
     h_prev = jnp.concatenate([h0[None], hs[:-1]], axis=0)  # (T, B, H)
     w_t = w.T if mm is None else w.T.astype(mm)  # (4H, d + H)
@@ -216,7 +229,7 @@ class _LSTMLayer(nn.Module):
     d_in: int
     dtype: Any = jnp.float32
     param_dtype: Any = jnp.float32
-    unroll: int = 1
+    unroll: int | str = "auto"
     matmul_dtype: str | None = None
     hoist: bool | str = "auto"
 
@@ -261,7 +274,7 @@ class LSTMNet(nn.Module):
       mlp: hidden widths of the output MLP (each followed by ``activation``); the last layer is linear.
       activation: name in :data:`ACTIVATIONS`.
       dropout: rate on the LSTM output (before the residual) and between MLP layers; 0 disables it.
-      unroll: ``lax.scan`` unroll of the recurrence (a compile-time/speed trade-off).
+      unroll: ``lax.scan`` unroll of the recurrence (a compile-time/speed trade-off; same results), or "auto".
       matmul_dtype: None (matmuls in ``dtype``) or "bfloat16": mixed precision — LSTM matmul operands in
         bfloat16 with float32 accumulation, gates, cell state, parameters and everything else in float32
         (several times faster on CPUs with AMX/AVX512-BF16 and on GPUs; see BENCHMARKS.md).
@@ -279,7 +292,7 @@ class LSTMNet(nn.Module):
     mlp: Sequence[int] = (256,)
     activation: str = "relu"
     dropout: float = 0.0
-    unroll: int = 1
+    unroll: int | str = "auto"
     matmul_dtype: str | None = None
     hoist: bool | str = "auto"
     dtype: Any = jnp.float32
