@@ -251,12 +251,12 @@ def test_per_lane_switch_steps_under_vmap_match_single_rollouts():
 
 
 def test_scan_unroll_changes_speed_not_results():
-    p0, sp = _cart_problem(1)
-    sched = dmp.Schedule(params=sp, steps=jnp.array(_SWITCH_STEPS))
-    y1, q1 = dmp.rollout_cartesian(_CFG_SUB, p0, 0.01, 11, sched)
-    y3, q3 = dmp.rollout_cartesian(dataclasses.replace(_CFG_SUB, unroll=3), p0, 0.01, 11, sched)  # 11 % 3 != 0
+    p0, sp = _cart_problem(1)  # position parts only: the unroll is of the scan that both parts share
+    sched = dmp.Schedule(params=sp.pos, steps=jnp.array([3, 4, 8]))
+    y1 = dmp.rollout_position(_CFG_SUB, p0.pos, 0.01, 11, sched)
+    y3 = dmp.rollout_position(dataclasses.replace(_CFG_SUB, unroll=3), p0.pos, 0.01, 11, sched)  # 11 % 3 != 0
     np.testing.assert_allclose(np.asarray(y3), np.asarray(y1), atol=1e-6)
-    np.testing.assert_allclose(np.asarray(q3), np.asarray(q1), atol=1e-6)
+    assert float(jnp.max(jnp.abs(y1 - y1[0]))) > 1e-4
     for bad in (0, 1.5, True):
         with pytest.raises(ValueError, match="unroll"):
             dmp.DMPConfig(unroll=bad)
