@@ -12,8 +12,9 @@ fused matmul per step, ``[x_t, h_{t−1}] · [W_x; W_h]``, and the backward pass
 and accumulates ``∂W`` in the carry, with nothing recomputed. Hoisting the input projections of all steps
 and the weight gradients into large matmuls outside the scans (the cuDNN schedule, ``hoist=True``) measured
 1.4× slower on XLA:CPU, which runs the (B·T)-row contractions far less efficiently than per-step ones that
-stay in cache, but it is the faster schedule on GPUs; ``hoist="auto"`` (the default) picks per backend. ``matmul_dtype="bfloat16"`` (mixed precision) runs the
-matmuls on bf16 units (AMX / AVX512-BF16, GPU tensor cores) with float32 accumulation.
+stay in cache, but it is the faster schedule on GPUs; ``hoist="auto"`` (the default) picks per backend.
+``matmul_dtype="bfloat16"`` (mixed precision) runs the matmuls on bf16 units (AMX / AVX512-BF16, GPU tensor
+cores) with float32 accumulation.
 
 Streaming: :meth:`LSTMNet.init_carry` and :meth:`LSTMNet.step` run the same network one sample at a time with
 O(1) work per sample; ``step`` reproduces ``__call__`` row by row.
@@ -136,8 +137,9 @@ def lstm_layer(w_x, w_h, b, xs, h0, c0, unroll=1, mm=None, hoist="auto"):
 
     w_x: (d, 4H), w_h: (H, 4H), b: (4H,), xs: (T, B, d), h0, c0: (B, H) → hs: (T, B, H).
     Gates i, f, g, o; c_t = σ(f)·c_{t−1} + σ(i)·tanh(g), h_t = σ(o)·tanh(c_t).
-    unroll: scan unroll, or "auto" (1 on CPU, :data:`ACCEL_UNROLL` on GPU/TPU); mm: None (matmuls in the input dtype) or a dtype name such as "bfloat16" for
-    mixed precision: matmul operands in ``mm``, float32 accumulation, gates and cell state in float32.
+    unroll: scan unroll, or "auto" (1 on CPU, :data:`ACCEL_UNROLL` on GPU/TPU).
+    mm: None (matmuls in the input dtype) or a dtype name such as "bfloat16" for mixed precision: matmul
+    operands in ``mm``, float32 accumulation, gates and cell state in float32.
     hoist: True — input projections and all weight gradients as large (T·B)-row matmuls outside the scans
     (the cuDNN schedule; faster on GPUs); False — one fused matmul per step and ∂W accumulated in the reverse
     scan (faster on XLA:CPU); "auto" (default) picks by backend. Same values to rounding either way.
@@ -195,8 +197,8 @@ def _lstm_bwd(unroll, mm, hoist, res, d_hs):
         dw_x = _ein("tbd,tbk->dk", xs, dzs, mm)
         dw_h = _ein("tbh,tbk->hk", h_prev, dzs, mm)
         d_xs = _ein("tbk,kd->tbd", dzs, w_t[:, :d], mm)
-        return (dw_x.astype(w.dtype), dw_h.astype(w.dtype), jnp.sum(dzs, axis=(0, 1), dtype=jnp.float32).astype(w.dtype),
-                d_xs.astype(xs.dtype), dh0, dc0)
+        db = jnp.sum(dzs, axis=(0, 1), dtype=jnp.float32)
+        return dw_x.astype(w.dtype), dw_h.astype(w.dtype), db.astype(w.dtype), d_xs.astype(xs.dtype), dh0, dc0
 
     def body(carry, inp):
         dh_next, dc_next, dw = carry
