@@ -506,18 +506,18 @@ def _rollout_parts(cfg: DMPConfig, parts: list, x0, dt, n_steps: int, schedule) 
     _check_dt(dt)
     dims = np.cumsum([0] + [int(pt.p.weights.shape[-1]) for pt in parts])
     n, h, seg, prev, b = _plan(cfg, parts[0].p.tau, x0, dt, n_steps, schedule, lambda sp: parts[0].select(sp).tau)
+    sps = [None if schedule is None else pt.select(schedule.params) for pt in parts]  # each part's stacked sets
     ws = jnp.concatenate([pt.p.weights for pt in parts], axis=-1)[None]  # (S + 1, N, d), all parts' columns
+    if schedule is not None:
+        ws = jnp.concatenate([ws, jnp.concatenate([sp.weights for sp in sps], axis=-1)])
     per = []
-    for pt in parts:
+    for pt, sp in zip(parts, sps):
         taus, goals = jnp.reshape(pt.p.tau, (1,)), pt.goal(pt.p)[None]
-        if schedule is not None:
-            sp = pt.select(schedule.params)
+        if sp is not None:
             taus, goals = jnp.concatenate([taus, sp.tau]), jnp.concatenate([goals, pt.goal(sp)])
         tau_k = taus[seg]
         r = tau_k / taus[prev]  # τ_new / τ_old at a switch
         per.append((tau_k, r, goals[seg], jnp.exp(-cfg.H * 0.5 * h / tau_k)))
-    if schedule is not None:
-        ws = jnp.concatenate([ws, jnp.concatenate([pt.select(schedule.params).weights for pt in parts], axis=-1)])
 
     # forcing of every parameter set at every stage phase in one contraction, then the active set's rows
     f_all = jnp.einsum("jn,snd->jsd", b, ws)  # (2n · n_steps + 1, S + 1, d) at the distinct stage phases
@@ -537,7 +537,8 @@ def _rollout_parts(cfg: DMPConfig, parts: list, x0, dt, n_steps: int, schedule) 
             fi = f_k[:, dims[i]:dims[i + 1]]
             if schedule is not None:
                 # a real branch when the schedule is shared by all lanes (do_k unbatched); a select under vmap
-                # when every lane has its own switch steps
+                # when every lane has its own switch steps. The forcing rows are sliced inside the branch
+                # (passed as cond operands instead, a single rollout ran 1.5× slower)
                 c = jax.lax.cond(do_k, lambda c, pt=pt, r=r, i=i: pt.switch(cfg, c, r, fp_k[dims[i]:dims[i + 1]],
                                                                              fi[0]), lambda c: c, c)
             new.append(_substeps(n, pt.step(cfg, h, tau, pt.goal_carry(g), eo), c, fi))

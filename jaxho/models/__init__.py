@@ -67,11 +67,12 @@ def normalize_config(config: dict) -> dict:
         raise ValueError(f"config['matmul_dtype'] must be None, 'float32' or 'bfloat16', got {out['matmul_dtype']!r}")
     if out.get("matmul_dtype") == "float32":
         out["matmul_dtype"] = None
-    u = out.get("unroll")
-    if kind == "lstm" and u != "auto" and (isinstance(u, bool) or not isinstance(u, int) or u < 1):
-        raise ValueError(f"config['unroll'] must be 'auto' or an int >= 1, got {u!r}")
-    if kind == "lstm" and out["hoist"] not in ("auto", True, False):
-        raise ValueError(f"config['hoist'] must be 'auto', true or false, got {out['hoist']!r}")
+    if kind == "lstm":
+        u = out["unroll"]
+        if u != "auto" and (isinstance(u, bool) or not isinstance(u, int) or u < 1):
+            raise ValueError(f"config['unroll'] must be 'auto' or an int >= 1, got {u!r}")
+        if out["hoist"] not in ("auto", True, False):
+            raise ValueError(f"config['hoist'] must be 'auto', true or false, got {out['hoist']!r}")
     if not 0.0 <= float(out["dropout"]) < 1.0:
         raise ValueError(f"config['dropout'] must be in [0, 1), got {out['dropout']!r}")
     if kind == "transformer" and out["d_model"] % out["n_heads"]:
