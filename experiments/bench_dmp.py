@@ -96,6 +96,20 @@ def interleaved(fns: dict, args, rounds: int) -> dict:
     return {k: float(np.median(v)) for k, v in ts.items()}
 
 
+def compare(args, label: str, make_fns, extra) -> list:
+    """Interleaved medians of ``make_fns(int_dt)`` (name -> jitted rollout) at every ``--int-dt`` and
+    ``--batch``: one row per pair, with ``extra(batch, medians)`` merged in."""
+    rows = []
+    for int_dt in args.int_dt:
+        fns = make_fns(int_dt)
+        for B in args.batch:
+            med = interleaved(fns, random_problems(B), args.rounds if B > 64 else 10 * args.rounds)
+            row = {"int_dt": int_dt, "batch": B, "median_s": med, **extra(B, med)}
+            rows.append(row)
+            print(label, json.dumps(row), flush=True)
+    return rows
+
+
 def time_fn(fn, *args, repeats=5, min_time=1.0):
     t0 = time.perf_counter()
     jax.block_until_ready(fn(*args))
@@ -172,26 +186,17 @@ def main(argv=None):
             print(json.dumps(row), flush=True)
     if args.against:
         old = dmp_at_commit(args.against)
-        res["against"] = {"commit": args.against, "rows": []}
-        for int_dt in args.int_dt:
-            fns = {"this": make_rollout(dataclasses.replace(dmp.DMPConfig(), max_dt=int_dt), dmp),
-                   args.against: make_rollout(dataclasses.replace(old.DMPConfig(), max_dt=int_dt), old)}
-            for B in args.batch:
-                med = interleaved(fns, random_problems(B), args.rounds if B > 64 else 10 * args.rounds)
-                row = {"int_dt": int_dt, "batch": B, "median_s": med, "speedup": med[args.against] / med["this"]}
-                res["against"]["rows"].append(row)
-                print("against", json.dumps(row), flush=True)
+        res["against"] = {"commit": args.against, "rows": compare(
+            args, "against",
+            lambda dt: {"this": make_rollout(dataclasses.replace(dmp.DMPConfig(), max_dt=dt), dmp),
+                        args.against: make_rollout(dataclasses.replace(old.DMPConfig(), max_dt=dt), old)},
+            lambda B, med: {"speedup": med[args.against] / med["this"]})}
     if args.unroll:
-        res["unroll"] = []
-        for int_dt in args.int_dt:
-            fns = {f"unroll {u}": make_rollout(dataclasses.replace(dmp.DMPConfig(), max_dt=int_dt, unroll=u))
-                   for u in args.unroll}
-            for B in args.batch:
-                med = interleaved(fns, random_problems(B), args.rounds if B > 64 else 10 * args.rounds)
-                row = {"int_dt": int_dt, "batch": B, "median_s": med,
-                       "rollouts_per_s": {k: B / v for k, v in med.items()}}
-                res["unroll"].append(row)
-                print("unroll", json.dumps(row), flush=True)
+        res["unroll"] = compare(
+            args, "unroll",
+            lambda dt: {f"unroll {u}": make_rollout(dataclasses.replace(dmp.DMPConfig(), max_dt=dt, unroll=u))
+                        for u in args.unroll},
+            lambda B, med: {"rollouts_per_s": {k: B / v for k, v in med.items()}})
     mp = res.get("movement_primitives", {}).get("rollouts_per_s")
     print("\n| integration step | batch | compile s | median ms | rollouts/s | × movement_primitives |")
     print("|---|---|---|---|---|---|")
