@@ -10,7 +10,8 @@ position within 1 mm and orientation within 0.01 rad (jaxho), the equivalent per
 Reported: single-solve latency (one unbatched jitted call per target), batched throughput at each batch size,
 success rate, iterations, the warm-started control-tick update (``ik.track_bimanual``, 1-3 iterations, the
 target moved 2 mm / 0.01 rad from a solved configuration), compile times apart from run times; machine, versions
-and git commit. Writes experiments/results/bench_ik.json and prints a markdown table.
+and git commit. With ``--kinematics chain mjx`` (the default) jaxho runs once per forward-kinematics evaluator
+(``IKConfig.kinematics``), the ticks of both interleaved on the same calls. Writes experiments/results/bench_ik.json and prints a markdown table.
 
     python experiments/bench_ik.py                     # CPU: batches 1, 64, 1024, with mink
     python experiments/bench_ik.py --batch 65536       # e.g. on a GPU (mink is skipped if not importable)
@@ -32,7 +33,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from jaxho import _xla, bimanual, ik, robots
+from jaxho import _xla, bimanual, ik, kinematics, robots
 
 POS_OK, ROT_OK = 1e-3, 1e-2
 MARGIN = 0.05
@@ -103,9 +104,9 @@ def timed(fn, *args, reps):
 # ------------------------------------------------------------------------------------------ jaxho
 
 
-def bench_jaxho(robot, q_home, targets, batches, n_single, reps):
+def bench_jaxho(robot, q_home, targets, batches, n_single, reps, cfg):
     res = {}
-    solve = jax.jit(lambda q0, ap, aq, rp, rq: ik.solve_bimanual(robot, q0, ap, aq, rp, rq))
+    solve = jax.jit(lambda q0, ap, aq, rp, rq: ik.solve_bimanual(robot, q0, ap, aq, rp, rq, cfg=cfg))
 
     # single solve latency: unbatched calls, one target after another
     t = time.perf_counter()
@@ -138,17 +139,25 @@ def bench_jaxho(robot, q_home, targets, batches, n_single, reps):
             iters_mean=float(it.mean()), iters_p50=float(np.median(it)), iters_max=int(it.max()), compile_s=compile_s,
         )
         if b == max(batches):
-            solved_q, solved_ok = np.asarray(q), ok
+            res["_solved"] = (np.asarray(q), ok)
+    return res
 
-    # warm-started control tick: from a solved configuration, target moved 2 mm / 0.01 rad
+
+def bench_ticks(robot, targets, solved_q, solved_ok, n_single, cfgs):
+    """Warm-started control tick, every evaluator in ``cfgs`` timed interleaved on the same calls: from a solved
+    configuration, the target moved 2 mm / 0.01 rad."""
     rng = np.random.default_rng(1)
     k_ok = np.flatnonzero(solved_ok)[:n_single]
-    tick = {}
+    out = {name: {} for name in cfgs}
     for n_iters in (1, 2, 3):
-        track = jax.jit(lambda q, ap, aq, rp, rq, n=n_iters: ik.track_bimanual(robot, q, ap, aq, rp, rq, n_iters=n))
-        # the controller's form: only q is used, so XLA drops the residual's extra forward kinematics
-        track_q = jax.jit(lambda q, ap, aq, rp, rq, n=n_iters: ik.track_bimanual(robot, q, ap, aq, rp, rq, n_iters=n)[0])
-        lat, lat_q, oks = [], [], []
+        fns = {}
+        for name, cfg in cfgs.items():
+            track = jax.jit(lambda q, ap, aq, rp, rq, n=n_iters, c=cfg: ik.track_bimanual(robot, q, ap, aq, rp, rq, n_iters=n, cfg=c))
+            # the controller's form: only q is used, so XLA drops the residual's extra forward kinematics
+            track_q = jax.jit(lambda q, ap, aq, rp, rq, n=n_iters, c=cfg: ik.track_bimanual(robot, q, ap, aq, rp, rq, n_iters=n, cfg=c)[0])
+            fns[name] = (track, track_q)
+        lat = {name: ([], [], []) for name in cfgs}
+        compile_s, last = {}, {}
         for j, k in enumerate(k_ok):
             step = rng.normal(size=3)
             ap = targets[0][k] + 0.002 * step / np.linalg.norm(step)
@@ -158,25 +167,32 @@ def bench_jaxho(robot, q_home, targets, batches, n_single, reps):
             args = jax.device_put(tuple(np.asarray(a, np.float32) for a in (solved_q[k], ap, aq, targets[2][k], targets[3][k])))
             jax.block_until_ready(args)
             if j == 0:
-                t = time.perf_counter()
-                jax.block_until_ready(track(*args))
-                compile_s = time.perf_counter() - t
-                jax.block_until_ready(track_q(*args))
+                for name, (track, track_q) in fns.items():
+                    t = time.perf_counter()
+                    jax.block_until_ready(track(*args))
+                    compile_s[name] = time.perf_counter() - t
+                    jax.block_until_ready(track_q(*args))
             for _ in range(10):  # repeated and interleaved: the tick is short and the machine may be shared
-                t = time.perf_counter()
-                q, info = jax.block_until_ready(track(*args))
-                lat.append(time.perf_counter() - t)
-                t = time.perf_counter()
-                jax.block_until_ready(track_q(*args))
-                lat_q.append(time.perf_counter() - t)
-            oks.append(bool(np.all(np.asarray(info.pos_err) <= POS_OK) and np.all(np.asarray(info.rot_err) <= ROT_OK)))
-        tick[n_iters] = dict(latency_ms_median=1e3 * float(np.median(lat)), latency_ms_p90=1e3 * float(np.percentile(lat, 90)),
-                             latency_ms_p10=1e3 * float(np.percentile(lat, 10)), within_tol=float(np.mean(oks)),
-                             q_only_latency_ms_median=1e3 * float(np.median(lat_q)),
-                             q_only_latency_ms_p10=1e3 * float(np.percentile(lat_q, 10)),
-                             n_calls=len(lat), n_targets=len(oks), compile_s=compile_s)
-    res["tick"] = tick
-    return res
+                for name, (track, track_q) in fns.items():
+                    t = time.perf_counter()
+                    _, info = jax.block_until_ready(track(*args))
+                    lat[name][0].append(time.perf_counter() - t)
+                    t = time.perf_counter()
+                    jax.block_until_ready(track_q(*args))
+                    lat[name][1].append(time.perf_counter() - t)
+                    last[name] = info
+            for name, info in last.items():
+                lat[name][2].append(bool(np.all(np.asarray(info.pos_err) <= POS_OK)
+                                         and np.all(np.asarray(info.rot_err) <= ROT_OK)))
+        for name in cfgs:
+            full, q_only, oks = lat[name]
+            out[name][n_iters] = dict(
+                latency_ms_median=1e3 * float(np.median(full)), latency_ms_p90=1e3 * float(np.percentile(full, 90)),
+                latency_ms_p10=1e3 * float(np.percentile(full, 10)), within_tol=float(np.mean(oks)),
+                q_only_latency_ms_median=1e3 * float(np.median(q_only)),
+                q_only_latency_ms_p10=1e3 * float(np.percentile(q_only, 10)),
+                n_calls=len(full), n_targets=len(oks), compile_s=compile_s[name])
+    return out
 
 
 # ------------------------------------------------------------------------------------------ mink
@@ -261,29 +277,38 @@ def machine():
 
 
 def table(res):
-    j, m = res["jaxho"], res.get("mink")
-    lines = ["| measure | jaxho | mink |", "|---|---|---|"]
-    s = j["single"]
-    lines.append(f"| single solve latency, median (p90) | {s['latency_ms_median']:.2f} ms ({s['latency_ms_p90']:.2f}) | "
-                 + (f"{m['latency_ms_median']:.2f} ms (mean {m['latency_ms_mean']:.2f})" if m else "–") + " |")
-    lines.append(f"| single solve success | {100 * s['success']:.1f} % (n={s['n']}) | "
-                 + (f"{100 * m['success']:.1f} % (n={m['n']})" if m else "–") + " |")
-    for b, r in j["batched"].items():
-        ratio = f" (×{r['solves_per_s'] / m['solves_per_s']:.0f} mink)" if m else ""
-        lines.append(f"| batch {b}: solves/s{ratio} | {r['solves_per_s']:,.0f} ({r['us_per_solve']:.0f} µs/solve) | "
-                     + (f"{m['solves_per_s']:,.0f} (sequential)" if m else "–") + " |")
-        lines.append(f"| batch {b}: success, iterations mean / p50 / max | {100 * r['success']:.1f} %, "
-                     f"{r['iters_mean']:.1f} / {r['iters_p50']:.0f} / {r['iters_max']} | "
-                     + (f"{100 * m['success']:.1f} %, {m['iters_mean']:.1f} / – / {m['iters_max']}" if m else "–") + " |")
-    for n, t in j["tick"].items():
-        lines.append(f"| warm-started tick, {n} iteration(s): latency median (p10 / p90), within 1 mm / 0.01 rad | "
-                     f"{t['latency_ms_median']:.3f} ms ({t['latency_ms_p10']:.3f} / {t['latency_ms_p90']:.3f}), "
-                     f"{100 * t['within_tol']:.0f} % | – |")
-        if "q_only_latency_ms_median" in t:
-            lines.append(f"| same, controller form (q only, residual dropped): median (p10) | "
-                         f"{t['q_only_latency_ms_median']:.3f} ms ({t['q_only_latency_ms_p10']:.3f}) | – |")
-    comp = ", ".join(f"{b}: {r['compile_s']:.0f} s" for b, r in j["batched"].items())
-    lines.append(f"| compile time (jit, once per shape) | single {s['compile_s']:.0f} s; batches {comp} | – |")
+    """Markdown: one column per kinematics evaluator, then mink."""
+    runs, m = res["jaxho"], res.get("mink")
+    names = list(runs)
+    lines = ["| measure | " + " | ".join(f"jaxho ({n})" for n in names) + " | mink |",
+             "|---|" + "---|" * (len(names) + 1)]
+
+    def row(label, cells, mink_cell="–"):
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {mink_cell} |")
+
+    single = [runs[n]["single"] for n in names]
+    row("single solve latency, median (p90)", [f"{s['latency_ms_median']:.2f} ms ({s['latency_ms_p90']:.2f})" for s in single],
+        f"{m['latency_ms_median']:.2f} ms (mean {m['latency_ms_mean']:.2f})" if m else "–")
+    row("single solve success", [f"{100 * s['success']:.1f} % (n={s['n']})" for s in single],
+        f"{100 * m['success']:.1f} % (n={m['n']})" if m else "–")
+    for b in runs[names[0]]["batched"]:
+        rs = [runs[n]["batched"][b] for n in names]
+        ratio = (lambda r: f" (×{r['solves_per_s'] / m['solves_per_s']:.0f} mink)") if m else (lambda r: "")
+        row(f"batch {b}: solves/s", [f"{r['solves_per_s']:,.0f} ({r['us_per_solve']:.0f} µs/solve){ratio(r)}" for r in rs],
+            f"{m['solves_per_s']:,.0f} (sequential)" if m else "–")
+        row(f"batch {b}: success, iterations mean / p50 / max",
+            [f"{100 * r['success']:.1f} %, {r['iters_mean']:.1f} / {r['iters_p50']:.0f} / {r['iters_max']}" for r in rs],
+            f"{100 * m['success']:.1f} %, {m['iters_mean']:.1f} / – / {m['iters_max']}" if m else "–")
+    for k in runs[names[0]]["tick"]:
+        ts = [runs[n]["tick"][k] for n in names]
+        row(f"warm-started tick, {k} iteration(s), interleaved: median (p10 / p90), within 1 mm / 0.01 rad",
+            [f"{t['latency_ms_median']:.3f} ms ({t['latency_ms_p10']:.3f} / {t['latency_ms_p90']:.3f}), "
+             f"{100 * t['within_tol']:.0f} %" for t in ts])
+        row("same, controller form (q only, residual dropped): median (p10)",
+            [f"{t['q_only_latency_ms_median']:.3f} ms ({t['q_only_latency_ms_p10']:.3f})" for t in ts])
+    row("compile time (jit, once per shape)",
+        ["single {:.0f} s; batches {}".format(runs[n]["single"]["compile_s"], ", ".join(
+            f"{b}: {r['compile_s']:.0f} s" for b, r in runs[n]["batched"].items())) for n in names])
     return "\n".join(lines)
 
 
@@ -293,6 +318,8 @@ def main(argv=None):
     ap.add_argument("--n-single", type=int, default=50, help="targets for the single-solve and tick latencies")
     ap.add_argument("--n-mink", type=int, default=200, help="targets solved by mink (sequential)")
     ap.add_argument("--reps", type=int, default=5, help="timed repetitions per batch size")
+    ap.add_argument("--kinematics", nargs="+", default=list(kinematics.METHODS), choices=kinematics.METHODS,
+                    help="forward-kinematics evaluators to compare (IKConfig.kinematics; default: all, ticks interleaved)")
     ap.add_argument("--no-mink", action="store_true", help="skip mink")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=os.path.join(ROOT, "experiments", "results", "bench_ik.json"))
@@ -306,10 +333,20 @@ def main(argv=None):
     targets = abs_rel(arm_poses)
     q_home = np.asarray(robot.q_home, np.float32)
 
+    cfgs = {name: ik.IKConfig(kinematics=name) for name in args.kinematics}
     res = dict(machine=machine(), config=dict(vars(args), margin=MARGIN, pos_ok=POS_OK, rot_ok=ROT_OK,
                                               ik_config=ik.IKConfig().__dict__))
     print(json.dumps(res["machine"], indent=1), flush=True)
-    res["jaxho"] = bench_jaxho(robot, q_home, targets, args.batch, args.n_single, args.reps)
+    res["jaxho"] = {}
+    for name, cfg in cfgs.items():
+        print(f"jaxho, kinematics={name}: single solves and batches {args.batch}", flush=True)
+        res["jaxho"][name] = bench_jaxho(robot, q_home, targets, args.batch, args.n_single, args.reps, cfg)
+    solved_q, solved_ok = res["jaxho"][args.kinematics[0]].pop("_solved")
+    for r in res["jaxho"].values():
+        r.pop("_solved", None)
+    print("warm-started ticks, evaluators interleaved", flush=True)
+    for name, tick in bench_ticks(robot, targets, solved_q, solved_ok, args.n_single, cfgs).items():
+        res["jaxho"][name]["tick"] = tick
     mink_ok = not args.no_mink
     if mink_ok:
         try:
@@ -329,4 +366,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

@@ -164,7 +164,7 @@ class Controller:
     # ------------------------------------------------------------------------------------------ set-up
     def reference(self, q0: Array):
         """(q_grip (4,), rel_quat (4,), abs_pos0 (3,), rel_pos0 (3,)) of the start configuration q0."""
-        poses = kinematics.ee_poses(self.robot, q0)
+        poses = kinematics.ee_poses(self.robot, q0, self.cfg.ik.kinematics)
         ap, aq, rp, rq = bimanual.absolute_relative(poses[0], poses[1])
         return aq, rq, ap, rp
 
@@ -213,7 +213,7 @@ class Controller:
         d0 = jnp.linalg.norm(rp)
         rel_yaw = jnp.stack([jnp.zeros_like(d0), -d0, jnp.zeros_like(d0)])
         if cfg.mode == "separate":  # the two DMPs hold the arms' world positions
-            poses = kinematics.ee_poses(self.robot, q0)
+            poses = kinematics.ee_poses(self.robot, q0, self.cfg.ik.kinematics)
             ap, rel_yaw = poses[0, :3], poses[1, :3]
         plan = Plan(
             abs_pos=dmp.PositionDMP(start=ap, goal=ap, tau=jnp.asarray(1.0, dtype), weights=jnp.zeros((cfg.dmp.n_basis, 3), dtype)),
@@ -372,7 +372,7 @@ class Controller:
             has = (i >= 0) & (i < length)
             x = landmarks[jnp.clip(i, 0, L - 1)]
             s, qc = self.tick(s, x, has, k * cfg.control_dt)
-            return s, {"t": k * cfg.control_dt, "q": qc, "ee": kinematics.ee_poses(self.robot, qc),
+            return s, {"t": k * cfg.control_dt, "q": qc, "ee": kinematics.ee_poses(self.robot, qc, cfg.ik.kinematics),
                        "abs_pos": s.plan_state.abs_pos.y, "publishing": s.publishing, "n_switches": s.n_switches,
                        "started": s.started}
 

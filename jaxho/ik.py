@@ -73,6 +73,8 @@ class IKConfig:
                    lane for ``compact_after`` iterations, then only the ``ceil(compact_fraction · batch)``
                    lanes that have not converged (slowest first) go on to ``max_iters``; lanes beyond that
                    count keep their best configuration so far. ``compact_after = 0`` disables it.
+    kinematics:    forward-kinematics evaluator, ``"chain"`` or ``"mjx"`` (:mod:`jaxho.kinematics`; same
+                   results to rounding, the chain is faster — ``experiments/bench_ik.py``).
     """
 
     max_iters: int = 80
@@ -91,12 +93,15 @@ class IKConfig:
     table_size: int = 16384
     compact_after: int = 16
     compact_fraction: float = 0.25
+    kinematics: str = "chain"
 
     def __post_init__(self):
         for name in ("max_iters", "restarts", "stall_iters", "table_size", "compact_after"):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v < (1 if name in ("max_iters", "table_size") else 0):
                 raise ValueError(f"IKConfig.{name} must be a non-negative int (max_iters, table_size ≥ 1), got {v!r}")
+        if self.kinematics not in kinematics.METHODS:
+            raise ValueError(f"IKConfig.kinematics must be one of {kinematics.METHODS}, got {self.kinematics!r}")
         if not 0.0 < self.compact_fraction <= 1.0:
             raise ValueError(f"IKConfig.compact_fraction must be in (0, 1], got {self.compact_fraction!r}")
         for name in ("pos_tol", "rot_tol", "rot_weight", "mu0", "mu_down", "mu_up", "mu_min", "mu_max", "max_step"):
@@ -149,7 +154,7 @@ def _bimanual_residual(robot: Robot, q_fixed: Array, target: tuple[Array, ...], 
 
     def fn(x):
         q = q_fixed.at[idx].set(x)
-        poses, jacs = kinematics.ee_poses_and_jacobians(robot, q)
+        poses, jacs = kinematics.ee_poses_and_jacobians(robot, q, cfg.kinematics)
         p1, p2 = poses[0], poses[1]
         e_ap, e_ar, e_rp, e_rr = _bimanual_errors(target, p1, p2)
         e = jnp.concatenate([e_ap, e_ar, e_rp, e_rr])
@@ -171,12 +176,12 @@ def _bimanual_errors(target: tuple[Array, ...], p1: Array, p2: Array) -> tuple[A
             bimanual.relative_error_world(p1[3:], qr, rel_quat))
 
 
-def _bimanual_final(robot: Robot, q_fixed: Array, target: tuple[Array, ...]):
+def _bimanual_final(robot: Robot, q_fixed: Array, target: tuple[Array, ...], cfg: IKConfig):
     """x (12,) → (pos_err (2,), rot_err (2,)) [absolute, relative], forward kinematics only."""
     idx = jnp.array(robot.arm_qpos_flat)
 
     def fn(x):
-        poses = kinematics.ee_poses(robot, q_fixed.at[idx].set(x))
+        poses = kinematics.ee_poses(robot, q_fixed.at[idx].set(x), cfg.kinematics)
         e_ap, e_ar, e_rp, e_rr = _bimanual_errors(target, poses[0], poses[1])
         return jnp.stack([jnp.linalg.norm(e_ap), jnp.linalg.norm(e_rp)]), jnp.stack([_norm(e_ar), _norm(e_rr)])
 
@@ -189,12 +194,12 @@ def _arm_errors(target: tuple[Array, Array], pose: Array) -> tuple[Array, Array]
     return pos - pose[:3], quat.to_rotvec(quat.mul(rot, quat.conj(pose[3:])))
 
 
-def _arm_final(robot: Robot, arm: int, q_fixed: Array, target: tuple[Array, ...]):
+def _arm_final(robot: Robot, arm: int, q_fixed: Array, target: tuple[Array, ...], cfg: IKConfig):
     """x (n,) → (pos_err (1,), rot_err (1,)), forward kinematics only."""
     idx = jnp.array(robot.arm_qpos[arm])
 
     def fn(x):
-        e_p, e_r = _arm_errors(target, kinematics.ee_poses(robot, q_fixed.at[idx].set(x))[arm])
+        e_p, e_r = _arm_errors(target, kinematics.ee_poses(robot, q_fixed.at[idx].set(x), cfg.kinematics)[arm])
         return jnp.linalg.norm(e_p)[None], _norm(e_r)[None]
 
     return fn
@@ -207,7 +212,7 @@ def _arm_residual(robot: Robot, arm: int, q_fixed: Array, target: tuple[Array, .
 
     def fn(x):
         q = q_fixed.at[idx].set(x)
-        poses, jacs = kinematics.ee_poses_and_jacobians(robot, q)
+        poses, jacs = kinematics.ee_poses_and_jacobians(robot, q, cfg.kinematics)
         e_p, e_r = _arm_errors(target, poses[arm])
         pe, re = jnp.linalg.norm(e_p)[None], _norm(e_r)[None]
         dist = _pose_dist(cfg, jnp.concatenate([pos, rot]), poses[arm])[None]
@@ -670,7 +675,7 @@ def track_bimanual(
         target = (ap, quat.normalize(aq), rp, quat.normalize(rq))
         res = _bimanual_residual(robot, q, target, cfg)
         ix = jnp.array(idx)
-        x, info = _track(cfg, res, q[ix], lo[ix], hi[ix], 2, int(n_iters), mu, _bimanual_final(robot, q, target))
+        x, info = _track(cfg, res, q[ix], lo[ix], hi[ix], 2, int(n_iters), mu, _bimanual_final(robot, q, target, cfg))
         return q.at[ix].set(x), info
 
     return _unflatten(batch, jax.vmap(one)(*_flatten(batch, args)))
@@ -734,7 +739,7 @@ def track_arm(
         target = (p, quat.normalize(r))
         res = _arm_residual(robot, arm, q, target, cfg)
         ix = jnp.array(idx)
-        x, info = _track(cfg, res, q[ix], lo[ix], hi[ix], 1, int(n_iters), mu, _arm_final(robot, arm, q, target))
+        x, info = _track(cfg, res, q[ix], lo[ix], hi[ix], 1, int(n_iters), mu, _arm_final(robot, arm, q, target, cfg))
         return q.at[ix].set(x), info
 
     return _unflatten(batch, jax.vmap(one)(*_flatten(batch, args)))

@@ -21,6 +21,8 @@ POS_OK, ROT_OK = 1e-3, 1e-2  # success: 1 mm and 0.01 rad, absolute and relative
 
 SOLVE = jax.jit(lambda q0, ap, aq, rp, rq: ik.solve_bimanual(NEXTAGE, q0, ap, aq, rp, rq))
 TRACK = jax.jit(lambda q, ap, aq, rp, rq: ik.track_bimanual(NEXTAGE, q, ap, aq, rp, rq, n_iters=2))
+TRACK_MJX = jax.jit(lambda q, ap, aq, rp, rq: ik.track_bimanual(NEXTAGE, q, ap, aq, rp, rq, n_iters=2,
+                                                                cfg=ik.IKConfig(kinematics="mjx")))
 ABS_REL = jax.jit(bimanual.absolute_relative)
 QMUL = jax.jit(bimanual.quat.mul)
 
@@ -173,6 +175,10 @@ def test_track_follows_a_moving_target():
     np.testing.assert_allclose(np.asarray(info.pos_err), pos, atol=2e-5)
     np.testing.assert_allclose(np.asarray(info.rot_err), rot, atol=1e-4)
     np.testing.assert_array_equal(np.asarray(info.converged), ok)
+    # the default chain evaluator and MJX's kinematics take the same steps (to float32 rounding)
+    q3, info3 = TRACK_MJX(q, ap, aq, rp, rq)
+    np.testing.assert_allclose(np.asarray(q3), q2, atol=1e-4)
+    np.testing.assert_allclose(np.asarray(info3.pos_err), np.asarray(info.pos_err), atol=2e-5)
 
 
 @pytest.mark.parametrize("x64", [False, True], ids=["float32", "float64"])
@@ -241,7 +247,7 @@ def test_other_validation():
 
 
 @pytest.mark.parametrize("bad", [dict(compact_fraction=0.0), dict(compact_after=-1), dict(max_iters=0),
-                                 dict(pos_tol=float("nan")), dict(restarts=1.5)])
+                                 dict(pos_tol=float("nan")), dict(restarts=1.5), dict(kinematics="fast")])
 def test_bad_config_raises_naming_the_field(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
         ik.IKConfig(**bad)

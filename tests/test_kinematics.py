@@ -1,4 +1,5 @@
-"""MJX end-effector kinematics against MuJoCo's C kinematics, Jacobians against mj_jacSite and finite differences."""
+"""End-effector kinematics (both evaluators: MJX and the serial chain) against MuJoCo's C kinematics, Jacobians
+against mj_jacSite and finite differences."""
 
 from __future__ import annotations
 
@@ -15,8 +16,13 @@ NEXTAGE = robots.load("nextage")
 BAXTER = robots.load("baxter")
 ROBOTS = {"nextage": NEXTAGE, "baxter": BAXTER}
 
-POSES_JACS = {name: jax.jit(lambda q, r=r: kinematics.ee_poses_and_jacobians(r, q)) for name, r in ROBOTS.items()}
-NEXTAGE_POSES = jax.jit(lambda q: kinematics.ee_poses(NEXTAGE, q))
+METHODS = kinematics.METHODS
+POSES_JACS = {
+    (name, m): jax.jit(lambda q, r=r, m=m: kinematics.ee_poses_and_jacobians(r, q, m))
+    for name, r in ROBOTS.items()
+    for m in METHODS
+}
+NEXTAGE_POSES = {m: jax.jit(lambda q, m=m: kinematics.ee_poses(NEXTAGE, q, m)) for m in METHODS}
 
 
 def random_configs(robot, seed, n=B):
@@ -68,11 +74,12 @@ def assert_same_quat(a, b, atol):
     np.testing.assert_allclose(dot, 1.0, atol=atol)
 
 
+@pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("name", ["nextage", "baxter"])
-def test_poses_and_jacobians_match_c(name):
+def test_poses_and_jacobians_match_c(name, method):
     robot = ROBOTS[name]
     q = random_configs(robot, seed=1)
-    poses, jacs = map(np.asarray, POSES_JACS[name](q))
+    poses, jacs = map(np.asarray, POSES_JACS[name, method](q))
     assert poses.shape == (B, robot.n_arms, 7)
     assert jacs.shape == (B, robot.n_arms, 6, robot.arm_dof)
     for k in range(B):
@@ -82,32 +89,35 @@ def test_poses_and_jacobians_match_c(name):
         np.testing.assert_allclose(jacs[k], ref_jac, atol=1e-5)
 
 
-def test_ee_poses_match_c_and_pose_jacobian_pass():
+@pytest.mark.parametrize("method", METHODS)
+def test_ee_poses_match_c_and_pose_jacobian_pass(method):
     q = random_configs(NEXTAGE, seed=2)
-    poses = np.asarray(NEXTAGE_POSES(q))
+    poses = np.asarray(NEXTAGE_POSES[method](q))
     np.testing.assert_allclose(np.linalg.norm(poses[..., 3:], axis=-1), 1.0, atol=1e-6)
     for k in range(B):
         ref_pose, _ = c_reference(NEXTAGE, q[k])
         np.testing.assert_allclose(poses[k, :, :3], ref_pose[:, :3], atol=1e-5)
         assert_same_quat(poses[k, :, 3:], ref_pose[:, 3:], 1e-5)
-    np.testing.assert_allclose(np.asarray(POSES_JACS["nextage"](q)[0]), poses, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(POSES_JACS["nextage", method](q)[0]), poses, atol=1e-6)
 
 
+@pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("name", ["nextage", "baxter"])
-def test_jacobians_match_finite_differences(name):
+def test_jacobians_match_finite_differences(name, method):
     robot = ROBOTS[name]
     q = random_configs(robot, seed=3, n=B)
-    jacs = np.asarray(POSES_JACS[name](q)[1])
+    jacs = np.asarray(POSES_JACS[name, method](q)[1])
     for k in range(4):
         np.testing.assert_allclose(jacs[k], c_fd_jacobian(robot, q[k]), atol=1e-4)
 
 
-def test_other_joints_move_the_arms_but_not_the_jacobian_columns():
+@pytest.mark.parametrize("method", METHODS)
+def test_other_joints_move_the_arms_but_not_the_jacobian_columns(method):
     """Chest yaw rotates both end effectors about the vertical; Jacobians stay per-arm (6 columns)."""
     q = np.tile(NEXTAGE.q_home, (B, 1))
     chest = NEXTAGE.mj_model.joint("CHEST_JOINT0").id
     q[1:, NEXTAGE.mj_model.jnt_qposadr[chest]] = np.linspace(-1, 1, B - 1)
-    poses = np.asarray(NEXTAGE_POSES(q))
+    poses = np.asarray(NEXTAGE_POSES[method](q))
     waist = np.array([0.0, 0.0, 0.97])
     r0 = poses[0, :, :3] - waist
     r = poses[:, :, :3] - waist
@@ -115,10 +125,36 @@ def test_other_joints_move_the_arms_but_not_the_jacobian_columns():
     np.testing.assert_allclose(np.linalg.norm(r[..., :2], axis=-1), np.broadcast_to(np.linalg.norm(r0[:, :2], axis=-1), r.shape[:2]), atol=1e-5)
 
 
-def test_batch_shapes_and_vmap():
+@pytest.mark.parametrize("method", METHODS)
+def test_batch_shapes_and_vmap(method):
     """Leading batch dims are supported and agree with vmap (shape-level, no compile)."""
     q = jax.ShapeDtypeStruct((2, 3, NEXTAGE.nq), jnp.float32)
-    assert jax.eval_shape(lambda q: kinematics.ee_poses(NEXTAGE, q), q).shape == (2, 3, 2, 7)
+    assert jax.eval_shape(lambda q: kinematics.ee_poses(NEXTAGE, q, method), q).shape == (2, 3, 2, 7)
     qb = jax.ShapeDtypeStruct((5, BAXTER.nq), jnp.float32)
-    vm = jax.eval_shape(jax.vmap(lambda q: kinematics.arm_jacobians(BAXTER, q)), qb)
+    vm = jax.eval_shape(jax.vmap(lambda q: kinematics.arm_jacobians(BAXTER, q, method)), qb)
     assert vm.shape == (5, 1, 6, 7)
+
+
+def test_chain_reads_the_mjx_model_arrays():
+    """A robot whose MJX link offsets were changed (e.g. randomised lengths): both evaluators see the change."""
+    mm = NEXTAGE.mjx_model
+    body = NEXTAGE.mj_model.body("LARM_JOINT4_Link").id
+    longer = NEXTAGE.replace(mjx_model=mm.replace(body_pos=mm.body_pos.at[body, 2].add(-0.05)))
+    q = random_configs(NEXTAGE, seed=4)
+    a = np.asarray(jax.jit(lambda q: kinematics.ee_poses(longer, q, "mjx"))(q))
+    b = np.asarray(jax.jit(lambda q: kinematics.ee_poses(longer, q, "chain"))(q))
+    base = np.asarray(NEXTAGE_POSES["chain"](q))
+    np.testing.assert_allclose(b, a, atol=1e-5)
+    assert np.all(np.linalg.norm(b[:, 0, :3] - base[:, 0, :3], axis=-1) > 0.01)  # the left arm did change
+    np.testing.assert_allclose(b[:, 1], base[:, 1], atol=1e-6)  # the right arm did not
+
+
+def test_chain_refuses_unsupported_models_and_bad_methods():
+    spec = mujoco.MjSpec.from_file(robots.xml_path("baxter"))
+    spec.joint("right_e0").type = mujoco.mjtJoint.mjJNT_SLIDE
+    slide = BAXTER.replace(mj_model=spec.compile())
+    q = jax.ShapeDtypeStruct((BAXTER.nq,), jnp.float32)
+    with pytest.raises(ValueError, match="method='chain' needs hinge"):
+        jax.eval_shape(lambda q: kinematics.ee_poses(slide, q, "chain"), q)
+    with pytest.raises(ValueError, match="method"):
+        kinematics.ee_poses(NEXTAGE, np.zeros(NEXTAGE.nq), "fast")
