@@ -180,26 +180,43 @@ def jax_train_step(variant: str, batch: dict, unroll: int):
 
 
 def jax_stream(n_samples: int):
-    """Per-call seconds of LSTMNet.step at batch 1 (jitted, params as arguments, state carried)."""
+    """Per-call seconds of LSTMNet.step at batch 1 (jitted, params as arguments, state carried), interleaved
+    sample by sample with the primed form: ``step`` on a carry whose recurrent half was done ahead by
+    ``LSTMNet.prime`` (latency = sample in → prediction on the host; total = that + the blocking prime that a
+    real-time loop would leave to run during the gap before the next sample).
+
+    Returns ({"full": times, "primed_latency": times, "primed_total": times}, compile seconds, max |Δy|)."""
     import jax
 
     from jaxho import models
 
     model, params = models.init({"kind": "lstm", "n_in": D_IN, "n_out": N_OUT}, jax.random.key(0))
     step = jax.jit(lambda p, c, x: model.apply(p, c, x, method=models.LSTMNet.step))
+    prime = jax.jit(lambda p, c: model.apply(p, c, method=models.LSTMNet.prime))
     xs = np.random.default_rng(1).normal(size=(n_samples, 1, D_IN)).astype(np.float32)
     carry = model.init_carry(1)
     t0 = time.perf_counter()
     carry, y = step(params, carry, xs[0])
     y.block_until_ready()
+    primed = jax.block_until_ready(prime(params, model.init_carry(1)))
+    jax.block_until_ready(step(params, primed, xs[0]))
     compile_s = time.perf_counter() - t0
-    times = []
+    carry, primed = model.init_carry(1), primed
+    times = {"full": [], "primed_latency": [], "primed_total": []}
+    max_diff = 0.0
     for x in xs:
         t = time.perf_counter()
         carry, y = step(params, carry, x)
-        np.asarray(y)  # the controller needs the value on the host
-        times.append(time.perf_counter() - t)
-    return times, compile_s
+        y_full = np.asarray(y)  # the controller needs the value on the host
+        times["full"].append(time.perf_counter() - t)
+        t = time.perf_counter()
+        nxt, y = step(params, primed, x)
+        y_primed = np.asarray(y)
+        times["primed_latency"].append(time.perf_counter() - t)
+        primed = jax.block_until_ready(prime(params, nxt))
+        times["primed_total"].append(time.perf_counter() - t)
+        max_diff = max(max_diff, float(np.abs(y_full - y_primed).max()))
+    return times, compile_s, max_diff
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -347,8 +364,10 @@ def main(argv=None) -> dict:
                 res[v]["speedup_vs_torch_bf16"] = res["torch_bf16"]["median_ms"] / res[v]["median_ms"]
         result["train"][str(B)] = res
 
-    times, first = jax_stream(args.stream_samples)
-    result["stream"]["jaxho"] = {"compile_s": first, **summary(times)}
+    times, first, diff = jax_stream(args.stream_samples)
+    result["stream"]["jaxho"] = {"compile_s": first, **summary(times["full"])}
+    result["stream"]["jaxho_primed_latency"] = {"max_abs_diff_vs_full": diff, **summary(times["primed_latency"])}
+    result["stream"]["jaxho_primed_total"] = summary(times["primed_total"])
     if torch is not None:  # batch-1 inference: 1 thread is torch's best setting (thread wake-ups dominate)
         for nt in sorted({1, args.threads}):
             times, first = torch_stream(torch, args.stream_samples, nt)

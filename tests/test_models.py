@@ -77,6 +77,27 @@ def test_lstm_streaming_equals_full_sequence(lstm, x):
     np.testing.assert_allclose(np.stack(ys, 1), y_full, atol=1e-5, rtol=1e-5)
 
 
+def test_primed_streaming_equals_full_sequence(lstm, x):
+    """prime() after each step, then a step on the primed carry (input path only): same rows as __call__."""
+    model, params, apply, step = lstm
+    prime = jax.jit(lambda p, c: model.apply(p, c, method=LSTMNet.prime))
+    y_full = apply(params, x)
+    carry = model.init_carry(B)
+    ys = []
+    for t in range(T):
+        carry = prime(params, carry)
+        assert carry.zh.shape == (3, B, 4 * 16)
+        carry, y_t = step(params, carry, x[:, t])
+        assert carry.zh is None
+        ys.append(y_t)
+    np.testing.assert_allclose(np.stack(ys, 1), y_full, atol=1e-5, rtol=1e-5)
+    # the step really uses zh: a wrong precomputed recurrent term changes the prediction
+    c0 = prime(params, model.init_carry(B))
+    _, y_ok = step(params, c0, x[:, 0])
+    _, y_bad = step(params, c0.replace(zh=c0.zh + 1.0), x[:, 0])
+    assert np.abs(np.asarray(y_ok) - np.asarray(y_bad)).max() > 1e-3
+
+
 @pytest.mark.parametrize("which", ["lstm", "tf"])
 def test_causal_prefix_predictions(which, lstm, tf, x):
     params, apply = (lstm[1], lstm[2]) if which == "lstm" else (tf[1], tf[2])

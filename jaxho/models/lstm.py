@@ -17,7 +17,8 @@ stay in cache, but it is the faster schedule on GPUs; ``hoist="auto"`` (the defa
 cores) with float32 accumulation.
 
 Streaming: :meth:`LSTMNet.init_carry` and :meth:`LSTMNet.step` run the same network one sample at a time with
-O(1) work per sample; ``step`` reproduces ``__call__`` row by row.
+O(1) work per sample; ``step`` reproduces ``__call__`` row by row. :meth:`LSTMNet.prime` moves the recurrent
+half of the next step's work (h W_h for every layer) off the sample-to-prediction path.
 """
 
 from __future__ import annotations
@@ -52,10 +53,13 @@ class LSTMCarry:
     """Streaming state of :class:`LSTMNet`: hidden and cell state of every layer.
 
     h, c: (n_layers, B, hidden).
+    zh:   None, or (n_layers, B, 4·hidden) — the recurrent half of the next step's gate pre-activations,
+          h W_h + b, filled in ahead of the next sample by :meth:`LSTMNet.prime`.
     """
 
     h: jax.Array
     c: jax.Array
+    zh: jax.Array | None = None
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -258,12 +262,18 @@ class _LSTMLayer(nn.Module):
         w_x, w_h, b = self.weights()
         return lstm_layer(w_x, w_h, b, xs, h0, c0, self.unroll, self.matmul_dtype, self.hoist)
 
-    def cell(self, h: jax.Array, c: jax.Array, x: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """One step: h, c (B, H), x (B, d_in) → (h, c)."""
-        w_x, w_h, b = self.weights()
-        mm = self.matmul_dtype
-        h, c, _ = _gates(_ein("bd,dk->bk", x, w_x, mm) + b + _ein("bh,hk->bk", h, w_h, mm), c)
+    def cell(self, h: jax.Array, c: jax.Array, x: jax.Array, zh: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+        """One step: h, c (B, H), x (B, d_in) → (h, c). ``zh`` (B, 4H): :meth:`recurrent` of ``h``, if known."""
+        w_x, _, _ = self.weights()
+        if zh is None:
+            zh = self.recurrent(h)
+        h, c, _ = _gates(_ein("bd,dk->bk", x, w_x, self.matmul_dtype) + zh, c)
         return h, c
+
+    def recurrent(self, h: jax.Array) -> jax.Array:
+        """h W_h + b: (B, H) → (B, 4H), the part of a step's pre-activations that needs no new input."""
+        _, w_h, b = self.weights()
+        return _ein("bh,hk->bk", h, w_h, self.matmul_dtype) + b
 
 
 class LSTMNet(nn.Module):
@@ -347,7 +357,9 @@ class LSTMNet(nn.Module):
     def step(self, carry: LSTMCarry, x_t: jax.Array) -> tuple[LSTMCarry, jax.Array]:
         """One sample: x_t (B, n_in) → (new carry, y_t (B, n_out)); equals row t of ``__call__``.
 
-        Call as ``model.apply(params, carry, x_t, method=LSTMNet.step)``.
+        Call as ``model.apply(params, carry, x_t, method=LSTMNet.step)``. If ``carry.zh`` is set (by
+        :meth:`prime`), the recurrent matmuls are already done and the step does only the input path — half the
+        weights — so the prediction is ready sooner; the returned carry has ``zh=None``.
         """
         x_t = jnp.asarray(x_t, self.dtype)
         act = _activation(self.activation)
@@ -355,9 +367,18 @@ class LSTMNet(nn.Module):
         h_in = u
         hs, cs = [], []
         for k, layer in enumerate(self.layers):
-            h, c = layer.cell(carry.h[k], carry.c[k], h_in)
+            h, c = layer.cell(carry.h[k], carry.c[k], h_in, None if carry.zh is None else carry.zh[k])
             hs.append(h)
             cs.append(c)
             h_in = h
         y = self._head(h_in + u, deterministic=True)
         return LSTMCarry(h=jnp.stack(hs), c=jnp.stack(cs)), y
+
+    def prime(self, carry: LSTMCarry) -> LSTMCarry:
+        """The carry with ``zh`` = h W_h + b of every layer: the work of the next :meth:`step` that does not
+        depend on its sample. A real-time loop calls it right after publishing a prediction (JAX dispatches it
+        asynchronously), so the next sample's latency covers only the input path. Same results as an unprimed
+        step to float rounding. Call as ``model.apply(params, carry, method=LSTMNet.prime)``.
+        """
+        zh = jnp.stack([layer.recurrent(carry.h[k]) for k, layer in enumerate(self.layers)])
+        return carry.replace(zh=zh)
