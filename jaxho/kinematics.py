@@ -80,7 +80,7 @@ def _chain_tables(robot: Robot) -> dict[str, np.ndarray]:
     """Static index tables of the world → end-effector paths, padded at the root to one depth ``D``.
 
     bodies ``(A, D)`` body ids (padding: 0, the world body: zero offset, identity rotation); jnt ``(A, D)``
-    joint id (padding 0), has ``(A, D)`` 1.0 where the body has its hinge; qadr ``(A, D)`` its qpos index;
+    joint id (padding 0), has ``(A, D)`` True where the body has its hinge; qadr ``(A, D)`` its qpos index;
     cols ``(A, arm_dof)`` the depth of each arm joint (Jacobian column order ``robot.arm_qpos``).
     """
     m = robot.mj_model
