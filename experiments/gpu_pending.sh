@@ -3,7 +3,7 @@
 #
 #   bash experiments/gpu_pending.sh OUT_DIR ik|dmp|dmp-unroll|train|fig3 [SEED]
 #
-#   ik          IK solves/s at batch 1024 and 65,536 (issue 3; target ≥ 100,000/s)
+#   ik          IK solves/s at batch 1024 and 65,536 (issue 3; target ≥ 100,000/s), MJX and chain kinematics
 #   dmp         Cartesian DMP rollouts at 1 … 262,144, this code against an earlier one (issue 2; target 10^7/s);
 #               DMP_AGAINST=COMMIT (default a11656e, the code last measured on a GPU) needs that dmp.py as
 #               gpu_payload/dmp_COMMIT.py (git show COMMIT:jaxho/dmp.py) on machines without the git history
