@@ -163,7 +163,7 @@ def test_track_follows_a_moving_target():
     ap = ap + rng.uniform(-0.004, 0.004, size=ap.shape)
     rp = rp + rng.uniform(-0.004, 0.004, size=rp.shape)
     small = np.concatenate([np.ones((n, 1)), rng.uniform(-0.005, 0.005, size=(n, 3))], -1)
-    aq = np.asarray(QMUL(small, aq), np.float64)
+    aq = np.array(QMUL(small, aq), np.float64)  # a copy: in x64 np.asarray would be a read-only view
     aq /= np.linalg.norm(aq, axis=-1, keepdims=True)
     q2, info = TRACK(q, ap, aq, rp, rq)
     q2 = np.asarray(q2)
