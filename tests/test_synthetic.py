@@ -31,7 +31,7 @@ def test_shapes_and_dtypes(ds):
     assert ds.final_hands.shape == (N, 2, 3)
     for f in ("beta", "box_width", "duration", "onset"):
         assert getattr(ds, f).shape == (N,)
-    assert ds.landmarks.dtype == np.float32
+    assert ds.landmarks.dtype == (np.float64 if jax.config.jax_enable_x64 else np.float32)  # the default float
     assert ds.rate_hz == CFG.capture_hz
     assert LANDMARK_ORDER == ("left_wrist", "left_hand", "right_wrist", "right_hand")
 

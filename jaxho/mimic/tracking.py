@@ -155,7 +155,7 @@ def _ar1(key, n_steps: int, shape, sigma: float, a: float, dtype):
     """Stationary AR(1) noise of std ``sigma``: (n_steps, *shape)."""
     k0, k1 = jax.random.split(key)
     x0 = sigma * jax.random.normal(k0, shape, dtype)
-    eps = jax.random.normal(k1, (n_steps,) + tuple(shape), dtype) * (sigma * np.sqrt(1.0 - a * a))
+    eps = jax.random.normal(k1, (n_steps,) + tuple(shape), dtype) * float(sigma * np.sqrt(1.0 - a * a))
 
     def body(x, e):
         x = a * x + e
