@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from jaxho import models
-from jaxho.models import LSTMNet, TransformerNet
+from jaxho.models import LSTMNet, TransformerNet, transformer
 from jaxho.models.lstm import _recurrence
 
 B, T, D_IN, N_OUT = 3, 8, 12, 7
@@ -96,6 +96,24 @@ def test_primed_streaming_equals_full_sequence(lstm, x):
     _, y_ok = step(params, c0, x[:, 0])
     _, y_bad = step(params, c0.replace(zh=c0.zh + 1.0), x[:, 0])
     assert np.abs(np.asarray(y_ok) - np.asarray(y_bad)).max() > 1e-3
+
+
+def test_transformer_streaming_equals_full_sequence(tf, x):
+    """Cached keys/values, one sample per call: the rows of one causal pass, with fixed shapes."""
+    model, params, apply = tf
+    y_full = np.asarray(apply(params, x))
+    cache = transformer.init_cache(model, D_IN, B, max_len=T + 3)
+    step = jax.jit(lambda p, c, x_t: transformer.stream_step(model, p, c, x_t))
+    ys = []
+    for t in range(T):
+        cache, y_t = step(params, cache, x[:, t])
+        ys.append(np.asarray(y_t))
+    np.testing.assert_allclose(np.stack(ys, 1), y_full, atol=1e-5, rtol=1e-5)
+    assert int(cache["pos"]) == T
+    with pytest.raises(ValueError, match="one sample at a time"):
+        model.clone(decode=True).apply({**params, "cache": cache}, x[:, :2], mutable=["cache"])
+    with pytest.raises(ValueError, match="max_len"):
+        transformer.init_cache(model, D_IN, B, max_len=0)
 
 
 @pytest.mark.parametrize("which", ["lstm", "tf"])
