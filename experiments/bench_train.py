@@ -42,6 +42,8 @@ def parse(argv=None):
     p.add_argument("--warmup", type=int, default=1, help="untimed steps after compilation")
     p.add_argument("--threads", type=int, default=2, help="CPU threads for torch (and CPU affinity if < cores)")
     p.add_argument("--stream-samples", type=int, default=300, help="timed streaming calls")
+    p.add_argument("--stream-transformer", type=int, default=0, metavar="N",
+                   help="also stream the Fig. 2 transformer over N samples, cached against full passes (0: skip)")
     p.add_argument("--variants", default="jaxho_f32,jaxho_bf16,flax_rnn,torch_f32,torch_bf16",
                    help="comma-separated subset of jaxho_f32, jaxho_bf16 (add _hoist or _perstep to force the LSTM "
                         "schedule; default per backend), flax_rnn, torch_f32, torch_bf16")
@@ -219,6 +221,43 @@ def jax_stream(n_samples: int):
     return times, compile_s, max_diff
 
 
+def jax_stream_transformer(n_samples: int):
+    """Per-sample seconds of the Fig. 2 transformer (d_model 256, 4 layers, 4 heads) at batch 1 over one stream
+    of ``n_samples``: the key/value-cached ``transformer.stream_step`` (cache of the next power of two ≥
+    n_samples) against one causal pass over the prefix so far, padded to the next power of two (≥ 16) as
+    ``PredictorStream`` did before the cache — first calls (compilations) included: a real-time loop sees them.
+
+    Returns ({"cached": times, "full_pass": times}, max |Δy|)."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxho import models
+    from jaxho.models import transformer
+
+    cfg = {"kind": "transformer", "n_in": D_IN, "n_out": N_OUT, "d_model": HIDDEN, "n_layers": 4, "n_heads": 4,
+           "ff_dim": 512}
+    model, params = models.init(cfg, jax.random.key(0))
+    bucket = lambda n: max(16, 1 << (int(n) - 1).bit_length())  # noqa: E731
+    step = jax.jit(lambda p, c, x: transformer.stream_step(model, p, c, x))
+    row = jax.jit(lambda p, x, i: model.apply(p, x)[0, i])
+    xs = np.random.default_rng(1).normal(size=(n_samples, D_IN)).astype(np.float32)
+    cache = transformer.init_cache(model, D_IN, 1, bucket(n_samples))
+    times = {"cached": [], "full_pass": []}
+    max_diff = 0.0
+    for t in range(n_samples):
+        t0 = time.perf_counter()
+        cache, y = step(params, cache, jnp.asarray(xs[t : t + 1]))
+        y_c = np.asarray(y)[0]
+        times["cached"].append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        pad = np.zeros((1, bucket(t + 1), D_IN), np.float32)
+        pad[0, : t + 1] = xs[: t + 1]
+        y_f = np.asarray(row(params, jnp.asarray(pad), t))
+        times["full_pass"].append(time.perf_counter() - t0)
+        max_diff = max(max_diff, float(np.abs(y_c - y_f).max()))
+    return times, max_diff
+
+
 # ----------------------------------------------------------------------------------------------------------
 # PyTorch variants
 # ----------------------------------------------------------------------------------------------------------
@@ -368,6 +407,11 @@ def main(argv=None) -> dict:
     result["stream"]["jaxho"] = {"compile_s": first, **summary(times["full"])}
     result["stream"]["jaxho_primed_latency"] = {"max_abs_diff_vs_full": diff, **summary(times["primed_latency"])}
     result["stream"]["jaxho_primed_total"] = summary(times["primed_total"])
+    if args.stream_transformer:
+        times, diff = jax_stream_transformer(args.stream_transformer)
+        for k, v in times.items():
+            result["stream"][f"transformer_{k}"] = {**summary(v), "max_ms": float(np.max(v) * 1e3),
+                                                    "total_s": float(np.sum(v)), "max_abs_diff": diff}
     if torch is not None:  # batch-1 inference: 1 thread is torch's best setting (thread wake-ups dominate)
         for nt in sorted({1, args.threads}):
             times, first = torch_stream(torch, args.stream_samples, nt)
