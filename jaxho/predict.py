@@ -19,10 +19,14 @@ Pipeline (all of it stored in the checkpoint's ``config.json``, so :func:`load_p
    point and the right hand + the typical hand-to-handover-point offset plus a residual (head "anchor");
    see :func:`decode`.
 4. **Output** = the mean over the ensemble of the decoded points.
+5. **Correction** (optional, ``config.json`` key ``"correction"``, absent = off; :class:`Correction`): a
+   calibrated shrinkage of that output toward the prior point ``center``, strongest early in the motion,
+   output = c + w · (point − c) with w = σ(a + b · z) and z a causal quantity (the distance the right hand
+   has moved since the first sample, or the elapsed time). Applied identically in batch and streaming.
 
 Checkpoint folder: ``config.json`` (``{"format": ..., "model": <jaxho.models config>, "n_members": K,
-"features": {...}}``) and ``params.npz`` (every leaf of the stacked ensemble parameters under its '/'-joined
-path). Parameters are small float32 arrays; no pickles are used anywhere.
+"features": {...}}``, optionally ``"correction": {...}``) and ``params.npz`` (every leaf of the stacked
+ensemble parameters under its '/'-joined path). Parameters are small float32 arrays; no pickles are used anywhere.
 """
 
 from __future__ import annotations
@@ -225,6 +229,63 @@ def _norm(v):
     return jnp.sqrt(jnp.sum(v * v, axis=-1, keepdims=True) + 1e-8)
 
 
+# ----------------------------------------------------------------------------------------------- correction
+
+
+#: Causal quantities a :class:`Correction` may depend on (z of w = σ(a + b · z)).
+CORRECTION_BY = {"moved": "distance the right hand moved since the first sample (m)",
+                 "time": "time since the first sample (s)"}
+
+
+@flax.struct.dataclass
+class Correction:
+    """Post-hoc shrinkage of the predicted point toward the prior point ``center`` of the features.
+
+    output = c + w · (point − c), w = σ(a + b · z), z = ``by`` (see :data:`CORRECTION_BY`), computed from the
+    dropout-filled samples only (causal). With b > 0 the output starts near the prior (w ≈ σ(a) at the first
+    sample) and follows the network as the motion unfolds. Fitted post hoc on out-of-sample predictions
+    (``experiments/real_correction.py``); ``config.json``: ``"correction": {"by": "moved", "a": .., "b": ..}``.
+    """
+
+    by: str = flax.struct.field(pytree_node=False, default="moved")
+    a: float = flax.struct.field(pytree_node=False, default=0.0)
+    b: float = flax.struct.field(pytree_node=False, default=0.0)
+
+    def to_json(self) -> dict:
+        return {"by": self.by, "a": float(self.a), "b": float(self.b)}
+
+    @staticmethod
+    def from_json(d: dict | None) -> "Correction | None":
+        if d is None:
+            return None
+        if not isinstance(d, dict) or set(d) - {"by", "a", "b", "note"}:
+            raise ValueError(f"config correction: expected {{'by', 'a', 'b'}}, got {d!r}")
+        if "a" not in d or "b" not in d:
+            raise ValueError(f"config correction: needs a and b, got {d!r}")
+        by = str(d.get("by", "moved"))
+        if by not in CORRECTION_BY:
+            raise ValueError(f"config correction: by must be one of {sorted(CORRECTION_BY)}, got {by!r}")
+        a, b = float(d["a"]), float(d["b"])
+        if not (np.isfinite(a) and np.isfinite(b)):
+            raise ValueError("config correction: a and b must be finite")
+        return Correction(by=by, a=a, b=b)
+
+
+def apply_correction(corr: Correction | None, fc: FeatureConfig, point, hand, first_hand, t_index):
+    """point, hand (current right hand), first_hand (right hand at sample 0): (..., 3); t_index: (...,) sample
+    index → corrected point (..., 3). ``corr`` None: point unchanged. Inputs must be dropout-filled (finite)."""
+    if corr is None:
+        return point
+    dtype = point.dtype
+    if corr.by == "moved":
+        z = jnp.linalg.norm(hand - first_hand, axis=-1)
+    else:
+        z = jnp.asarray(t_index).astype(dtype) * DT
+    w = jax.nn.sigmoid(corr.a + corr.b * z)[..., None].astype(dtype)
+    c = jnp.asarray(fc.center, dtype)
+    return c + w * (point - c)
+
+
 def raw_features_np(x: np.ndarray, vel_lag: int, center=None, feature_set: int = 1) -> np.ndarray:
     """Unstandardised features of finite sequences (for computing statistics), x: (*B, T, 12) → (*B, T, F).
 
@@ -276,10 +337,12 @@ def _portable(model_config: dict) -> dict:
     return {k: v for k, v in model_config.items() if v is not None}
 
 
-def save_predictor(path: str | Path, model_config: dict, params, features: FeatureConfig, extra: dict | None = None):
+def save_predictor(path: str | Path, model_config: dict, params, features: FeatureConfig, extra: dict | None = None,
+                   correction: Correction | None = None):
     """Write a predictor checkpoint folder: ``config.json`` + ``params.npz``.
 
-    params: ensemble parameters, every leaf stacked along a leading member axis (K, ...).
+    params: ensemble parameters, every leaf stacked along a leading member axis (K, ...). correction: optional
+    post-hoc output correction (:class:`Correction`; None = off, no ``"correction"`` key).
     """
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
@@ -290,6 +353,8 @@ def save_predictor(path: str | Path, model_config: dict, params, features: Featu
     if len(k) != 1:
         raise ValueError("params: every leaf must carry the same leading ensemble axis")
     cfg = {"format": FORMAT, "model": model_config, "n_members": int(k.pop()), "features": features.to_json()}
+    if correction is not None:
+        cfg["correction"] = correction.to_json()
     if extra:
         cfg["info"] = extra
     (path / "config.json").write_text(json.dumps(cfg, indent=1))
@@ -312,6 +377,7 @@ class HandoverPredictor:
     features: FeatureConfig
     n_members: int
     info: dict
+    correction: Correction | None = None  # post-hoc output correction (config.json "correction"), None = off
 
     @property
     def kind(self) -> str:
@@ -329,7 +395,7 @@ class HandoverPredictor:
         x = _check_prefix(prefix)
         n = len(x)
         xp = np.concatenate([x, np.repeat(x[-1:], _bucket(n) - n, 0)])
-        out = _predict_all(self._module(), self.params, self.features, jnp.asarray(xp))
+        out = _predict_all(self._module(), self.params, self.features, self.correction, jnp.asarray(xp))
         return np.asarray(out, np.float64)[:n]
 
     def __call__(self, prefix) -> np.ndarray:
@@ -358,12 +424,14 @@ def _member_apply(module, params, feats):
 
 
 @partial(jax.jit, static_argnums=(0,))
-def _predict_all(module, params, fc: FeatureConfig, x):
+def _predict_all(module, params, fc: FeatureConfig, corr: Correction | None, x):
     x = x.astype(jnp.float32)
     xf = fill_dropouts(x, jnp.asarray(fc.fill, jnp.float32))
     feats = frame_features(xf, fc)
     res = jax.vmap(lambda p: _member_apply(module, p, feats))(params)  # (K, T, n_out)
-    return decode(fc, xf[:, RIGHT_HAND], res).mean(0)
+    hand = xf[:, RIGHT_HAND]
+    point = decode(fc, hand, res).mean(0)
+    return apply_correction(corr, fc, point, hand, hand[0], jnp.arange(x.shape[0]))
 
 
 class PredictorStream:
@@ -416,12 +484,13 @@ class PredictorStream:
             feats = np.zeros((_bucket(n), feat.shape[-1]), np.float32)
             feats[:n] = np.stack(self._feats)
             res = _tf_row(self._module, self._p.params, jnp.asarray(feats), n - 1)
-        return np.asarray(_decode_mean(fc, jnp.asarray(x[RIGHT_HAND]), res), np.float64)
+        return np.asarray(_decode_mean(fc, self._p.correction, jnp.asarray(x[RIGHT_HAND]), res,
+                                       jnp.asarray(self._first[RIGHT_HAND]), self._t - 1), np.float64)
 
 
 @jax.jit
-def _decode_mean(fc, hand, res):
-    return decode(fc, hand, res).mean(0)
+def _decode_mean(fc, corr, hand, res, first_hand, t):
+    return apply_correction(corr, fc, decode(fc, hand, res).mean(0), hand, first_hand, jnp.asarray(t))
 
 
 @jax.jit
@@ -476,4 +545,5 @@ def load_predictor(path: str | Path) -> HandoverPredictor:
         features=features,
         n_members=k,
         info=cfg.get("info", {}),
+        correction=Correction.from_json(cfg.get("correction")),
     )

@@ -191,3 +191,51 @@ def test_shipped_checkpoint(path):
     s = pred.stream()
     ys = np.stack([s.update(v) for v in x[:12]])
     np.testing.assert_allclose(ys, pred.predict_all(x[:12]), atol=5e-5)
+
+
+@pytest.mark.parametrize("by", sorted(P.CORRECTION_BY))
+@pytest.mark.parametrize("kind,head,fs", [("lstm", "anchor", 2), ("transformer", "hand", 1)])
+def test_correction_applied_and_stream_equals_batch(tmp_path, kind, head, fs, by):
+    """config.json "correction": read by load_predictor, applied as c + σ(a + b·z)(point − c) in both paths."""
+    path = tiny_predictor(tmp_path, kind, head=head, feature_set=fs)
+    plain = P.load_predictor(path)
+    assert plain.correction is None  # absent key: off, older checkpoints load unchanged
+    cfg = json.loads((path / "config.json").read_text())
+    cfg["correction"] = {"by": by, "a": -1.0, "b": 8.0 if by == "moved" else 1.5}
+    (path / "config.json").write_text(json.dumps(cfg))
+    pred = P.load_predictor(path)
+    assert pred.correction == P.Correction(by=by, a=-1.0, b=cfg["correction"]["b"])
+    x = motion(21, seed=4)
+    x[0, 9:12] = np.nan  # right hand not seen at the first sample: its fill is the first hand
+    x[5, 9:12] = np.nan
+    x[11, :] = np.nan
+    y0, y = plain.predict_all(x), pred.predict_all(x)
+    assert np.all(np.isfinite(y))
+    # the formula, from the uncorrected output and the dropout-filled right hand
+    xf = np.asarray(P.fill_dropouts(x, plain.features.fill), np.float64)
+    rh = xf[:, 9:12]
+    z = np.linalg.norm(rh - rh[0], axis=1) if by == "moved" else np.arange(len(x)) / 15.0
+    w = 1.0 / (1.0 + np.exp(-(-1.0 + cfg["correction"]["b"] * z)))
+    c = np.asarray(plain.features.center, np.float64)
+    np.testing.assert_allclose(y, c + w[:, None] * (y0 - c), atol=2e-5)
+    assert np.max(np.abs(y - y0)) > 1e-3  # it is applied (w ≈ 0.27 at the first sample)
+    s = pred.stream()
+    ys = np.stack([s.update(v) for v in x])
+    np.testing.assert_allclose(ys, y, atol=2e-5)
+    assert np.all(np.isfinite(pred(np.full((3, 12), np.nan))))
+
+
+def test_correction_config_checks(tmp_path):
+    path = tiny_predictor(tmp_path, "lstm")
+    cfg = json.loads((path / "config.json").read_text())
+    for bad, msg in [({"by": "speed", "a": 0, "b": 1}, "by"), ({"by": "moved", "a": 0}, "b"),
+                     ({"by": "moved", "a": 0, "b": float("nan")}, "finite"), ({"a": 0, "b": 1, "w": 2}, "expected")]:
+        cfg["correction"] = bad
+        (path / "config.json").write_text(json.dumps(cfg))
+        with pytest.raises(ValueError, match=msg):
+            P.load_predictor(path)
+    # save_predictor writes it; the loaded one matches
+    pred = P.load_predictor(tiny_predictor(tmp_path, "lstm"))
+    corr = P.Correction(by="time", a=0.5, b=2.0)
+    P.save_predictor(tmp_path / "c", pred.model_config, pred.params, pred.features, {"note": "c"}, correction=corr)
+    assert P.load_predictor(tmp_path / "c").correction == corr
