@@ -276,7 +276,8 @@ def evaluate_predictor(pred: P.HandoverPredictor, task: real.HandoverTask):
     return errs
 
 
-def main(argv=None):
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of this script (also used by experiments/real_correction.py for the same recipes)."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", default=os.environ.get(
         "JAXHO_HANDOVER_DATA", str(ROOT.parent / "shared/data/dynamic_handover/handovers_dev.npz")))
@@ -308,6 +309,11 @@ def main(argv=None):
     ap.add_argument("--tag", default="real_predictors")
     ap.add_argument("--evaluate-only", action="store_true",
                     help="no training: evaluate the shipped checkpoints/dynamic_handover_<kind>/ on validation")
+    return ap
+
+
+def main(argv=None):
+    ap = build_parser()
     args = ap.parse_args(argv)
 
     RESULTS.mkdir(parents=True, exist_ok=True)
