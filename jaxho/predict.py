@@ -43,6 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxho import models as _models
+from jaxho.models import transformer as _transformer
 
 FORMAT = "jaxho-handover-predictor-v1"
 INPUT_DIM = 12
@@ -438,9 +439,14 @@ class PredictorStream:
     """Per-sample stepper: ``update(sample (12,))`` → (3,) handover point after that sample.
 
     Carries the dropout-filled last sample, frame 0, the last ``max_lag`` samples, the sample count and the
-    network state (LSTM: its carry, O(1) per sample; transformer: the feature rows so far, one causal pass).
-    ``update`` after samples s_0..s_t equals ``predictor(s_0..s_t)``.
+    network state. LSTM: its carry, O(1) per sample; after each prediction the recurrent half of the next step
+    is dispatched ahead (:meth:`jaxho.models.LSTMNet.prime`, asynchronous), so the next ``update`` runs only the
+    input path. Transformer: a key/value attention cache (:func:`jaxho.models.transformer.stream_step`), one
+    sample per call with fixed shapes; a stream longer than the cache (``CACHE_LEN`` samples, then doubling)
+    replays its feature rows into a longer one. ``update`` after samples s_0..s_t equals ``predictor(s_0..s_t)``.
     """
+
+    CACHE_LEN = 256  # first transformer cache length (samples; 17 s at 15 Hz)
 
     def __init__(self, predictor: HandoverPredictor):
         self._p = predictor
@@ -452,8 +458,10 @@ class PredictorStream:
         self._first: np.ndarray | None = None
         self._t = 0
         self._feats: list[np.ndarray] = []
+        self._cache, self._cache_len = None, 0
         if predictor.kind == "lstm":
-            self._carry = jax.vmap(lambda _: self._module.init_carry(1))(jnp.arange(predictor.n_members))
+            carry = jax.vmap(lambda _: self._module.init_carry(1))(jnp.arange(predictor.n_members))
+            self._carry = _lstm_prime(self._module, predictor.params, carry)
         else:
             self._carry = None
 
@@ -479,13 +487,20 @@ class PredictorStream:
         if self._carry is not None:
             self._carry, res = _lstm_step(self._module, self._p.params, self._carry, feat)
         else:
-            self._feats.append(np.asarray(feat))
-            n = len(self._feats)
-            feats = np.zeros((_bucket(n), feat.shape[-1]), np.float32)
-            feats[:n] = np.stack(self._feats)
-            res = _tf_row(self._module, self._p.params, jnp.asarray(feats), n - 1)
-        return np.asarray(_decode_mean(fc, self._p.correction, jnp.asarray(x[RIGHT_HAND]), res,
-                                       jnp.asarray(self._first[RIGHT_HAND]), self._t - 1), np.float64)
+            self._feats.append(feat)
+            if len(self._feats) > self._cache_len:  # a longer cache, refilled with the rows so far
+                self._cache_len = max(self.CACHE_LEN, 2 * self._cache_len)
+                one = _transformer.init_cache(self._module, fc.n_features, 1, self._cache_len)
+                k = self._p.n_members
+                self._cache = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (k,) + a.shape), one)
+                for f in self._feats[:-1]:
+                    self._cache, _ = _tf_step(self._module, self._p.params, self._cache, f)
+            self._cache, res = _tf_step(self._module, self._p.params, self._cache, feat)
+        out = np.asarray(_decode_mean(fc, self._p.correction, jnp.asarray(x[RIGHT_HAND]), res,
+                                      jnp.asarray(self._first[RIGHT_HAND]), self._t - 1), np.float64)
+        if self._carry is not None:  # the next step's recurrent half, dispatched now, done before the next sample
+            self._carry = _lstm_prime(self._module, self._p.params, self._carry)
+        return out
 
 
 @jax.jit
@@ -510,8 +525,17 @@ def _lstm_step(module, params, carry, feat):
 
 
 @partial(jax.jit, static_argnums=(0,))
-def _tf_row(module, params, feats, row):
-    return jax.vmap(lambda p: _member_apply(module, p, feats)[row])(params)  # (K, n_out)
+def _lstm_prime(module, params, carry):
+    return jax.vmap(lambda p, c: module.apply(p, c, method=type(module).prime))(params, carry)
+
+
+@partial(jax.jit, static_argnums=(0,))
+def _tf_step(module, params, cache, feat):
+    def one(p, c):
+        c, y = _transformer.stream_step(module, p, c, feat[None])
+        return c, y[0]
+
+    return jax.vmap(one)(params, cache)  # (cache, (K, n_out))
 
 
 def load_predictor(path: str | Path) -> HandoverPredictor:

@@ -137,6 +137,17 @@ def test_stream_equals_batch(tiny):
     np.testing.assert_allclose(ys, tiny.predict_all(x), atol=2e-5)
 
 
+def test_stream_outgrows_its_transformer_cache(tiny, monkeypatch):
+    """A stream longer than the key/value cache moves to a longer one (refilled from its rows): no change."""
+    monkeypatch.setattr(P.PredictorStream, "CACHE_LEN", 4)
+    x = motion(21, seed=4)
+    s = tiny.stream()
+    ys = np.stack([s.update(v) for v in x])
+    if tiny.kind == "transformer":
+        assert s._cache_len == 32  # 4 → 8 → 16 → 32
+    np.testing.assert_allclose(ys, tiny.predict_all(x), atol=2e-5)
+
+
 def test_bad_input(tiny):
     with pytest.raises(ValueError, match="prefix"):
         tiny(np.zeros((5, 11)))
