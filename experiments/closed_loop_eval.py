@@ -11,6 +11,7 @@ most 2 s after the giver stops. Writes experiments/results/closed_loop_eval.json
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -32,14 +33,21 @@ RESULTS = Path(__file__).resolve().parent / "results"
 NAMES = ("ours", "wait-then-move", "oracle")
 
 
-def tick_latency(ctrl, q0, ds, n=600):
+def tick_latency(ctrl, q0, ds, n=600, mjx_ctrl=None):
     """Median / p99 of one jitted control tick (prediction + switch + integration + IK), batch 1, this device:
     the real-time form ``Controller.tick_params`` (model parameters outside the state) and, for reference, the
-    plain ``Controller.tick`` (state with the parameters), interleaved in one run."""
-    s = ctrl.init(q0, ds.R[0], ds.t[0])
-    params, light = ctrl.split_params(s)
-    fns = {"tick_params": (jax.jit(ctrl.tick_params), lambda st, *a: (params, st, *a), light),
-           "tick": (jax.jit(ctrl.tick), lambda st, *a: (st, *a), s)}
+    plain ``Controller.tick`` (state with the parameters), interleaved in one run; with ``mjx_ctrl`` (the same
+    controller with ``IKConfig(kinematics="mjx")``) also its ``tick_params``, interleaved."""
+    fns = {}
+    for name, c in (("tick_params", ctrl), ("tick", ctrl), ("tick_params_mjx", mjx_ctrl)):
+        if c is None:
+            continue
+        s = c.init(q0, ds.R[0], ds.t[0])
+        params, light = c.split_params(s)
+        if name == "tick":
+            fns[name] = (jax.jit(c.tick), lambda st, *a: (st, *a), s)
+        else:
+            fns[name] = (jax.jit(c.tick_params), lambda st, *a, p=params: (p, st, *a), light)
     state = {k: v[2] for k, v in fns.items()}
     ts = {k: [] for k in fns}
     for k in range(n):
@@ -54,7 +62,10 @@ def tick_latency(ctrl, q0, ds, n=600):
     for name, v in ts.items():
         v = np.array(v[50:]) * 1e3
         out[name] = {"median_ms": float(np.median(v)), "p99_ms": float(np.percentile(v, 99)), "n": len(v)}
-    return {**out["tick_params"], "plain_tick": out["tick"]}
+    res = {**out["tick_params"], "ik_kinematics": ctrl.cfg.ik.kinematics, "plain_tick": out["tick"]}
+    if "tick_params_mjx" in out:
+        res["tick_params_mjx_kinematics"] = out["tick_params_mjx"]
+    return res
 
 
 def three_policies(ctrl, q0, scfg, duration, lm, L, R, t, y_t, y_w, bw, model_params):
@@ -123,7 +134,8 @@ def main(argv=None):
     ds = synthetic.generate(jax.random.PRNGKey(args.seed), synthetic.SceneConfig(), args.n)
     res = {"machine": info}
     lat_ctrl = control.Controller(robot, model, ccfg)
-    res["tick_latency"] = tick_latency(lat_ctrl, q0, ds)
+    mjx_ccfg = dataclasses.replace(ccfg, ik=dataclasses.replace(ccfg.ik, kinematics="mjx"))
+    res["tick_latency"] = tick_latency(lat_ctrl, q0, ds, mjx_ctrl=control.Controller(robot, model, mjx_ccfg))
     print("tick latency:", res["tick_latency"], flush=True)
     if args.latency_only:
         Path(args.out).write_text(json.dumps(res, indent=1))
