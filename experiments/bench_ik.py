@@ -139,8 +139,8 @@ def bench_jaxho(robot, q_home, targets, batches, n_single, reps, cfg):
             iters_mean=float(it.mean()), iters_p50=float(np.median(it)), iters_max=int(it.max()), compile_s=compile_s,
         )
         if b == max(batches):
-            res["_solved"] = (np.asarray(q), ok)
-    return res
+            solved = (np.asarray(q), ok)
+    return res, solved
 
 
 def bench_ticks(robot, targets, solved_q, solved_ok, n_single, cfgs):
@@ -337,13 +337,11 @@ def main(argv=None):
     res = dict(machine=machine(), config=dict(vars(args), margin=MARGIN, pos_ok=POS_OK, rot_ok=ROT_OK,
                                               ik_config=ik.IKConfig().__dict__))
     print(json.dumps(res["machine"], indent=1), flush=True)
-    res["jaxho"] = {}
+    res["jaxho"], solved = {}, {}
     for name, cfg in cfgs.items():
         print(f"jaxho, kinematics={name}: single solves and batches {args.batch}", flush=True)
-        res["jaxho"][name] = bench_jaxho(robot, q_home, targets, args.batch, args.n_single, args.reps, cfg)
-    solved_q, solved_ok = res["jaxho"][args.kinematics[0]].pop("_solved")
-    for r in res["jaxho"].values():
-        r.pop("_solved", None)
+        res["jaxho"][name], solved[name] = bench_jaxho(robot, q_home, targets, args.batch, args.n_single, args.reps, cfg)
+    solved_q, solved_ok = solved[args.kinematics[0]]
     print("warm-started ticks, evaluators interleaved", flush=True)
     for name, tick in bench_ticks(robot, targets, solved_q, solved_ok, args.n_single, cfgs).items():
         res["jaxho"][name]["tick"] = tick

@@ -38,16 +38,14 @@ def tick_latency(ctrl, q0, ds, n=600, mjx_ctrl=None):
     the real-time form ``Controller.tick_params`` (model parameters outside the state) and, for reference, the
     plain ``Controller.tick`` (state with the parameters), interleaved in one run; with ``mjx_ctrl`` (the same
     controller with ``IKConfig(kinematics="mjx")``) also its ``tick_params``, interleaved."""
-    fns = {}
-    for name, c in (("tick_params", ctrl), ("tick", ctrl), ("tick_params_mjx", mjx_ctrl)):
-        if c is None:
-            continue
-        s = c.init(q0, ds.R[0], ds.t[0])
+    def real_time(c, s):
         params, light = c.split_params(s)
-        if name == "tick":
-            fns[name] = (jax.jit(c.tick), lambda st, *a: (st, *a), s)
-        else:
-            fns[name] = (jax.jit(c.tick_params), lambda st, *a, p=params: (p, st, *a), light)
+        return jax.jit(c.tick_params), lambda st, *a: (params, st, *a), light
+
+    s = ctrl.init(q0, ds.R[0], ds.t[0])
+    fns = {"tick_params": real_time(ctrl, s), "tick": (jax.jit(ctrl.tick), lambda st, *a: (st, *a), s)}
+    if mjx_ctrl is not None:
+        fns["tick_params_mjx"] = real_time(mjx_ctrl, mjx_ctrl.init(q0, ds.R[0], ds.t[0]))
     state = {k: v[2] for k, v in fns.items()}
     ts = {k: [] for k in fns}
     for k in range(n):

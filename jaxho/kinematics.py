@@ -65,12 +65,15 @@ def _site_poses(robot: Robot, d: mjx.Data) -> Array:
     return jnp.concatenate([pos, rot], axis=-1)
 
 
+def _jacobians(anchor: Array, axis: Array, pos: Array) -> Array:
+    """Hinge columns [z_k × (p − a_k); z_k]: anchor, axis (n_arms, n, 3), site pos (n_arms, 3) → (n_arms, 6, n)."""
+    lin = jnp.cross(axis, pos[:, None, :] - anchor)  # (n_arms, n, 3)
+    return jnp.concatenate([lin, axis], axis=-1).swapaxes(-1, -2)
+
+
 def _site_jacobians(robot: Robot, d: mjx.Data, pos: Array) -> Array:
     jnts = jnp.array(robot.arm_jnts)  # (n_arms, n)
-    anchor = d.xanchor[jnts]  # (n_arms, n, 3)
-    axis = d.xaxis[jnts]  # (n_arms, n, 3)
-    lin = jnp.cross(axis, pos[:, None, :] - anchor)  # (n_arms, n, 3)
-    return jnp.concatenate([lin, axis], axis=-1).swapaxes(-1, -2)  # (n_arms, 6, n)
+    return _jacobians(d.xanchor[jnts], d.xaxis[jnts], pos)
 
 
 # ------------------------------------------------------------------------------------------- chain evaluator
@@ -154,8 +157,7 @@ def _chain_one(robot: Robot, q: Array, jacobians: bool):
     cols = jnp.asarray(t["cols"])[..., None]
     anchor = jnp.take_along_axis(jnp.stack(anchors, 1), cols, 1)  # (A, n, 3)
     ax = jnp.take_along_axis(jnp.stack(axes, 1), cols, 1)
-    lin = jnp.cross(ax, site_pos[:, None, :] - anchor)
-    return poses, jnp.concatenate([lin, ax], axis=-1).swapaxes(-1, -2)
+    return poses, _jacobians(anchor, ax, site_pos)
 
 
 def _check_method(method: str) -> None:
