@@ -66,6 +66,14 @@ def make_rollout(cfg, mod=dmp):
     return jax.jit(jax.vmap(one))
 
 
+def make_chunked(cfg, chunk: int):
+    """The same rollouts as :func:`make_rollout` through ``dmp.batched`` (``chunk`` lanes at a time)."""
+    def one(p0, sched_params):
+        return dmp.rollout_cartesian(cfg, p0, 0.01, 100, dmp.Schedule(params=sched_params, steps=jnp.array([20, 40, 60])))
+
+    return jax.jit(dmp.batched(one, chunk))
+
+
 def dmp_at_commit(commit: str):
     """``jaxho/dmp.py`` as it was at a git commit (or a file holding it), imported as a separate module."""
     if Path(commit).is_file():  # a saved copy (e.g. on a machine without the git history)
@@ -164,9 +172,13 @@ def main(argv=None):
     ap.add_argument("--int-dt", type=float, nargs="+", default=[0.001, 0.01])
     ap.add_argument("--no-reference", action="store_true")
     ap.add_argument("--against", metavar="COMMIT", help="also time jaxho/dmp.py of this git commit, interleaved")
-    ap.add_argument("--rounds", type=int, default=15, help="interleaved rounds for --against / --unroll")
+    ap.add_argument("--rounds", type=int, default=15, help="interleaved rounds for --against / --unroll / --materialize / --chunk")
     ap.add_argument("--unroll", type=int, nargs="+", metavar="U",
                     help="also time these DMPConfig.unroll values against each other, interleaved")
+    ap.add_argument("--materialize", action="store_true",
+                    help="also time DMPConfig.materialize on / off against each other, interleaved")
+    ap.add_argument("--chunk", type=int, nargs="+", metavar="C",
+                    help="also time dmp.batched with these chunk sizes against the flat vmap, interleaved")
     ap.add_argument("--out", default=str(RESULTS / "bench_dmp.json"))
     args = ap.parse_args(argv)
     info = machine_info()
@@ -197,6 +209,20 @@ def main(argv=None):
             lambda dt: {f"unroll {u}": make_rollout(dataclasses.replace(dmp.DMPConfig(), max_dt=dt, unroll=u))
                         for u in args.unroll},
             lambda B, med: {"rollouts_per_s": {k: B / v for k, v in med.items()}})
+    if args.materialize:
+        res["materialize"] = compare(
+            args, "materialize",
+            lambda dt: {f"materialize {m}": make_rollout(dataclasses.replace(dmp.DMPConfig(), max_dt=dt, materialize=m))
+                        for m in (True, False)},
+            lambda B, med: {"rollouts_per_s": {k: B / v for k, v in med.items()},
+                            "speedup": med["materialize False"] / med["materialize True"]})
+    if args.chunk:
+        def chunk_fns(dt):
+            cfg = dataclasses.replace(dmp.DMPConfig(), max_dt=dt)
+            return {"vmap": make_rollout(cfg), **{f"chunk {c}": make_chunked(cfg, c) for c in args.chunk}}
+
+        res["chunk"] = compare(args, "chunk", chunk_fns,
+                               lambda B, med: {"rollouts_per_s": {k: B / v for k, v in med.items()}})
     mp = res.get("movement_primitives", {}).get("rollouts_per_s")
     print("\n| integration step | batch | compile s | median ms | rollouts/s | × movement_primitives |")
     print("|---|---|---|---|---|---|")

@@ -16,6 +16,18 @@ Quat = tuple  # (w, x, y, z)
 Vec = tuple  # (x, y, z)
 
 
+def materialize(t: tuple) -> tuple:
+    """The same components, computed once: a fusion boundary for XLA:CPU.
+
+    XLA's CPU fusion copies cheap element-wise producers into every consumer fusion, so a quaternion product
+    feeding several consumers is recomputed in each (the RKMK4 sub-step held ~5,900 element operations per lane
+    where ~1,500 are needed). ``optimization_barrier`` is removed before fusion; a sum over a stacked zero is
+    not, so its result is materialised once (x + 0 = x exactly, up to the sign of a zero). For unbatched
+    (scalar) components XLA folds it away, so single rollouts are unchanged.
+    """
+    return tuple(jnp.sum(jnp.stack([c, jnp.zeros_like(c)]), axis=0) for c in t)
+
+
 def unpack(a) -> tuple:
     """Components of a packed ``(…, k)`` array, last axis first."""
     return tuple(a[..., i] for i in range(a.shape[-1]))

@@ -55,6 +55,11 @@ class DMPConfig:
         ridge: relative Tikhonov regularisation of the weight fit.
         unroll: ``lax.scan`` unroll of the rollouts, a speed knob with the same results (on CPU 1 is fastest:
             4 makes single rollouts 1.4× slower; ``experiments/bench_dmp.py --unroll`` compares values).
+        materialize: compute the shared intermediates of the scanned quaternion sub-step once
+            (:func:`jaxho._quat_soa.materialize`) instead of letting XLA recompute them in every consumer: a speed
+            knob with the same results (to rounding). ``None`` (default): on for the CPU backend, where it makes
+            batched rollouts ~1.17× faster; off elsewhere (on a GPU every boundary is a kernel launch).
+            ``experiments/bench_dmp.py --materialize`` compares the settings.
     """
 
     n_basis: int = 25
@@ -64,8 +69,11 @@ class DMPConfig:
     max_dt: float = 0.005
     ridge: float = 1e-8
     unroll: int = 1
+    materialize: Optional[bool] = None
 
     def __post_init__(self):
+        if self.materialize is not None and not isinstance(self.materialize, bool):
+            raise ValueError(f"materialize must be None, True or False, got {self.materialize!r}")
         if int(self.n_basis) < 2:
             raise ValueError(f"n_basis must be >= 2, got {self.n_basis}")
         if isinstance(self.unroll, bool) or not isinstance(self.unroll, numbers.Integral) or self.unroll < 1:
@@ -74,6 +82,10 @@ class DMPConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite positive number, got {v}")
+
+    def materialized(self) -> bool:
+        """``materialize`` resolved for the default backend (see above)."""
+        return jax.default_backend() == "cpu" if self.materialize is None else self.materialize
 
     @property
     def D(self) -> float:
@@ -279,6 +291,7 @@ def _quat_step(cfg: DMPConfig, h, tau, g, eo):
     """
     K, D = cfg.K, cfg.D
     gbar = qs.conj(g)
+    M = qs.materialize if cfg.materialized() else (lambda t: t)
 
     def accel(err, eta, f):
         return tuple((K * e - D * w + K * fi) / tau for e, w, fi in zip(err, eta, f))
@@ -286,21 +299,22 @@ def _quat_step(cfg: DMPConfig, h, tau, g, eo):
     def sub(c, f0, f1, f2):
         q0, eta0, o0 = c
         f0, f1, f2 = qs.unpack(f0), qs.unpack(f1), qs.unpack(f2)
-        lg = qs.log_canonical(qs.mul(o0, gbar))
-        o1 = qs.mul(qs.exp(qs.scale(eo, lg)), g)
-        o2 = qs.mul(qs.exp(qs.scale(eo * eo, lg)), g)
+        lg = M(qs.log_canonical(qs.mul(o0, gbar)))
+        o1 = M(qs.mul(qs.exp(qs.scale(eo, lg)), g))
+        o2 = M(qs.mul(qs.exp(qs.scale(eo * eo, lg)), g))
         q0bar = qs.conj(q0)
 
         def deriv(theta, eta, o, f):
             # error of q = exp(θ/2) q0: o q̄ = (o q̄0) exp(−θ/2)
-            err = qs.scale(2.0, qs.log_canonical(qs.mul(qs.mul(o, q0bar), qs.exp(qs.scale(-0.5, theta)))))
+            oq = M(qs.mul(M(qs.mul(o, q0bar)), M(qs.exp(qs.scale(-0.5, theta)))))
+            err = qs.scale(2.0, qs.log_canonical(oq))
             om = qs.scale(1.0 / tau, eta)
             cr = qs.cross(theta, om)
             dth = tuple(w - 0.5 * a + (1.0 / 12.0) * b for w, a, b in zip(om, cr, qs.cross(theta, cr)))
-            return dth, accel(err, eta, f)
+            return M(dth), M(accel(err, eta, f))
 
         err0 = qs.scale(2.0, qs.log_canonical(qs.mul(o0, q0bar)))
-        dt1, de1 = qs.scale(1.0 / tau, eta0), accel(err0, eta0, f0)
+        dt1, de1 = M(qs.scale(1.0 / tau, eta0)), M(accel(err0, eta0, f0))
         dt2, de2 = deriv(qs.scale(0.5 * h, dt1), qs.axpy(0.5 * h, de1, eta0), o1, f1)
         dt3, de3 = deriv(qs.scale(0.5 * h, dt2), qs.axpy(0.5 * h, de2, eta0), o1, f1)
         dt4, de4 = deriv(qs.scale(h, dt3), qs.axpy(h, de3, eta0), o2, f2)
@@ -611,6 +625,33 @@ def rollout_quaternion(cfg: DMPConfig, p: QuaternionDMP, dt, n_steps: int, sched
     _check_params(cfg, p, "p", quaternion=True)
     return _rollout_parts(cfg, [_quat_part(p, init_quaternion(cfg, p))], jnp.ones_like(p.tau), dt, n_steps,
                           schedule)[0]
+
+
+def batched(fn: Callable, chunk: int = 128) -> Callable:
+    """``fn`` mapped over the leading axis of all its arguments, ``chunk`` lanes at a time.
+
+    Inside a chunk the lanes are vmapped; the chunks run one after another (``jax.lax.map`` with
+    ``batch_size``; a last partial chunk is vmapped on its own). Same results as ``jax.vmap(fn)``; on CPU it keeps
+    the rollout's working set in cache, so thousands of rollouts run faster than one flat vmap (measured on the
+    2-core dev VM, 4,096 Cartesian rollouts: 1.6× faster at ``chunk`` = 128; BENCHMARKS.md). Shared arguments
+    (e.g. a schedule's ``steps`` common to all lanes) belong in ``fn``'s closure. Pure; jit the result.
+
+    Example: ``jax.jit(dmp.batched(lambda p: dmp.rollout_cartesian(cfg, p, 0.01, 100)))(params)`` with
+    ``params`` a :class:`CartesianDMP` whose leaves have a leading batch axis (B, …).
+    """
+    if isinstance(chunk, bool) or not isinstance(chunk, numbers.Integral) or chunk < 1:
+        raise ValueError(f"chunk must be an int >= 1, got {chunk!r}")
+
+    def run(*args):
+        leaves = jax.tree.leaves(args)
+        if not leaves or any(jnp.ndim(a) == 0 for a in leaves):
+            raise ValueError("batched: every argument leaf needs a leading batch axis")
+        size = jnp.shape(leaves[0])[0]
+        if any(jnp.shape(a)[0] != size for a in leaves):
+            raise ValueError(f"batched: leading axes differ: {sorted({int(jnp.shape(a)[0]) for a in leaves})}")
+        return jax.lax.map(lambda a: fn(*a), args, batch_size=min(int(chunk), int(size)))
+
+    return run
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -262,6 +262,42 @@ def test_scan_unroll_changes_speed_not_results():
             dmp.DMPConfig(unroll=bad)
 
 
+def test_materialize_changes_speed_not_results():
+    # batched over lanes (the materialisation only survives XLA's simplifier for batched components)
+    probs = jax.vmap(_cart_problem)(jnp.arange(3))
+    sched_steps = jnp.array(_SWITCH_STEPS)
+
+    def run(cfg):
+        one = lambda p0, sp: dmp.rollout_cartesian(cfg, p0, 0.01, 12, dmp.Schedule(params=sp, steps=sched_steps))
+        return jax.jit(jax.vmap(one))(*probs)
+
+    y_on, q_on = run(dataclasses.replace(_CFG_SUB, materialize=True))
+    y_off, q_off = run(dataclasses.replace(_CFG_SUB, materialize=False))
+    np.testing.assert_allclose(np.asarray(q_on), np.asarray(q_off), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(y_on), np.asarray(y_off), atol=1e-6)
+    assert float(jnp.max(jnp.abs(q_on - q_on[:, :1]))) > 1e-3  # the orientations really move
+    assert dataclasses.replace(CFG, materialize=None).materialized() == (jax.default_backend() == "cpu")
+    for bad in (1, "yes"):
+        with pytest.raises(ValueError, match="materialize"):
+            dmp.DMPConfig(materialize=bad)
+
+
+def test_batched_equals_vmap_with_a_partial_last_chunk():
+    probs = jax.vmap(_cart_problem)(jnp.arange(5))
+    steps = jnp.array(_SWITCH_STEPS)
+    one = lambda p0, sp: dmp.rollout_cartesian(_CFG_SUB, p0, 0.01, 9, dmp.Schedule(params=sp, steps=steps))
+    y_v, q_v = jax.jit(jax.vmap(one))(*probs)
+    y_c, q_c = jax.jit(dmp.batched(one, chunk=2))(*probs)  # chunks of 2, 2 and 1 lanes
+    np.testing.assert_allclose(np.asarray(y_c), np.asarray(y_v), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(q_c), np.asarray(q_v), atol=1e-6)
+    assert float(jnp.max(jnp.abs(y_v[0] - y_v[1]))) > 1e-4  # the lanes differ
+    for bad in (0, 2.0, True):
+        with pytest.raises(ValueError, match="chunk"):
+            dmp.batched(one, chunk=bad)
+    with pytest.raises(ValueError, match="leading"):
+        dmp.batched(one)(probs[0], jax.tree.map(lambda a: a[:3], probs[1]))
+
+
 # ---------------------------------------------------------------- bad input at the boundary
 def test_bad_input_raises_naming_the_argument():
     good = np.asarray(tr.minimum_jerk(Y0, Y1, 1.0, DT))
