@@ -158,6 +158,15 @@ def test_lstm_layer_custom_vjp_matches_autodiff(hoist):
     g_ref = jax.grad(lambda *a: jnp.sum(ref(*a) * ct), argnums)(*args)
     for a, b_ in zip(g, g_ref):
         np.testing.assert_allclose(a, b_, atol=1e-5, rtol=1e-4)
+    # mixed precision (its per-step ∂W product has its own, pre-transposed form): the hand-written backward
+    # against autodiff through the same bf16-operand forward, to bf16 rounding
+    layer16 = lambda *a: models.lstm_layer(*a, 1, "bfloat16", hoist)
+    ref16 = lambda w_x, w_h, b, xs, h0, c0: _recurrence(jnp.concatenate([w_x, w_h], 0), b, xs, h0, c0, 1, "bfloat16")
+    g16 = jax.grad(lambda *a: jnp.sum(layer16(*a) * ct), argnums)(*args)
+    g16_ref = jax.grad(lambda *a: jnp.sum(ref16(*a) * ct), argnums)(*args)
+    for a, b_ in zip(g16, g16_ref):
+        np.testing.assert_allclose(a, b_, atol=3e-2 * float(jnp.abs(b_).max()) + 1e-6)
+    assert float(jnp.max(jnp.abs(g16[0] - g[0]))) > 0  # really the bf16 path
 
 
 def test_bf16_matmul_lstm_close_to_float32(x):

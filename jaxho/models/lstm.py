@@ -195,7 +195,7 @@ def _lstm_bwd(unroll, mm, hoist, res, d_hs):
             dh_out, act, c, cp = inp
             dz, dc = _dz(dh_out + dh_next, dc_next, act, c, cp, H)
             # stacked in the matmul dtype: the contractions below read it in that dtype anyway (half the bytes)
-            return (_ein("bk,kh->bh", dz, w_h_t, mm), dc), (dz if mm is None else dz.astype(mm))
+            return (_ein("bk,kh->bh", dz, w_h_t, mm).astype(dh_next.dtype), dc), (dz if mm is None else dz.astype(mm))
 
         (dh0, dc0), dzs = jax.lax.scan(body_h, (zeros, zeros), (d_hs, acts, cs, c_prev), reverse=True, unroll=unroll)
         dw_x = _ein("tbd,tbk->dk", xs, dzs, mm)
@@ -204,17 +204,30 @@ def _lstm_bwd(unroll, mm, hoist, res, d_hs):
         db = jnp.sum(dzs, axis=(0, 1), dtype=jnp.float32)
         return dw_x.astype(w.dtype), dw_h.astype(w.dtype), db.astype(w.dtype), d_xs.astype(xs.dtype), dh0, dc0
 
+    if mm is None:
+        xh = (xs, h_prev)  # per step: ∂W += [x_t, h_{t−1}]ᵀ ∂z_t
+        def dw_step(xh_t, dz):
+            return _ein("bd,bk->dk", jnp.concatenate(xh_t, axis=-1), dz, None)
+    else:
+        # mixed precision: XLA:CPU runs the bf16 contraction over the batch (lhs contracted on its major axis)
+        # ~7× slower than the same product with the lhs stored (d + H, B); one transpose of all steps before
+        # the scan (T, d + H, B) makes every per-step ∂W product that fast form (measured: a 3-layer train step
+        # 1.2× faster; float32 runs all forms at one speed, so it keeps the plain one)
+        xh = jnp.swapaxes(jnp.concatenate([xs, h_prev], axis=-1).astype(mm), 1, 2)  # (T, d + H, B)
+        def dw_step(xh_t, dz):
+            return jnp.dot(xh_t, dz.astype(mm), preferred_element_type=jnp.float32)
+
     def body(carry, inp):
         dh_next, dc_next, dw = carry
-        dh_out, act, c, cp, x_t, hp = inp
+        dh_out, act, c, cp, xh_t = inp
         dz, dc = _dz(dh_out + dh_next, dc_next, act, c, cp, H)
-        dw = dw + _ein("bd,bk->dk", jnp.concatenate([x_t, hp], axis=-1), dz, mm)
-        dxh = _ein("bk,kd->bd", dz, w_t, mm)  # (B, d + H)
+        dw = dw + dw_step(xh_t, dz)
+        dxh = _ein("bk,kd->bd", dz, w_t, mm).astype(dh_next.dtype)  # (B, d + H)
         return (dxh[:, d:], dc, dw), (dxh[:, :d], jnp.sum(dz, axis=0))
 
     carry0 = (zeros, zeros, jnp.zeros(w.shape, jnp.result_type(w, jnp.float32)))
     (dh0, dc0, dw), (d_xs, d_bs) = jax.lax.scan(
-        body, carry0, (d_hs, acts, cs, c_prev, xs, h_prev), reverse=True, unroll=unroll
+        body, carry0, (d_hs, acts, cs, c_prev, xh), reverse=True, unroll=unroll
     )
     dw = dw.astype(w.dtype)
     return dw[:d], dw[d:], jnp.sum(d_bs, axis=0), d_xs.astype(xs.dtype), dh0, dc0
