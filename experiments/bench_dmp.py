@@ -58,20 +58,22 @@ def random_problems(B: int, seed: int = 0):
     return jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(seed), B))
 
 
-def make_rollout(cfg, mod=dmp):
+def _one_rollout(cfg, mod=dmp):
+    """One timed problem: 1 s at 100 Hz outputs, the schedule's sets taking over at steps 20, 40, 60."""
     def one(p0, sched_params):
         sched = mod.Schedule(params=sched_params, steps=jnp.array([20, 40, 60]))
         return mod.rollout_cartesian(cfg, p0, 0.01, 100, sched)
 
-    return jax.jit(jax.vmap(one))
+    return one
+
+
+def make_rollout(cfg, mod=dmp):
+    return jax.jit(jax.vmap(_one_rollout(cfg, mod)))
 
 
 def make_chunked(cfg, chunk: int):
     """The same rollouts as :func:`make_rollout` through ``dmp.batched`` (``chunk`` lanes at a time)."""
-    def one(p0, sched_params):
-        return dmp.rollout_cartesian(cfg, p0, 0.01, 100, dmp.Schedule(params=sched_params, steps=jnp.array([20, 40, 60])))
-
-    return jax.jit(dmp.batched(one, chunk))
+    return jax.jit(dmp.batched(_one_rollout(cfg), chunk))
 
 
 def dmp_at_commit(commit: str):

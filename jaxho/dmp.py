@@ -58,7 +58,8 @@ class DMPConfig:
         materialize: compute the shared intermediates of the scanned quaternion sub-step once
             (:func:`jaxho._quat_soa.materialize`) instead of letting XLA recompute them in every consumer: a speed
             knob with the same results (to rounding). ``None`` (default): on for the CPU backend, where it makes
-            batched rollouts ~1.17× faster; off elsewhere (on a GPU every boundary is a kernel launch).
+            batched rollouts ~1.15× faster (a flat vmap of thousands of lanes is slower: use :func:`batched`);
+            off elsewhere (on a GPU every boundary is a kernel launch).
             ``experiments/bench_dmp.py --materialize`` compares the settings.
     """
 

@@ -211,8 +211,8 @@ def _lstm_bwd(unroll, mm, hoist, res, d_hs):
     else:
         # mixed precision: XLA:CPU runs the bf16 contraction over the batch (lhs contracted on its major axis)
         # ~7× slower than the same product with the lhs stored (d + H, B); one transpose of all steps before
-        # the scan (T, d + H, B) makes every per-step ∂W product that fast form (measured: a 3-layer train step
-        # 1.2× faster; float32 runs all forms at one speed, so it keeps the plain one)
+        # the scan (T, d + H, B) makes every per-step ∂W product that fast form (measured: three layers forward +
+        # backward 1.37× faster; float32 runs all forms at one speed, so it keeps the plain one)
         xh = jnp.swapaxes(jnp.concatenate([xs, h_prev], axis=-1).astype(mm), 1, 2)  # (T, d + H, B)
         def dw_step(xh_t, dz):
             return jnp.dot(xh_t, dz.astype(mm), preferred_element_type=jnp.float32)
