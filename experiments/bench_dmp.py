@@ -11,6 +11,8 @@ and filtered goal in closed form). Compile time is reported apart; medians of re
     python experiments/bench_dmp.py --batch 65536 262144 --int-dt 0.01   # on a GPU
     python experiments/bench_dmp.py --against 7548386 --batch 1 1024 --int-dt 0.01   # + an older jaxho.dmp,
                                                                           # interleaved in the same process
+    python experiments/bench_dmp.py --integrator rk4 heun --chunk 256 --int-dt 0.01   # DMPConfig.integrator:
+                                      # each one's rows, accuracy and deviation from RK4 at 1 ms, interleaved
 """
 
 from __future__ import annotations
@@ -156,6 +158,19 @@ def bench_movement_primitives(repeats=20):
     return {"median_s_per_rollout": med, "rollouts_per_s": 1.0 / med, "repro_rmse_mm": err * 1e3}
 
 
+def switching_deviation(cfg, B: int = 64):
+    """Integration error on the timed problems themselves: max / RMS distance of ``cfg``'s rollouts of
+    :func:`random_problems` (B lanes) from RK4 at a 1 ms step (position mm, orientation mrad)."""
+    probs = random_problems(B)
+    ref_cfg = dataclasses.replace(cfg, integrator="rk4", max_dt=0.001)
+    y, q = make_rollout(cfg)(*probs)
+    y_ref, q_ref = make_rollout(ref_cfg)(*probs)
+    ey = np.linalg.norm(np.asarray(y - y_ref, np.float64), axis=-1) * 1e3
+    eq = np.asarray(quat.angle_between(q, q_ref), np.float64) * 1e3
+    return {"pos_rms_mm": float(np.sqrt(np.mean(ey**2))), "pos_max_mm": float(ey.max()),
+            "rot_rms_mrad": float(np.sqrt(np.mean(eq**2))), "rot_max_mrad": float(eq.max())}
+
+
 def accuracy(cfg):
     y = tr.minimum_jerk(jnp.zeros(3), jnp.array([0.3, 0.2, -0.1]), 1.0, 0.01)
     q = tr.slerp_minimum_jerk(quat.identity(), quat.from_yaw(1.0), 1.0, 0.01)
@@ -181,6 +196,9 @@ def main(argv=None):
                     help="also time DMPConfig.materialize on / off against each other, interleaved")
     ap.add_argument("--chunk", type=int, nargs="+", metavar="C",
                     help="also time dmp.batched with these chunk sizes against the flat vmap, interleaved")
+    ap.add_argument("--integrator", nargs="+", default=["rk4"], choices=sorted(dmp._TABLEAUS),
+                    help="DMPConfig.integrator values: each gets its rows and accuracy; several are also timed "
+                         "against each other, interleaved (with --chunk: through dmp.batched at the first chunk)")
     ap.add_argument("--out", default=str(RESULTS / "bench_dmp.json"))
     args = ap.parse_args(argv)
     info = machine_info()
@@ -189,15 +207,31 @@ def main(argv=None):
     if not args.no_reference:
         res["movement_primitives"] = bench_movement_primitives()
         print("movement_primitives:", res["movement_primitives"], flush=True)
-    for int_dt in args.int_dt:
-        cfg = dataclasses.replace(dmp.DMPConfig(), max_dt=int_dt)
-        res["accuracy"][str(int_dt)] = accuracy(cfg)
-        fn = make_rollout(cfg)
-        for B in args.batch:
-            c, med = time_fn(fn, *random_problems(B))
-            row = {"int_dt": int_dt, "batch": B, "compile_s": c, "median_s": med, "rollouts_per_s": B / med}
-            res["ours"].append(row)
-            print(json.dumps(row), flush=True)
+    for integ in args.integrator:
+        for int_dt in args.int_dt:
+            cfg = dataclasses.replace(dmp.DMPConfig(), max_dt=int_dt, integrator=integ)
+            key = str(int_dt) if integ == "rk4" else f"{integ} {int_dt}"
+            res["accuracy"][key] = {**accuracy(cfg), "switching_vs_rk4_1ms": switching_deviation(cfg)}
+            print("accuracy", key, json.dumps(res["accuracy"][key]), flush=True)
+            fn = make_rollout(cfg)
+            for B in args.batch:
+                c, med = time_fn(fn, *random_problems(B))
+                row = {"integrator": integ, "int_dt": int_dt, "batch": B, "compile_s": c, "median_s": med,
+                       "rollouts_per_s": B / med}
+                res["ours"].append(row)
+                print(json.dumps(row), flush=True)
+    if len(args.integrator) > 1:
+        def integ_fns(dt):
+            fns = {}
+            for integ in args.integrator:
+                cfg = dataclasses.replace(dmp.DMPConfig(), max_dt=dt, integrator=integ)
+                fns[integ] = make_rollout(cfg)
+                if args.chunk:
+                    fns[f"{integ} chunk {args.chunk[0]}"] = make_chunked(cfg, args.chunk[0])
+            return fns
+
+        res["integrator"] = compare(args, "integrator", integ_fns,
+                                    lambda B, med: {"rollouts_per_s": {k: B / v for k, v in med.items()}})
     if args.against:
         old = dmp_at_commit(args.against)
         res["against"] = {"commit": args.against, "rows": compare(
@@ -226,14 +260,14 @@ def main(argv=None):
         res["chunk"] = compare(args, "chunk", chunk_fns,
                                lambda B, med: {"rollouts_per_s": {k: B / v for k, v in med.items()}})
     mp = res.get("movement_primitives", {}).get("rollouts_per_s")
-    print("\n| integration step | batch | compile s | median ms | rollouts/s | × movement_primitives |")
-    print("|---|---|---|---|---|---|")
+    print("\n| integrator | integration step | batch | compile s | median ms | rollouts/s | × movement_primitives |")
+    print("|---|---|---|---|---|---|---|")
     for r in res["ours"]:
         ratio = f"{r['rollouts_per_s'] / mp:.0f}×" if mp else "–"
-        print(f"| {r['int_dt'] * 1e3:g} ms | {r['batch']} | {r['compile_s']:.1f} | {r['median_s'] * 1e3:.2f} | "
-              f"{r['rollouts_per_s']:.0f} | {ratio} |")
+        print(f"| {r['integrator']} | {r['int_dt'] * 1e3:g} ms | {r['batch']} | {r['compile_s']:.1f} | "
+              f"{r['median_s'] * 1e3:.2f} | {r['rollouts_per_s']:.0f} | {ratio} |")
     if mp:
-        print(f"| movement_primitives (Cython, 1 ms) | 1 | – | {1e3 / mp:.2f} | {mp:.0f} | 1× |")
+        print(f"| movement_primitives (Cython, 1 ms) | – | 1 | – | {1e3 / mp:.2f} | {mp:.0f} | 1× |")
     print("accuracy:", json.dumps(res["accuracy"]))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(res, indent=2))

@@ -4,7 +4,8 @@
 #   bash experiments/gpu_pending.sh OUT_DIR ik|dmp|dmp-unroll|train|fig3 [SEED]
 #
 #   ik          IK solves/s at batch 1024 and 65,536 (issue 3; target ≥ 100,000/s), MJX and chain kinematics
-#   dmp         Cartesian DMP rollouts at 1 … 262,144, this code against an earlier one (issue 2; target 10^7/s);
+#   dmp         Cartesian DMP rollouts at 1 … 262,144, RK4 and Heun, this code against an earlier one (issue 2;
+#               target 10^7/s);
 #               DMP_AGAINST=COMMIT (default a11656e, the code last measured on a GPU) needs that dmp.py as
 #               gpu_payload/dmp_COMMIT.py (git show COMMIT:jaxho/dmp.py) on machines without the git history
 #   dmp-unroll  DMPConfig.unroll 1 / 4 / 10 against each other at 1024 and 262,144 (issue 2)
@@ -22,7 +23,7 @@ case "$job" in
     against=${DMP_AGAINST:-a11656e}
     [ -f "gpu_payload/dmp_$against.py" ] && against="gpu_payload/dmp_$against.py"
     python experiments/bench_dmp.py --no-reference --batch 1 1024 65536 262144 --int-dt 0.01 --against "$against" \
-      --out "$out/bench_dmp_gpu.json" ;;
+      --integrator rk4 heun --rounds 8 --out "$out/bench_dmp_gpu.json" ;;
   dmp-unroll)
     python experiments/bench_dmp.py --no-reference --batch 1024 262144 --int-dt 0.01 --unroll 1 4 10 --rounds 8 \
       --out "$out/bench_dmp_gpu_unroll.json" ;;

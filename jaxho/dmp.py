@@ -13,8 +13,9 @@ with D = 2√K, H = √K (critical damping: a triple pole at −√K/τ) and the
 y, ẏ and ÿ (q, ω, ω̇) continuously. ``log`` is always taken on the shortest-path representative.
 
 Integration: the phase and the filtered goal have closed forms and are propagated exactly; (y, z) and
-(q, η) use classical RK4 (a Runge-Kutta-Munthe-Kaas step on the quaternion group) with
-``ceil(dt / cfg.max_dt)`` sub-steps, so accuracy does not depend on the output step.
+(q, η) use an explicit Runge-Kutta scheme (``cfg.integrator``: classical RK4 by default, or Heun's second-order
+method; on the quaternion group as a Runge-Kutta-Munthe-Kaas step) with ``ceil(dt / cfg.max_dt)`` sub-steps,
+so accuracy does not depend on the output step.
 
 Every function here is pure and un-jitted; the caller owns ``jit``/``vmap``. Public entry points validate
 concrete inputs and raise ``ValueError`` naming the argument; traced inputs (under ``jit``/``vmap``) are only
@@ -42,6 +43,47 @@ Array = jnp.ndarray
 # ----------------------------------------------------------------------------------------------------------
 # Configuration, parameters, state
 # ----------------------------------------------------------------------------------------------------------
+class _Tableau(NamedTuple):
+    """An explicit Runge-Kutta scheme whose stage i ≥ 1 starts from y₀ + a[i−1]·h·k[i−1] at time c[i]·h.
+
+    The update is y₀ + (h · scale) · Σ m[i] k[i]. ``rows``: forcing rows per sub-step before the end row (the
+    distinct stage times in [0, 1), equally spaced), so stage i reads row ``round(c[i] · rows)``.
+    """
+
+    a: tuple
+    c: tuple
+    m: tuple
+    scale: float
+    rows: int
+
+    def row(self, i: int) -> int:
+        return int(round(self.c[i] * self.rows))
+
+
+_TABLEAUS = {
+    "rk4": _Tableau(a=(0.5, 0.5, 1.0), c=(0.0, 0.5, 0.5, 1.0), m=(1, 2, 2, 1), scale=1.0 / 6.0, rows=2),
+    "heun": _Tableau(a=(1.0,), c=(0.0, 1.0), m=(1, 1), scale=0.5, rows=1),
+}
+
+
+def _combine(ms: tuple, vals: list):
+    """Σ m_i v_i in order (m = 1 without a multiply), for arrays or component tuples alike."""
+    acc = None
+    for m, v in zip(ms, vals):
+        t = v if m == 1 else m * v
+        acc = t if acc is None else acc + t
+    return acc
+
+
+def _goal_decay(eo, c: float):
+    """Decay of the filtered goal over c·h, from eo = exp(−H·½h/τ) (stage times 0, ½, 1 only)."""
+    if c == 0.5:
+        return eo
+    if c == 1.0:
+        return eo * eo
+    raise ValueError(f"no goal-filter decay for stage time {c}")
+
+
 @dataclasses.dataclass(frozen=True)
 class DMPConfig:
     """Static DMP configuration (hashable, so it can be a static ``jit`` argument).
@@ -52,6 +94,11 @@ class DMPConfig:
         alpha_x: phase decay, τ ẋ = −α_x x.
         width: basis width factor; h_i = width / (c_{i+1} − c_i)².
         max_dt: largest integration sub-step in seconds.
+        integrator: ``"rk4"`` (default; classical RK4 / RKMK4, four stages) or ``"heun"`` (Heun's second-order
+            method, two stages, forcing only at the sub-step ends: about half the arithmetic and half the basis
+            evaluations). Measured in ``experiments/bench_dmp.py`` (1 s random switching rollouts, 10 ms
+            sub-steps, against RK4 at 1 ms): RK4 ~1 µm, Heun ~0.2 mm RMS (0.5 mm max) and ~0.2 mrad; a fitted
+            1 s minimum-jerk demonstration is reproduced to 0.06 mm by both (the fit dominates).
         ridge: relative Tikhonov regularisation of the weight fit.
         unroll: ``lax.scan`` unroll of the rollouts, a speed knob with the same results (on CPU 1 is fastest:
             4 makes single rollouts 1.4× slower; ``experiments/bench_dmp.py --unroll`` compares values).
@@ -71,10 +118,13 @@ class DMPConfig:
     ridge: float = 1e-8
     unroll: int = 1
     materialize: Optional[bool] = None
+    integrator: str = "rk4"
 
     def __post_init__(self):
         if self.materialize is not None and not isinstance(self.materialize, bool):
             raise ValueError(f"materialize must be None, True or False, got {self.materialize!r}")
+        if self.integrator not in _TABLEAUS:
+            raise ValueError(f"integrator must be one of {sorted(_TABLEAUS)}, got {self.integrator!r}")
         if int(self.n_basis) < 2:
             raise ValueError(f"n_basis must be >= 2, got {self.n_basis}")
         if isinstance(self.unroll, bool) or not isinstance(self.unroll, numbers.Integral) or self.unroll < 1:
@@ -83,6 +133,10 @@ class DMPConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite positive number, got {v}")
+
+    @property
+    def tableau(self) -> "_Tableau":
+        return _TABLEAUS[self.integrator]
 
     def materialized(self) -> bool:
         """``materialize`` resolved for the default backend (see above)."""
@@ -252,28 +306,34 @@ def init_quaternion(cfg: DMPConfig, p: QuaternionDMP) -> QuaternionState:
 # Integration
 # ----------------------------------------------------------------------------------------------------------
 def _stage_phases(cfg: DMPConfig, x, tau, h):
-    """Phases at t, t + h/2, t + h (closed form) and their basis rows, shared by position and orientation."""
-    ax_half = jnp.exp(-cfg.alpha_x * 0.5 * h / tau)
-    xs = (x, x * ax_half, x * ax_half * ax_half)
-    return xs, tuple(basis(cfg, xi) for xi in xs)
+    """Phases at the stage times of a sub-step (closed form; RK4: t, t + h/2, t + h; Heun: t, t + h) and their
+    basis rows, shared by position and orientation."""
+    rows = cfg.tableau.rows
+    a = jnp.exp(-cfg.alpha_x * (h / rows) / tau)
+    xs = [x]
+    for _ in range(rows):
+        xs.append(xs[-1] * a)
+    return tuple(xs), tuple(basis(cfg, xi) for xi in xs)
 
 
 def _pos_step(cfg: DMPConfig, h, tau, g, eo):
-    """RK4 sub-step of the position DMP with the forcing values given: (y, z, o), f0, f1, f2 -> (y, z, o)."""
+    """Runge-Kutta sub-step (``cfg.integrator``) of the position DMP with the forcing rows given:
+    (y, z, o), f_0 … f_rows -> (y, z, o)."""
     K, D = cfg.K, cfg.D
+    tb = cfg.tableau
 
     def deriv(y, z, o, f):
         return z / tau, (K * (o - y) - D * z + K * f) / tau
 
-    def sub(c, f0, f1, f2):
+    def sub(c, *f):
         y, z, o0 = c
-        o1 = g + (o0 - g) * eo
-        o2 = g + (o0 - g) * (eo * eo)
-        dy1, dz1 = deriv(y, z, o0, f0)
-        dy2, dz2 = deriv(y + 0.5 * h * dy1, z + 0.5 * h * dz1, o1, f1)
-        dy3, dz3 = deriv(y + 0.5 * h * dy2, z + 0.5 * h * dz2, o1, f1)
-        dy4, dz4 = deriv(y + h * dy3, z + h * dz3, o2, f2)
-        return (y + (h / 6.0) * (dy1 + 2 * dy2 + 2 * dy3 + dy4), z + (h / 6.0) * (dz1 + 2 * dz2 + 2 * dz3 + dz4), o2)
+        o_at = {ci: g + (o0 - g) * _goal_decay(eo, ci) for ci in sorted(set(tb.c[1:]))}
+        ks = [deriv(y, z, o0, f[0])]
+        for i, a in enumerate(tb.a, start=1):
+            dy, dz = ks[-1]
+            ks.append(deriv(y + a * h * dy, z + a * h * dz, o_at[tb.c[i]], f[tb.row(i)]))
+        w = h * tb.scale
+        return (y + w * _combine(tb.m, [k[0] for k in ks]), z + w * _combine(tb.m, [k[1] for k in ks]), o_at[1.0])
 
     return sub
 
@@ -284,25 +344,26 @@ def _pos_switch(cfg: DMPConfig, c, r, f_p, f_n):
 
 
 def _quat_step(cfg: DMPConfig, h, tau, g, eo):
-    """RKMK4 sub-step of the quaternion DMP on component tuples: (q, η, o), f0, f1, f2 -> (q, η, o).
+    """RKMK sub-step (``cfg.integrator``) of the quaternion DMP on component tuples:
+    (q, η, o), f_0 … f_rows -> (q, η, o).
 
     The scanned rollouts use this form; :func:`_quat_substep` is the same step on packed ``(…, 4)`` arrays, kept
     for :func:`step_quaternion` because it is faster unbatched (a jitted switch + 3 controller steps: 0.31 vs
     0.53 ms on the 2-core dev VM). ``tests/test_dmp.py`` checks the two against each other.
     """
     K, D = cfg.K, cfg.D
+    tb = cfg.tableau
     gbar = qs.conj(g)
     M = qs.materialize if cfg.materialized() else (lambda t: t)
 
     def accel(err, eta, f):
         return tuple((K * e - D * w + K * fi) / tau for e, w, fi in zip(err, eta, f))
 
-    def sub(c, f0, f1, f2):
+    def sub(c, *f):
         q0, eta0, o0 = c
-        f0, f1, f2 = qs.unpack(f0), qs.unpack(f1), qs.unpack(f2)
+        f = [qs.unpack(fi) for fi in f]
         lg = M(qs.log_canonical(qs.mul(o0, gbar)))
-        o1 = M(qs.mul(qs.exp(qs.scale(eo, lg)), g))
-        o2 = M(qs.mul(qs.exp(qs.scale(eo * eo, lg)), g))
+        o_at = {ci: M(qs.mul(qs.exp(qs.scale(_goal_decay(eo, ci), lg)), g)) for ci in sorted(set(tb.c[1:]))}
         q0bar = qs.conj(q0)
 
         def deriv(theta, eta, o, f):
@@ -315,14 +376,15 @@ def _quat_step(cfg: DMPConfig, h, tau, g, eo):
             return M(dth), M(accel(err, eta, f))
 
         err0 = qs.scale(2.0, qs.log_canonical(qs.mul(o0, q0bar)))
-        dt1, de1 = M(qs.scale(1.0 / tau, eta0)), M(accel(err0, eta0, f0))
-        dt2, de2 = deriv(qs.scale(0.5 * h, dt1), qs.axpy(0.5 * h, de1, eta0), o1, f1)
-        dt3, de3 = deriv(qs.scale(0.5 * h, dt2), qs.axpy(0.5 * h, de2, eta0), o1, f1)
-        dt4, de4 = deriv(qs.scale(h, dt3), qs.axpy(h, de3, eta0), o2, f2)
-        theta = tuple((h / 6.0) * (a + 2 * b + 2 * c_ + d) for a, b, c_, d in zip(dt1, dt2, dt3, dt4))
-        eta = tuple(e + (h / 6.0) * (a + 2 * b + 2 * c_ + d) for e, a, b, c_, d in zip(eta0, de1, de2, de3, de4))
+        ks = [(M(qs.scale(1.0 / tau, eta0)), M(accel(err0, eta0, f[0])))]  # first stage: θ = 0, q = q0
+        for i, a in enumerate(tb.a, start=1):
+            dth, de = ks[-1]
+            ks.append(deriv(qs.scale(a * h, dth), qs.axpy(a * h, de, eta0), o_at[tb.c[i]], f[tb.row(i)]))
+        w = h * tb.scale
+        theta = tuple(w * _combine(tb.m, [k[0][j] for k in ks]) for j in range(3))
+        eta = tuple(e + w * _combine(tb.m, [k[1][j] for k in ks]) for j, e in enumerate(eta0))
         q = qs.normalize(qs.mul(qs.exp(qs.scale(0.5, theta)), q0))
-        return q, eta, qs.normalize(o2)
+        return q, eta, qs.normalize(o_at[1.0])
 
     return sub
 
@@ -337,11 +399,11 @@ def _quat_switch(cfg: DMPConfig, c, r, f_p, f_n):
 
 
 def _pos_substep(cfg: DMPConfig, p: PositionDMP, s: PositionState, h, stages=None) -> PositionState:
-    """One RK4 sub-step of length h (:func:`_pos_step`); phase and filtered goal propagated in closed form."""
+    """One sub-step of length h (:func:`_pos_step`); phase and filtered goal propagated in closed form."""
     xs, bs = stages if stages is not None else _stage_phases(cfg, s.x, p.tau, h)
     sub = _pos_step(cfg, h, p.tau, p.goal, jnp.exp(-cfg.H * 0.5 * h / p.tau))
     y, z, o = sub((s.y, s.z, s.o), *(b @ p.weights for b in bs))
-    return PositionState(y=y, z=z, o=o, x=xs[2])
+    return PositionState(y=y, z=z, o=o, x=xs[-1])
 
 
 def _dexpinv(theta: Array, omega: Array) -> Array:
@@ -357,15 +419,17 @@ def _quat_goal_filter(o: Array, g: Array, decays) -> tuple:
 
 
 def _quat_substep(cfg: DMPConfig, p: QuaternionDMP, s: QuaternionState, h, stages=None) -> QuaternionState:
-    """One RKMK4 sub-step on S³ × R³; phase and filtered goal in closed form (packed twin of :func:`_quat_step`)."""
+    """One RKMK sub-step on S³ × R³; phase and filtered goal in closed form (packed twin of :func:`_quat_step`)."""
     tau = p.tau
     K, D, H = cfg.K, cfg.D, cfg.H
+    tb = cfg.tableau
     xs, bs = stages if stages is not None else _stage_phases(cfg, s.x, tau, h)
     eo_half = jnp.exp(-H * 0.5 * h / tau)
-    f0, f1, f2 = (b @ p.weights for b in bs)
+    f = [b @ p.weights for b in bs]
     g = quat.normalize(p.goal)
     o0 = s.o
-    o1, o2 = _quat_goal_filter(o0, g, (eo_half, eo_half * eo_half))
+    cs = sorted(set(tb.c[1:]))
+    o_at = dict(zip(cs, _quat_goal_filter(o0, g, tuple(_goal_decay(eo_half, ci) for ci in cs))))
     q0 = s.q
 
     def deriv(theta, eta, o, f):
@@ -375,14 +439,15 @@ def _quat_substep(cfg: DMPConfig, p: QuaternionDMP, s: QuaternionState, h, stage
 
     th0 = jnp.zeros_like(s.eta)
     err0 = 2.0 * quat.log(quat.canonical(quat.mul(o0, quat.conj(q0))))  # first stage: θ = 0, q = q0
-    dt1, de1 = s.eta / tau, (K * err0 - D * s.eta + K * f0) / tau
-    dt2, de2 = deriv(th0 + 0.5 * h * dt1, s.eta + 0.5 * h * de1, o1, f1)
-    dt3, de3 = deriv(th0 + 0.5 * h * dt2, s.eta + 0.5 * h * de2, o1, f1)
-    dt4, de4 = deriv(th0 + h * dt3, s.eta + h * de3, o2, f2)
-    theta = (h / 6.0) * (dt1 + 2 * dt2 + 2 * dt3 + dt4)
-    eta = s.eta + (h / 6.0) * (de1 + 2 * de2 + 2 * de3 + de4)
+    ks = [(s.eta / tau, (K * err0 - D * s.eta + K * f[0]) / tau)]
+    for i, a in enumerate(tb.a, start=1):
+        dth, de = ks[-1]
+        ks.append(deriv(th0 + a * h * dth, s.eta + a * h * de, o_at[tb.c[i]], f[tb.row(i)]))
+    w = h * tb.scale
+    theta = w * _combine(tb.m, [k[0] for k in ks])
+    eta = s.eta + w * _combine(tb.m, [k[1] for k in ks])
     q = quat.normalize(quat.mul(quat.from_rotvec(theta), q0))
-    return QuaternionState(q=q, eta=eta, o=quat.normalize(o2), x=xs[2])
+    return QuaternionState(q=q, eta=eta, o=quat.normalize(o_at[1.0]), x=xs[-1])
 
 
 def _integrate(substep, cfg, p, state, dt):
@@ -396,13 +461,13 @@ def _integrate(substep, cfg, p, state, dt):
 
 
 def step_position(cfg: DMPConfig, p: PositionDMP, state: PositionState, dt) -> PositionState:
-    """Advance a position DMP by ``dt`` seconds (``ceil(dt / cfg.max_dt)`` RK4 sub-steps)."""
+    """Advance a position DMP by ``dt`` seconds (``ceil(dt / cfg.max_dt)`` sub-steps of ``cfg.integrator``)."""
     _check_dt(dt)
     return _integrate(_pos_substep, cfg, p, state, dt)
 
 
 def step_quaternion(cfg: DMPConfig, p: QuaternionDMP, state: QuaternionState, dt) -> QuaternionState:
-    """Advance a quaternion DMP by ``dt`` seconds (RKMK4 sub-steps); q stays unit-norm."""
+    """Advance a quaternion DMP by ``dt`` seconds (RKMK sub-steps of ``cfg.integrator``); q stays unit-norm."""
     _check_dt(dt)
     return _integrate(_quat_substep, cfg, p, state, dt)
 
@@ -465,9 +530,10 @@ def _plan(cfg: DMPConfig, p_tau, x0, dt, n_steps: int, schedule, sched_tau):
     Args: p_tau () τ of the initial parameter set (it sets the phase), x0 () the start phase, ``schedule`` as in
         :func:`rollout_position`, ``sched_tau(params)`` (S,) the τ of the stacked schedule sets.
     Returns: (n sub-steps, h sub-step length, seg (n_steps,) index of the active set (0 = initial), prev
-        (n_steps,) that of the step before, b (2n · n_steps + 1, N) the basis rows (:func:`basis`) at the
-        distinct RK-stage phases: row 2n·k + m is stage m of step k, and the last stage of step k is row
-        2n·(k + 1), shared with stage 0 of step k + 1 (the phase is continuous across steps and switches)).
+        (n_steps,) that of the step before, b (R n · n_steps + 1, N) the basis rows (:func:`basis`) at the
+        distinct stage phases, R = ``cfg.tableau.rows`` (RK4: 2, stage times 0 and ½; Heun: 1): row R n·k + m is
+        stage phase m of step k, and the end of step k is row R n·(k + 1), shared with the start of step k + 1
+        (the phase is continuous across steps and switches)).
     """
     n = _n_sub(cfg, dt)
     h = dt / n
@@ -484,20 +550,21 @@ def _plan(cfg: DMPConfig, p_tau, x0, dt, n_steps: int, schedule, sched_tau):
     prev = jnp.concatenate([jnp.zeros((1,), jnp.int32), seg])[:n_steps]
     rate = cfg.alpha_x / taus[seg]  # phase decay rate during each step
     start = x0 * jnp.exp(-(n * h) * (jnp.cumsum(rate) - rate))  # phase at the start of each step
-    m = jnp.arange(2 * n, dtype=rate.dtype)
-    phases = (start[:, None] * jnp.exp(-(0.5 * h) * rate[:, None] * m)).reshape(-1)
+    R = cfg.tableau.rows
+    m = jnp.arange(R * n, dtype=rate.dtype)
+    phases = (start[:, None] * jnp.exp(-(h / R) * rate[:, None] * m)).reshape(-1)
     end = x0 * jnp.exp(-(n * h) * jnp.sum(rate))  # phase at the end of the last step
     return n, h, seg, prev, basis(cfg, jnp.concatenate([phases, jnp.reshape(end, (1,))]))
 
 
-def _substeps(n: int, body, carry, f):
-    """Run ``body(carry, f0, f1, f2)`` for the n sub-steps of one output step; f (2n + 1, d)."""
+def _substeps(n: int, R: int, body, carry, f):
+    """Run ``body(carry, f_0, …, f_R)`` for the n sub-steps of one output step; f (R n + 1, d)."""
     if n <= 4:
         for i in range(n):
-            carry = body(carry, f[2 * i], f[2 * i + 1], f[2 * i + 2])
+            carry = body(carry, *(f[R * i + j] for j in range(R + 1)))
         return carry
     take = lambda i: jax.lax.dynamic_index_in_dim(f, i, keepdims=False)  # noqa: E731
-    return jax.lax.fori_loop(0, n, lambda i, c: body(c, take(2 * i), take(2 * i + 1), take(2 * i + 2)), carry)
+    return jax.lax.fori_loop(0, n, lambda i, c: body(c, *(take(R * i + j) for j in range(R + 1))), carry)
 
 
 class _Part(NamedTuple):
@@ -536,27 +603,30 @@ def _rollout_parts(cfg: DMPConfig, parts: list, x0, dt, n_steps: int, schedule) 
 
     # forcing of every parameter set at every stage phase in one contraction, then the active set's rows
     f_all = jnp.einsum("jn,snd->jsd", b, ws)  # (2n · n_steps + 1, S + 1, d) at the distinct stage phases
-    f_in = f_all[:-1].reshape((n_steps, 2 * n) + f_all.shape[1:])  # stages 0 … 2n − 1 of each step
-    f_end = f_all[2 * n :: 2 * n]  # (n_steps, S + 1, d) stage 2n of each step
+    R = cfg.tableau.rows
+    f_in = f_all[:-1].reshape((n_steps, R * n) + f_all.shape[1:])  # stage phases 0 … Rn − 1 of each step
+    f_end = f_all[R * n :: R * n]  # (n_steps, S + 1, d) the end of each step
     f = jnp.concatenate(
         [jnp.take_along_axis(f_in, seg[:, None, None, None], axis=2)[:, :, 0],
          jnp.take_along_axis(f_end, seg[:, None, None], axis=1)],
         axis=1,
-    )  # (n_steps, 2n + 1, d) of the active set
+    )  # (n_steps, Rn + 1, d) of the active set
     f_prev = jnp.take_along_axis(f_in[:, 0], prev[:, None, None], axis=1)[:, 0]
+
+    dtypes = [jax.tree.leaves(pt.carry)[0].dtype for pt in parts]  # parts may differ (e.g. f32 pos, f64 rot)
 
     def body(carries, x):
         do_k, f_k, fp_k, per_k = x
         new = []
         for i, (pt, c, (tau, r, g, eo)) in enumerate(zip(parts, carries, per_k)):
-            fi = f_k[:, dims[i]:dims[i + 1]]
+            fi = f_k[:, dims[i]:dims[i + 1]].astype(dtypes[i])
             if schedule is not None:
                 # a real branch when the schedule is shared by all lanes (do_k unbatched); a select under vmap
                 # when every lane has its own switch steps. The forcing rows are sliced inside the branch
                 # (passed as cond operands instead, a single rollout ran 1.5× slower)
-                c = jax.lax.cond(do_k, lambda c, pt=pt, r=r, i=i: pt.switch(cfg, c, r, fp_k[dims[i]:dims[i + 1]],
-                                                                             fi[0]), lambda c: c, c)
-            new.append(_substeps(n, pt.step(cfg, h, tau, pt.goal_carry(g), eo), c, fi))
+                c = jax.lax.cond(do_k, lambda c, pt=pt, r=r, i=i, fi=fi: pt.switch(
+                    cfg, c, r, fp_k[dims[i]:dims[i + 1]].astype(dtypes[i]), fi[0]), lambda c: c, c)
+            new.append(_substeps(n, R, pt.step(cfg, h, tau, pt.goal_carry(g), eo), c, fi))
         return new, [pt.out(c) for pt, c in zip(parts, new)]
 
     c0 = [pt.carry for pt in parts]

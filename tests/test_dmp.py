@@ -192,24 +192,24 @@ def _cart_problem(seed):
     return _rand_cart(keys[0], 1.2), jax.vmap(_rand_cart)(keys[1:], jnp.array([0.7, 1.9, 1.1]))
 
 
-@functools.partial(jax.jit, static_argnums=(2, 3))
-def _cart_scanned(p0, sp, dt, n_steps):
-    return dmp.rollout_cartesian(_CFG_SUB, p0, dt, n_steps, dmp.Schedule(params=sp, steps=jnp.array(_SWITCH_STEPS)))
+@functools.partial(jax.jit, static_argnums=(0, 3, 4))
+def _cart_scanned(cfg, p0, sp, dt, n_steps):
+    return dmp.rollout_cartesian(cfg, p0, dt, n_steps, dmp.Schedule(params=sp, steps=jnp.array(_SWITCH_STEPS)))
 
 
-@functools.partial(jax.jit, static_argnums=(4,))
-def _ref_step(p, ps, qs_, sw, dt):
+@functools.partial(jax.jit, static_argnums=(0, 5))
+def _ref_step(cfg, p, ps, qs_, sw, dt):
     """One output step of the public API: optional switch to ``sw`` = (old, new), then step_* by dt."""
     if sw is not None:
         old, p = sw
-        ps = dmp.switch_position(_CFG_SUB, old.pos, p.pos, ps)
-        qs_ = dmp.switch_quaternion(_CFG_SUB, old.rot, p.rot, qs_)
-    return dmp.step_position(_CFG_SUB, p.pos, ps, dt), dmp.step_quaternion(_CFG_SUB, p.rot, qs_, dt)
+        ps = dmp.switch_position(cfg, old.pos, p.pos, ps)
+        qs_ = dmp.switch_quaternion(cfg, old.rot, p.rot, qs_)
+    return dmp.step_position(cfg, p.pos, ps, dt), dmp.step_quaternion(cfg, p.rot, qs_, dt)
 
 
-def _cart_reference(p0, sp, dt, n_steps):
+def _cart_reference(p0, sp, dt, n_steps, cfg=_CFG_SUB):
     """A Python loop of the public ``step_*`` / ``switch_*`` functions over the same schedule."""
-    ps, qs_ = dmp.init_position(_CFG_SUB, p0.pos), dmp.init_quaternion(_CFG_SUB, p0.rot)
+    ps, qs_ = dmp.init_position(cfg, p0.pos), dmp.init_quaternion(cfg, p0.rot)
     cur, ys, qs, active = p0, [ps.y], [qs_.q], 0
     for k in range(n_steps):
         idx = sum(int(k >= s) for s in _SWITCH_STEPS)
@@ -217,23 +217,67 @@ def _cart_reference(p0, sp, dt, n_steps):
         if idx != active:
             new = jax.tree_util.tree_map(lambda a: a[idx - 1], sp)
             sw, cur, active = (cur, new), new, idx
-        ps, qs_ = _ref_step(cur, ps, qs_, sw, dt)
+        ps, qs_ = _ref_step(cfg, cur, ps, qs_, sw, dt)
         ys.append(ps.y)
         qs.append(qs_.q)
     return np.stack(ys), np.stack(qs)
 
 
-@pytest.mark.parametrize("dt", [0.002, 0.01])
-def test_scanned_cartesian_rollout_matches_public_step_and_switch(dt):
+@pytest.mark.parametrize("dt,integrator", [(0.002, "rk4"), (0.01, "rk4"), (0.01, "heun")])
+def test_scanned_cartesian_rollout_matches_public_step_and_switch(dt, integrator):
     """The scanned rollout (phases and forcing up front, component-tuple quaternions) is the public step/switch
-    semantics, switches on consecutive steps and sub-stepping included."""
+    semantics, switches on consecutive steps and sub-stepping included, for each integrator."""
+    cfg = dataclasses.replace(_CFG_SUB, integrator=integrator)
     p0, sp = _cart_problem(0)
-    y, q = _cart_scanned(p0, sp, dt, 25)
-    y_ref, q_ref = _cart_reference(p0, sp, dt, 25)
+    y, q = _cart_scanned(cfg, p0, sp, dt, 25)
+    y_ref, q_ref = _cart_reference(p0, sp, dt, 25, cfg)
     assert y.shape == (26, 3) and q.shape == (26, 4)
     np.testing.assert_allclose(np.asarray(y), np.asarray(y_ref), atol=2e-5)
     np.testing.assert_allclose(np.asarray(q), np.asarray(q_ref), atol=2e-5)
     assert float(jnp.max(jnp.abs(y - y[0]))) > 1e-3  # it moved
+
+
+_HEUN = dataclasses.replace(CFG, integrator="heun", max_dt=0.01)
+_HEUN_SCHED_STEPS = (20, 45, 70)
+
+
+def _heun_problem(cfg):
+    p0, sp = _cart_problem(4)
+    return dmp.rollout_cartesian(cfg, p0, DT, 120, dmp.Schedule(params=sp, steps=jnp.array(_HEUN_SCHED_STEPS)))
+
+
+@functools.partial(jax.jit, static_argnums=(0,))
+def _heun_accuracy(cfg):
+    """Demo reproduction (position, orientation) at 100 Hz output, unit norm, and a 3-switch rollout of
+    :func:`_cart_problem` (seed 4) at cfg's step."""
+    t = jnp.arange(101) * DT
+    y = tr.minimum_jerk_at(jnp.asarray(Y0), jnp.asarray(Y1), 1.0, t)
+    q = tr.slerp_minimum_jerk_at(jnp.asarray(Q0), jnp.asarray(Q1), 1.0, t)
+    p = dmp.CartesianDMP(pos=dmp.fit_position(cfg, y, DT), rot=dmp.fit_quaternion(cfg, q, DT))
+    yr, qr = dmp.rollout_cartesian(cfg, p, DT, 300)
+    ys, qs_ = _heun_problem(cfg)
+    return (jnp.sqrt(jnp.mean(jnp.sum((yr[:101] - y) ** 2, -1))), jnp.linalg.norm(yr[-1] - y[-1]),
+            jnp.sqrt(jnp.mean(quat.angle_between(qr[:101], q) ** 2)), quat.angle_between(qr[-1], q[-1]),
+            jnp.max(jnp.abs(jnp.linalg.norm(jnp.concatenate([qr, qs_]), axis=-1) - 1.0)), ys, qs_)
+
+
+def test_heun_integrator_meets_the_accuracy_spec_and_is_second_order():
+    rmse, goal, ang_rms, ang_goal, unit, ys, qs_ = _heun_accuracy(_HEUN)
+    assert float(rmse) < 2e-3 and float(goal) < 1e-3  # the issue's position spec at a 10 ms step
+    assert float(ang_rms) < 5e-3 and float(ang_goal) < 2e-3 and float(unit) < 1e-6
+    ys_ref, qs_ref = jax.jit(_heun_problem, static_argnums=0)(dataclasses.replace(CFG, max_dt=0.001))  # RK4, 1 ms
+
+    def dev(y, q):
+        return float(jnp.max(jnp.linalg.norm(y - ys_ref, axis=-1))), float(jnp.max(quat.angle_between(q, qs_ref)))
+
+    d, d_q = dev(ys, qs_)
+    assert d < 2e-3 and d_q < 5e-3 and float(jnp.max(jnp.abs(ys - ys[0]))) > 0.05  # near RK4, and it moved
+    # second order: halving the step cuts the deviation from the reference about 4× (RK4 would be ~16×, a
+    # first-order slip ~2×), so a wrong stage or weight fails here
+    d_half, d_q_half = dev(*jax.jit(_heun_problem, static_argnums=0)(dataclasses.replace(_HEUN, max_dt=0.005)))
+    assert 2.8 < d / d_half < 6.0 and 2.8 < d_q / d_q_half < 6.0, (d / d_half, d_q / d_q_half)
+    with pytest.raises(ValueError, match="integrator"):
+        dmp.DMPConfig(integrator="euler")
 
 
 def test_per_lane_switch_steps_under_vmap_match_single_rollouts():
