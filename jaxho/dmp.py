@@ -599,7 +599,8 @@ def _rollout_parts(cfg: DMPConfig, parts: list, x0, dt, n_steps: int, schedule) 
             taus, goals = jnp.concatenate([taus, sp.tau]), jnp.concatenate([goals, pt.goal(sp)])
         tau_k = taus[seg]
         r = tau_k / taus[prev]  # τ_new / τ_old at a switch
-        per.append((tau_k, r, goals[seg], jnp.exp(-cfg.H * 0.5 * h / tau_k)))
+        dt_ = jax.tree.leaves(pt.carry)[0].dtype  # parts may differ (e.g. f32 position, f64 orientation)
+        per.append(tuple(a.astype(dt_) for a in (tau_k, r, goals[seg], jnp.exp(-cfg.H * 0.5 * h / tau_k))))
 
     # forcing of every parameter set at every stage phase in one contraction, then the active set's rows
     f_all = jnp.einsum("jn,snd->jsd", b, ws)  # (2n · n_steps + 1, S + 1, d) at the distinct stage phases
@@ -613,7 +614,7 @@ def _rollout_parts(cfg: DMPConfig, parts: list, x0, dt, n_steps: int, schedule) 
     )  # (n_steps, Rn + 1, d) of the active set
     f_prev = jnp.take_along_axis(f_in[:, 0], prev[:, None, None], axis=1)[:, 0]
 
-    dtypes = [jax.tree.leaves(pt.carry)[0].dtype for pt in parts]  # parts may differ (e.g. f32 pos, f64 rot)
+    dtypes = [jax.tree.leaves(pt.carry)[0].dtype for pt in parts]
 
     def body(carries, x):
         do_k, f_k, fp_k, per_k = x

@@ -390,6 +390,10 @@ def test_float64_mode_in_subprocess():
         assert rq.dtype == jnp.float64 and float(quat.angle_between(rq[-1], q[-1])) < 2e-3
         s = dmp.switch_quaternion(cfg, pq, pq.replace(goal=quat.from_yaw(-0.5)), dmp.init_quaternion(cfg, pq))
         assert s.o.dtype == jnp.float64
+        # a float32 position part beside a float64 orientation part: each part keeps its own dtype
+        p32 = jax.tree.map(lambda a: jnp.asarray(a, jnp.float32), p).replace(tau=pq.tau)
+        yc, qc = dmp.rollout_cartesian(cfg, dmp.CartesianDMP(pos=p32, rot=pq), 0.01, 20)
+        assert yc.dtype == jnp.float32 and qc.dtype == jnp.float64
         print("ok")
         """
     )
