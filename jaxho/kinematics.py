@@ -65,15 +65,18 @@ def _site_poses(robot: Robot, d: mjx.Data) -> Array:
     return jnp.concatenate([pos, rot], axis=-1)
 
 
-def _jacobians(anchor: Array, axis: Array, pos: Array) -> Array:
-    """Hinge columns [z_k × (p − a_k); z_k]: anchor, axis (n_arms, n, 3), site pos (n_arms, 3) → (n_arms, 6, n)."""
-    lin = jnp.cross(axis, pos[:, None, :] - anchor)  # (n_arms, n, 3)
+def hinge_jacobian(anchor: Array, axis: Array, pos: Array) -> Array:
+    """Geometric Jacobian of a point on a chain of hinges, columns [z_k × (p − a_k); z_k] (world frame).
+
+    anchor, axis: (..., n, 3) joint anchors and unit axes; pos: (..., 3) the point → (..., 6, n).
+    """
+    lin = jnp.cross(axis, pos[..., None, :] - anchor)  # (..., n, 3)
     return jnp.concatenate([lin, axis], axis=-1).swapaxes(-1, -2)
 
 
 def _site_jacobians(robot: Robot, d: mjx.Data, pos: Array) -> Array:
     jnts = jnp.array(robot.arm_jnts)  # (n_arms, n)
-    return _jacobians(d.xanchor[jnts], d.xaxis[jnts], pos)
+    return hinge_jacobian(d.xanchor[jnts], d.xaxis[jnts], pos)
 
 
 # ------------------------------------------------------------------------------------------- chain evaluator
@@ -157,7 +160,7 @@ def _chain_one(robot: Robot, q: Array, jacobians: bool):
     cols = jnp.asarray(t["cols"])[..., None]
     anchor = jnp.take_along_axis(jnp.stack(anchors, 1), cols, 1)  # (A, n, 3)
     ax = jnp.take_along_axis(jnp.stack(axes, 1), cols, 1)
-    return poses, _jacobians(anchor, ax, site_pos)
+    return poses, hinge_jacobian(anchor, ax, site_pos)
 
 
 def _check_method(method: str) -> None:
@@ -203,4 +206,4 @@ def arm_jacobians(robot: Robot, q: Array, method: str = "mjx") -> Array:
     return ee_poses_and_jacobians(robot, q, method)[1]
 
 
-__all__ = ["METHODS", "forward", "ee_poses", "ee_poses_and_jacobians", "arm_jacobians"]
+__all__ = ["METHODS", "forward", "ee_poses", "ee_poses_and_jacobians", "arm_jacobians", "hinge_jacobian"]

@@ -153,8 +153,8 @@ def ik_step(robot: Robot, cfg: RetargetConfig, q, pos, rot, elbow_dir, null_on=T
     pulled toward ``elbow_dir`` (3,) → (q_new (nq,), pos_err, rot_err, elbow_err) (errors at q);
     ``null_on=False`` takes the end-effector step only.
 
-    One ``mjx.kinematics`` pass: the end-effector and elbow Jacobians use the same closed form as
-    :mod:`jaxho.kinematics` (column k = [z_k × (p − a_k); z_k] from the joint anchors and axes).
+    One ``mjx.kinematics`` pass: the end-effector and elbow Jacobians are :func:`jaxho.kinematics.hinge_jacobian`
+    of the joint anchors and axes.
     """
     dt = q.dtype
     idx = jnp.array(robot.arm_qpos[0])
@@ -164,7 +164,7 @@ def ik_step(robot: Robot, cfg: RetargetConfig, q, pos, rot, elbow_dir, null_on=T
     anchors, axes = d.xanchor[jn], d.xaxis[jn]  # (n, 3)
     p = d.site_xpos[site]
     r = quat.from_matrix(d.site_xmat[site].reshape(3, 3))
-    Jee = jnp.concatenate([jnp.cross(axes, p - anchors), axes], -1).T  # (6, n)
+    Jee = kinematics.hinge_jacobian(anchors, axes, p)  # (6, n)
     e_p = pos - p
     e_r = quat.to_rotvec(quat.mul(rot, quat.conj(r)))
     w = jnp.array([1, 1, 1, cfg.rot_weight, cfg.rot_weight, cfg.rot_weight], dt)
@@ -198,7 +198,7 @@ def ik_step(robot: Robot, cfg: RetargetConfig, q, pos, rot, elbow_dir, null_on=T
     k_el = robot.arm_jnts[0].index(_jnt(robot, ELBOW_JOINT))
     p_el = d.xanchor[_jnt(robot, ELBOW_JOINT)]
     mask = (jnp.arange(n) < k_el).astype(dt)
-    J_el = (jnp.cross(axes, p_el - anchors) * mask[:, None]).T  # (3, n)
+    J_el = kinematics.hinge_jacobian(anchors, axes, p_el)[:3] * mask  # (3, n), translation rows
     e_el = elbow_target(robot, d.xanchor[_jnt(robot, SHOULDER_JOINT)], elbow_dir) - p_el
     v = J_el @ nvec
     a_el = v @ (e_el - J_el @ dq1) / (v @ v + cfg.lam_elbow)
