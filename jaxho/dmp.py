@@ -108,6 +108,11 @@ class DMPConfig:
             batched rollouts ~1.15× faster (a flat vmap of thousands of lanes is slower: use :func:`batched`);
             off elsewhere (on a GPU every boundary is a kernel launch).
             ``experiments/bench_dmp.py --materialize`` compares the settings.
+        branch: how a rollout applies a schedule's switch inside its scan: ``True`` — a ``lax.cond`` (a real
+            branch when the schedule is shared by all lanes; measured on CPU 1.58× faster at batch 1); ``False``
+            — the switched state is computed every step and selected (no branch: on a GPU a branch inside a
+            loop waits for its predicate on the host every step, so small batches there ran ~2× slower);
+            ``None`` (default): a branch on the CPU backend, a select elsewhere. Same results either way.
     """
 
     n_basis: int = 25
@@ -119,10 +124,13 @@ class DMPConfig:
     unroll: int = 1
     materialize: Optional[bool] = None
     integrator: str = "rk4"
+    branch: Optional[bool] = None
 
     def __post_init__(self):
-        if self.materialize is not None and not isinstance(self.materialize, bool):
-            raise ValueError(f"materialize must be None, True or False, got {self.materialize!r}")
+        for name in ("materialize", "branch"):
+            v = getattr(self, name)
+            if v is not None and not isinstance(v, bool):
+                raise ValueError(f"{name} must be None, True or False, got {v!r}")
         if self.integrator not in _TABLEAUS:
             raise ValueError(f"integrator must be one of {sorted(_TABLEAUS)}, got {self.integrator!r}")
         if int(self.n_basis) < 2:
@@ -141,6 +149,10 @@ class DMPConfig:
     def materialized(self) -> bool:
         """``materialize`` resolved for the default backend (see above)."""
         return jax.default_backend() == "cpu" if self.materialize is None else self.materialize
+
+    def branched(self) -> bool:
+        """``branch`` resolved for the default backend (see above)."""
+        return jax.default_backend() == "cpu" if self.branch is None else self.branch
 
     @property
     def D(self) -> float:
@@ -615,6 +627,7 @@ def _rollout_parts(cfg: DMPConfig, parts: list, x0, dt, n_steps: int, schedule) 
     f_prev = jnp.take_along_axis(f_in[:, 0], prev[:, None, None], axis=1)[:, 0]
 
     dtypes = [jax.tree.leaves(pt.carry)[0].dtype for pt in parts]
+    branch = cfg.branched()
 
     def body(carries, x):
         do_k, f_k, fp_k, per_k = x
@@ -622,11 +635,15 @@ def _rollout_parts(cfg: DMPConfig, parts: list, x0, dt, n_steps: int, schedule) 
         for i, (pt, c, (tau, r, g, eo)) in enumerate(zip(parts, carries, per_k)):
             fi = f_k[:, dims[i]:dims[i + 1]].astype(dtypes[i])
             if schedule is not None:
-                # a real branch when the schedule is shared by all lanes (do_k unbatched); a select under vmap
-                # when every lane has its own switch steps. The forcing rows are sliced inside the branch
-                # (passed as cond operands instead, a single rollout ran 1.5× slower)
-                c = jax.lax.cond(do_k, lambda c, pt=pt, r=r, i=i, fi=fi: pt.switch(
-                    cfg, c, r, fp_k[dims[i]:dims[i + 1]].astype(dtypes[i]), fi[0]), lambda c: c, c)
+                switched = lambda c, pt=pt, r=r, i=i, fi=fi: pt.switch(  # noqa: E731
+                    cfg, c, r, fp_k[dims[i]:dims[i + 1]].astype(dtypes[i]), fi[0])
+                if branch:
+                    # a real branch when the schedule is shared by all lanes (do_k unbatched); a select under
+                    # vmap when every lane has its own switch steps. The forcing rows are sliced inside the
+                    # branch (passed as cond operands instead, a single rollout ran 1.5× slower)
+                    c = jax.lax.cond(do_k, switched, lambda c: c, c)
+                else:
+                    c = jax.tree.map(lambda a, b: jnp.where(do_k, a, b), switched(c), c)
             new.append(_substeps(n, R, pt.step(cfg, h, tau, pt.goal_carry(g), eo), c, fi))
         return new, [pt.out(c) for pt, c in zip(parts, new)]
 

@@ -326,6 +326,21 @@ def test_materialize_changes_speed_not_results():
             dmp.DMPConfig(materialize=bad)
 
 
+def test_switch_branch_or_select_same_results():
+    p0, sp = _cart_problem(3)
+    sched = dmp.Schedule(params=sp, steps=jnp.array(_SWITCH_STEPS))
+    run = lambda b: jax.jit(lambda p: dmp.rollout_cartesian(dataclasses.replace(_CFG_SUB, branch=b), p, 0.01, 21,  # noqa: E731
+                                                            sched))(p0)
+    (y_b, q_b), (y_s, q_s) = run(True), run(False)
+    np.testing.assert_allclose(np.asarray(y_s), np.asarray(y_b), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(q_s), np.asarray(q_b), atol=1e-6)
+    y_n, _ = jax.jit(lambda p: dmp.rollout_cartesian(_CFG_SUB, p, 0.01, 21))(p0)
+    assert float(jnp.max(jnp.abs(y_s - y_n))) > 1e-3  # the schedule really switched
+    assert dataclasses.replace(CFG, branch=None).branched() == (jax.default_backend() == "cpu")
+    with pytest.raises(ValueError, match="branch"):
+        dmp.DMPConfig(branch=1)
+
+
 def test_batched_equals_vmap_with_a_partial_last_chunk():
     probs = jax.vmap(_cart_problem)(jnp.arange(5))
     steps = jnp.array(_SWITCH_STEPS)
