@@ -604,18 +604,18 @@ def _rollout_parts(cfg: DMPConfig, parts: list, x0, dt, n_steps: int, schedule) 
     ws = jnp.concatenate([pt.p.weights for pt in parts], axis=-1)[None]  # (S + 1, N, d), all parts' columns
     if schedule is not None:
         ws = jnp.concatenate([ws, jnp.concatenate([sp.weights for sp in sps], axis=-1)])
+    dtypes = [jax.tree.leaves(pt.carry)[0].dtype for pt in parts]  # parts may differ (f32 position, f64 rotation)
     per = []
-    for pt, sp in zip(parts, sps):
+    for pt, sp, dt_ in zip(parts, sps, dtypes):
         taus, goals = jnp.reshape(pt.p.tau, (1,)), pt.goal(pt.p)[None]
         if sp is not None:
             taus, goals = jnp.concatenate([taus, sp.tau]), jnp.concatenate([goals, pt.goal(sp)])
         tau_k = taus[seg]
         r = tau_k / taus[prev]  # τ_new / τ_old at a switch
-        dt_ = jax.tree.leaves(pt.carry)[0].dtype  # parts may differ (e.g. f32 position, f64 orientation)
         per.append(tuple(a.astype(dt_) for a in (tau_k, r, goals[seg], jnp.exp(-cfg.H * 0.5 * h / tau_k))))
 
     # forcing of every parameter set at every stage phase in one contraction, then the active set's rows
-    f_all = jnp.einsum("jn,snd->jsd", b, ws)  # (2n · n_steps + 1, S + 1, d) at the distinct stage phases
+    f_all = jnp.einsum("jn,snd->jsd", b, ws)  # (R n · n_steps + 1, S + 1, d) at the distinct stage phases
     R = cfg.tableau.rows
     f_in = f_all[:-1].reshape((n_steps, R * n) + f_all.shape[1:])  # stage phases 0 … Rn − 1 of each step
     f_end = f_all[R * n :: R * n]  # (n_steps, S + 1, d) the end of each step
@@ -626,7 +626,6 @@ def _rollout_parts(cfg: DMPConfig, parts: list, x0, dt, n_steps: int, schedule) 
     )  # (n_steps, Rn + 1, d) of the active set
     f_prev = jnp.take_along_axis(f_in[:, 0], prev[:, None, None], axis=1)[:, 0]
 
-    dtypes = [jax.tree.leaves(pt.carry)[0].dtype for pt in parts]
     branch = cfg.branched()
 
     def body(carries, x):
