@@ -59,6 +59,11 @@ class _Tableau(NamedTuple):
     def row(self, i: int) -> int:
         return int(round(self.c[i] * self.rows))
 
+    @property
+    def goal_times(self) -> tuple:
+        """The distinct stage times after 0, where the filtered goal is needed (ascending; the last is 1)."""
+        return tuple(sorted(set(self.c[1:])))
+
 
 _TABLEAUS = {
     "rk4": _Tableau(a=(0.5, 0.5, 1.0), c=(0.0, 0.5, 0.5, 1.0), m=(1, 2, 2, 1), scale=1.0 / 6.0, rows=2),
@@ -339,7 +344,7 @@ def _pos_step(cfg: DMPConfig, h, tau, g, eo):
 
     def sub(c, *f):
         y, z, o0 = c
-        o_at = {ci: g + (o0 - g) * _goal_decay(eo, ci) for ci in sorted(set(tb.c[1:]))}
+        o_at = {ci: g + (o0 - g) * _goal_decay(eo, ci) for ci in tb.goal_times}
         ks = [deriv(y, z, o0, f[0])]
         for i, a in enumerate(tb.a, start=1):
             dy, dz = ks[-1]
@@ -375,7 +380,7 @@ def _quat_step(cfg: DMPConfig, h, tau, g, eo):
         q0, eta0, o0 = c
         f = [qs.unpack(fi) for fi in f]
         lg = M(qs.log_canonical(qs.mul(o0, gbar)))
-        o_at = {ci: M(qs.mul(qs.exp(qs.scale(_goal_decay(eo, ci), lg)), g)) for ci in sorted(set(tb.c[1:]))}
+        o_at = {ci: M(qs.mul(qs.exp(qs.scale(_goal_decay(eo, ci), lg)), g)) for ci in tb.goal_times}
         q0bar = qs.conj(q0)
 
         def deriv(theta, eta, o, f):
@@ -440,8 +445,8 @@ def _quat_substep(cfg: DMPConfig, p: QuaternionDMP, s: QuaternionState, h, stage
     f = [b @ p.weights for b in bs]
     g = quat.normalize(p.goal)
     o0 = s.o
-    cs = sorted(set(tb.c[1:]))
-    o_at = dict(zip(cs, _quat_goal_filter(o0, g, tuple(_goal_decay(eo_half, ci) for ci in cs))))
+    decays = tuple(_goal_decay(eo_half, ci) for ci in tb.goal_times)
+    o_at = dict(zip(tb.goal_times, _quat_goal_filter(o0, g, decays)))
     q0 = s.q
 
     def deriv(theta, eta, o, f):
