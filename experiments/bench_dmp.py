@@ -198,7 +198,7 @@ def main(argv=None):
                     help="also time dmp.batched with these chunk sizes against the flat vmap, interleaved")
     ap.add_argument("--integrator", nargs="+", default=["rk4"], choices=sorted(dmp._TABLEAUS),
                     help="DMPConfig.integrator values: each gets its rows and accuracy; several are also timed "
-                         "against each other, interleaved (with --chunk: through dmp.batched at the first chunk)")
+                         "against each other, interleaved (with --chunk: also through dmp.batched at each chunk)")
     ap.add_argument("--out", default=str(RESULTS / "bench_dmp.json"))
     args = ap.parse_args(argv)
     info = machine_info()
@@ -226,8 +226,8 @@ def main(argv=None):
             for integ in args.integrator:
                 cfg = dataclasses.replace(dmp.DMPConfig(), max_dt=dt, integrator=integ)
                 fns[integ] = make_rollout(cfg)
-                if args.chunk:
-                    fns[f"{integ} chunk {args.chunk[0]}"] = make_chunked(cfg, args.chunk[0])
+                for c in args.chunk or ():
+                    fns[f"{integ} chunk {c}"] = make_chunked(cfg, c)
             return fns
 
         res["integrator"] = compare(args, "integrator", integ_fns,
@@ -252,7 +252,7 @@ def main(argv=None):
                         for m in (True, False)},
             lambda B, med: {"rollouts_per_s": {k: B / v for k, v in med.items()},
                             "speedup": med["materialize False"] / med["materialize True"]})
-    if args.chunk:
+    if args.chunk and len(args.integrator) == 1:  # (with several integrators the comparison above has them)
         def chunk_fns(dt):
             cfg = dataclasses.replace(dmp.DMPConfig(), max_dt=dt)
             return {"vmap": make_rollout(cfg), **{f"chunk {c}": make_chunked(cfg, c) for c in args.chunk}}
