@@ -45,8 +45,9 @@ def parse(argv=None):
     p.add_argument("--stream-transformer", type=int, default=0, metavar="N",
                    help="also stream the Fig. 2 transformer over N samples, cached against full passes (0: skip)")
     p.add_argument("--variants", default="jaxho_f32,jaxho_bf16,flax_rnn,torch_f32,torch_bf16",
-                   help="comma-separated subset of jaxho_f32, jaxho_bf16 (add _hoist or _perstep to force the LSTM "
-                        "schedule; default per backend), flax_rnn, torch_f32, torch_bf16")
+                   help="comma-separated subset of jaxho_f32, jaxho_bf16 (add _hoist or _perstep to force the "
+                        "layer-after-layer LSTM schedule, _wave for the wavefront stack, _layers for layer after "
+                        "layer with its per-backend schedule; default per backend), flax_rnn, torch_f32, torch_bf16")
     p.add_argument("--unroll", type=lambda v: v if v == "auto" else int(v), default="auto",
                    help="lax.scan unroll of jaxho's LSTM: an int or auto (1 on CPU, 5 on GPU)")
     p.add_argument("--no-torch", action="store_true", help="skip PyTorch even if installed")
@@ -137,14 +138,17 @@ def jax_train_step(variant: str, batch: dict, unroll: int):
     from jaxho import models, train
 
     opt = optax.adam(1e-3)
-    if variant.startswith("jaxho_"):  # jaxho_{f32|bf16}[_{hoist|perstep}]: default schedule is per backend
+    if variant.startswith("jaxho_"):  # jaxho_{f32|bf16}[_{hoist|perstep|wave|layers}]: default is per backend
         parts = variant.split("_")
         if parts[1] not in ("f32", "bf16") or len(parts) > 3 or (len(parts) == 3 and parts[2] not in
-                                                                  ("hoist", "perstep")):
+                                                                  ("hoist", "perstep", "wave", "layers")):
             raise ValueError(f"unknown jax variant {variant!r}")
-        hoist = "auto" if len(parts) == 2 else parts[2] == "hoist"
+        sched = parts[2] if len(parts) == 3 else "auto"
+        hoist = sched == "hoist" if sched in ("hoist", "perstep") else "auto"
+        wavefront = {"wave": True, "layers": False, "hoist": False, "perstep": False}.get(sched, "auto")
         cfg = {"kind": "lstm", "n_in": D_IN, "n_out": N_OUT, "hidden": HIDDEN, "n_layers": N_LAYERS,
-               "unroll": unroll, "matmul_dtype": "bfloat16" if parts[1] == "bf16" else None, "hoist": hoist}
+               "unroll": unroll, "matmul_dtype": "bfloat16" if parts[1] == "bf16" else None, "hoist": hoist,
+               "wavefront": wavefront}
         model = models.build(cfg)
         step = train.make_train_step(model, opt)
         state = train.init_state(model, opt, jax.random.key(0), D_IN)

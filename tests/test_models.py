@@ -62,7 +62,10 @@ def test_lstm_matches_numpy_reference(lstm, x):
     model, params, apply, _ = lstm
     y = apply(params, x)
     assert y.shape == (B, T, N_OUT) and y.dtype == jnp.float32
-    np.testing.assert_allclose(y, _numpy_lstm_net(params, np.asarray(x, np.float64)), atol=2e-5, rtol=1e-4)
+    y_np = _numpy_lstm_net(params, np.asarray(x, np.float64))
+    np.testing.assert_allclose(y, y_np, atol=2e-5, rtol=1e-4)
+    wave = models.build(dict(LSTM_CFG, wavefront=True))  # the skewed scan against the independent reference too
+    np.testing.assert_allclose(jax.jit(wave.apply)(params, x), y_np, atol=2e-5, rtol=1e-4)
 
 
 def test_lstm_streaming_equals_full_sequence(lstm, x):
@@ -169,6 +172,36 @@ def test_lstm_layer_custom_vjp_matches_autodiff(hoist):
     assert float(jnp.max(jnp.abs(g16[0] - g[0]))) > 0  # really the bf16 path
 
 
+@pytest.mark.parametrize("mm", [None, "bfloat16"])
+def test_wavefront_stack_matches_layer_after_layer(mm, lstm, x):
+    """The skewed scan of all layers gives the layer-after-layer values and, through its own backward pass,
+    the same gradients (both against autodiff-free and autodiff references)."""
+    model, params, apply, _ = lstm
+    wave = models.build(dict(LSTM_CFG, wavefront=True, matmul_dtype=mm, unroll=3))  # unroll 3 of T + 2 steps
+    ref = model if mm is None else models.build(dict(LSTM_CFG, matmul_dtype=mm))
+    y_ref = jax.jit(ref.apply)(params, x)
+    tol = 1e-5 if mm is None else 1e-3 * float(jnp.abs(y_ref).max())
+    np.testing.assert_allclose(jax.jit(wave.apply)(params, x), y_ref, atol=tol)
+    ct = jax.random.normal(jax.random.key(9), y_ref.shape)
+    grad = lambda m: jax.jit(jax.grad(lambda p: jnp.sum(m.apply(p, x) * ct)))(params)
+    g_wave, g_ref = grad(wave), grad(ref)
+    for a, b_ in zip(jax.tree.leaves(g_wave), jax.tree.leaves(g_ref)):
+        scale = float(jnp.abs(b_).max())
+        np.testing.assert_allclose(a, b_, atol=(1e-5 if mm is None else 2e-2) * scale + 1e-7)
+    # the stack's custom VJP against plain autodiff through its own forward scan (∂xs included)
+    from jaxho.models.lstm import _stack_recurrence
+    k = jax.random.split(jax.random.key(4), 4)
+    H = 5
+    w = jax.random.normal(k[0], (3, 2 * H, 4 * H)) * 0.5
+    b = jax.random.normal(k[1], (3, 4 * H)) * 0.5
+    xs = jax.random.normal(k[2], (T, 2, H))
+    ct2 = jax.random.normal(k[3], (T, 2, H))
+    f = lambda *a: jnp.sum(models.lstm_stack(*a, 1, mm) * ct2)
+    f_ref = lambda *a: jnp.sum(_stack_recurrence(*a, 1, mm) * ct2)
+    for a, b_ in zip(jax.grad(f, (0, 1, 2))(w, b, xs), jax.grad(f_ref, (0, 1, 2))(w, b, xs)):
+        np.testing.assert_allclose(a, b_, atol=(1e-5 if mm is None else 3e-2) * float(jnp.abs(b_).max()) + 1e-6)
+
+
 def test_bf16_matmul_lstm_close_to_float32(x):
     cfg = dict(LSTM_CFG, n_layers=1)
     m32, params = models.init(cfg, jax.random.key(0))
@@ -232,5 +265,7 @@ def test_build_and_config_validation():
         models.build({"kind": "lstm", "n_in": 12, "n_out": 84, "activation": "nope"})
     with pytest.raises(ValueError, match="hoist"):
         models.build({"kind": "lstm", "n_in": 12, "n_out": 84, "hoist": "yes"})
+    with pytest.raises(ValueError, match="wavefront"):
+        models.build({"kind": "lstm", "n_in": 12, "n_out": 84, "wavefront": "yes"})
     with pytest.raises(ValueError, match="unroll"):
         models.build({"kind": "lstm", "n_in": 12, "n_out": 84, "unroll": 0})

@@ -31,7 +31,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
-__all__ = ["LSTMCarry", "LSTMNet", "lstm_layer", "ACTIVATIONS"]
+__all__ = ["LSTMCarry", "LSTMNet", "lstm_layer", "lstm_stack", "ACTIVATIONS"]
 
 ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
     "relu": nn.relu,
@@ -69,12 +69,12 @@ class LSTMCarry:
 
 
 def _gates(z: jax.Array, c: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """z: (B, 4H) pre-activations, c: (B, H) previous cell → (h, c_new, activated gates (B, 4H))."""
+    """z: (..., B, 4H) pre-activations, c: (..., B, H) previous cell → (h, c_new, activated gates (B, 4H))."""
     H = c.shape[-1]
-    i = jax.nn.sigmoid(z[:, :H])
-    f = jax.nn.sigmoid(z[:, H : 2 * H])
-    g = jnp.tanh(z[:, 2 * H : 3 * H])
-    o = jax.nn.sigmoid(z[:, 3 * H :])
+    i = jax.nn.sigmoid(z[..., :H])
+    f = jax.nn.sigmoid(z[..., H : 2 * H])
+    g = jnp.tanh(z[..., 2 * H : 3 * H])
+    o = jax.nn.sigmoid(z[..., 3 * H :])
     c_new = f * c + i * g
     h = o * jnp.tanh(c_new)
     return h, c_new, jnp.concatenate([i, f, g, o], axis=-1)
@@ -135,6 +135,13 @@ def _resolve_hoist(hoist: bool | str) -> bool:
     return bool(hoist)
 
 
+def _resolve_wavefront(wavefront: bool | str) -> bool:
+    """``"auto"`` → the wavefront stack on accelerators (GPU, TPU), layer after layer on CPU."""
+    if wavefront == "auto":
+        return jax.default_backend() != "cpu"
+    return bool(wavefront)
+
+
 @functools.partial(jax.custom_vjp, nondiff_argnums=(6, 7, 8))
 def lstm_layer(w_x, w_h, b, xs, h0, c0, unroll=1, mm=None, hoist="auto"):
     """One LSTM layer over a time-major sequence.
@@ -160,7 +167,7 @@ def _lstm_fwd(w_x, w_h, b, xs, h0, c0, unroll, mm, hoist):
 
 def _dz(dh, dc_next, act, c, cp, H):
     """Gate-preactivation gradient of one step: ∂h_t (total), ∂c_{t+1} path, activated gates, c_t, c_{t−1}."""
-    i, f, g, o = act[:, :H], act[:, H : 2 * H], act[:, 2 * H : 3 * H], act[:, 3 * H :]
+    i, f, g, o = act[..., :H], act[..., H : 2 * H], act[..., 2 * H : 3 * H], act[..., 3 * H :]
     tc = jnp.tanh(c)
     dc = dc_next + dh * o * (1.0 - tc * tc)
     dz = jnp.concatenate(
@@ -171,7 +178,7 @@ def _dz(dh, dc_next, act, c, cp, H):
             dh * tc * o * (1.0 - o),
         ],
         axis=-1,
-    )  # (B, 4H)
+    )  # (..., B, 4H)
     return dz, dc * f
 
 
@@ -234,6 +241,98 @@ def _lstm_bwd(unroll, mm, hoist, res, d_hs):
 
 
 lstm_layer.defvjp(_lstm_fwd, _lstm_bwd)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# A stack of L equal-width layers in one skewed ("wavefront") scan: step s runs layer l at time s − l, so the
+# L layers' matmuls of a step are one batched matmul and the scans take T + L − 1 steps instead of L·T.
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _stack_recurrence(w, b, xs, unroll, mm=None, keep=False):
+    """Forward wavefront scan. w: (L, 2H, 4H) = [W_x; W_h] per layer, b: (L, 4H), xs: (T, B, H) →
+    last layer's hs (T, B, H) [, per step s = 0..T+L−2 all layers' h, c (S, L, B, H) and acts (S, L, B, 4H)].
+    Zero initial state; a layer's state stays zero until its first step (s = l)."""
+    L = w.shape[0]
+    T, B, H = xs.shape
+    dt = jnp.result_type(xs, w, b)
+    xs_p = jnp.concatenate([xs.astype(dt), jnp.zeros((L - 1, B, H), dt)], axis=0)  # (S, B, H)
+    w_mm = w if mm is None else w.astype(mm)
+    first = jnp.arange(L)[:, None, None]
+    zero = jnp.zeros((L, B, H), dt)
+
+    def body(carry, inp):
+        h, c = carry  # (L, B, H): layer l after time s − 1 − l
+        x0, s = inp
+        xh = jnp.concatenate([jnp.concatenate([x0[None], h[:-1]], axis=0), h], axis=-1)  # (L, B, 2H)
+        z = (_ein("lbk,lkn->lbn", xh, w_mm, mm) + b[:, None]).astype(dt)
+        h_new, c_new, act = _gates(z, c)
+        on = s >= first
+        h_new, c_new = jnp.where(on, h_new, zero), jnp.where(on, c_new, zero)
+        return (h_new, c_new), ((h_new, c_new, act) if keep else h_new[-1])
+
+    _, out = jax.lax.scan(body, (zero, zero), (xs_p, jnp.arange(T + L - 1)), unroll=unroll)
+    if keep:
+        return (out[0][L - 1 :, L - 1],) + out
+    return out[L - 1 :]
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4))
+def lstm_stack(w, b, xs, unroll=1, mm=None):
+    """L stacked LSTM layers of equal width (layer l + 1 reads layer l's h), zero initial state, one wavefront
+    scan: step s runs layer l at time s − l, so a step's L matmuls are one batched matmul and the scan has
+    T + L − 1 steps instead of the L·T of layer after layer — fewer, larger steps for accelerators, where a
+    step's fixed cost dominates. Same values as :func:`lstm_layer` applied L times (to rounding).
+
+    w: (L, 2H, 4H) = [W_x; W_h] of each layer, b: (L, 4H), xs: (T, B, H) → last layer's hs (T, B, H).
+    unroll, mm: as in :func:`lstm_layer`. The backward pass is a reverse wavefront scan that stacks ∂z of every
+    step; ∂W of all layers is then one batched contraction over the steps and the batch.
+    """
+    return _stack_recurrence(w, b, xs, _resolve_unroll(unroll), mm)
+
+
+def _stack_fwd(w, b, xs, unroll, mm):
+    hs, h_all, c_all, acts = _stack_recurrence(w, b, xs, _resolve_unroll(unroll), mm, keep=True)
+    return hs, (w, b, xs, h_all, c_all, acts)
+
+
+def _stack_bwd(unroll, mm, res, d_hs):
+    w, b, xs, h_all, c_all, acts = res
+    L, S = w.shape[0], h_all.shape[0]
+    T, B, H = xs.shape
+    dt = h_all.dtype
+    zero1 = jnp.zeros((1, L, B, H), dt)
+    h_prev = jnp.concatenate([zero1, h_all[:-1]], axis=0)  # (S, L, B, H): each layer's h_{t−1}
+    c_prev = jnp.concatenate([zero1, c_all[:-1]], axis=0)
+    d_last = jnp.concatenate([jnp.zeros((L - 1, B, H), dt), d_hs.astype(dt)], axis=0)  # (S, B, H)
+    w_t = jnp.swapaxes(w, 1, 2)
+    w_t = w_t if mm is None else w_t.astype(mm)  # (L, 4H, 2H)
+    layer = jnp.arange(L)[:, None, None]
+
+    def body(carry, inp):
+        dh, dc = carry  # (L, B, H): ∂ of this step's h (from later steps) and c (recurrent path)
+        d_last_s, act, c, cp, s = inp
+        dz, dc = _dz(dh.at[-1].add(d_last_s), dc, act, c, cp, H)
+        valid = (s - layer >= 0) & (s - layer < T)  # cells outside 0 ≤ t < T were masked in the forward
+        dz, dc = jnp.where(valid, dz, 0.0), jnp.where(valid, dc, 0.0)
+        dxh = _ein("lbn,lnk->lbk", dz, w_t, mm).astype(dt)  # (L, B, 2H)
+        dx, dh_rec = dxh[..., :H], dxh[..., H:]
+        # step s − 1 runs layer l at time t − 1: its h feeds layer l's recurrence at t and layer l + 1's input
+        dh = dh_rec + jnp.concatenate([dx[1:], jnp.zeros((1, B, H), dt)], axis=0)
+        return (dh, dc), ((dz if mm is None else dz.astype(mm)), dx[0])
+
+    zeros = jnp.zeros((L, B, H), dt)
+    _, (dzs, dx0) = jax.lax.scan(body, (zeros, zeros), (d_last, acts, c_all, c_prev, jnp.arange(S)),
+                                 reverse=True, unroll=_resolve_unroll(unroll))
+    xs_p = jnp.concatenate([xs.astype(dt), jnp.zeros((L - 1, B, H), dt)], axis=0)
+    x_in = jnp.concatenate([xs_p[:, None], h_prev[:, :-1]], axis=1)  # (S, L, B, H): each layer's input
+    xh = jnp.concatenate([x_in, h_prev], axis=-1)  # (S, L, B, 2H)
+    dw = _ein("slbk,slbn->lkn", xh, dzs, mm)
+    db = jnp.sum(dzs, axis=(0, 2), dtype=jnp.float32)
+    return dw.astype(w.dtype), db.astype(b.dtype), dx0[:T].astype(xs.dtype)
+
+
+lstm_stack.defvjp(_stack_fwd, _stack_bwd)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -304,6 +403,9 @@ class LSTMNet(nn.Module):
         bfloat16 with float32 accumulation, gates, cell state, parameters and everything else in float32
         (several times faster on CPUs with AMX/AVX512-BF16 and on GPUs; see BENCHMARKS.md).
       hoist: LSTM schedule (see :func:`lstm_layer`): "auto" (per backend), True (cuDNN-style, GPUs) or False.
+      wavefront: run the stacked layers as one skewed scan (:func:`lstm_stack`; T + L − 1 steps instead of
+        L·T, same values) instead of layer after layer; "auto" picks it on accelerators. ``hoist`` does not
+        apply to it (its layers' inputs are only known one step ahead).
       dtype / param_dtype: compute and parameter dtypes (float32 by default, also with jax_enable_x64).
 
     ``__call__(x, mask=None, deterministic=True)``: x (B, T, n_in) → (B, T, n_out); row t depends on samples
@@ -320,6 +422,7 @@ class LSTMNet(nn.Module):
     unroll: int | str = "auto"
     matmul_dtype: str | None = None
     hoist: bool | str = "auto"
+    wavefront: bool | str = False
     dtype: Any = jnp.float32
     param_dtype: Any = jnp.float32
 
@@ -351,9 +454,14 @@ class LSTMNet(nn.Module):
         act = _activation(self.activation)
         u = act(self.embed(x))  # (B, T, H)
         hs = jnp.swapaxes(u, 0, 1)  # (T, B, H) time-major for the scans
-        zero = jnp.zeros((B, self.hidden), self.dtype)
-        for layer in self.layers:
-            hs = layer(hs, zero, zero)
+        if _resolve_wavefront(self.wavefront) and self.layers:
+            wxs, whs, bs = zip(*(layer.weights() for layer in self.layers))
+            w = jnp.stack([jnp.concatenate([wx, wh], axis=0) for wx, wh in zip(wxs, whs)])  # (L, 2H, 4H)
+            hs = lstm_stack(w, jnp.stack(bs), hs, self.unroll, self.matmul_dtype)
+        else:
+            zero = jnp.zeros((B, self.hidden), self.dtype)
+            for layer in self.layers:
+                hs = layer(hs, zero, zero)
         y = jnp.swapaxes(hs, 0, 1)
         if self.dropout > 0:
             y = self.drop(y, deterministic=deterministic)
