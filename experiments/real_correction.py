@@ -7,8 +7,10 @@
 shipped recipes (BENCHMARKS.md, "Real-data handover prediction") on that salt's training motions, and stores
 each ensemble's predictions after every sample of that salt's validation motions under ``--work`` (a scratch
 folder outside the repository: the arrays are derived row by row from the real data and are never committed).
-For salt ``jaxho-real-split-v1`` the shipped checkpoints themselves are used (trained on its training part).
-So every stored prediction is out of sample for the net that made it.
+For salt ``jaxho-real-split-v1`` the shipped checkpoints themselves are used if they were trained on its
+training part; shipped checkpoints trained on every motion (``real_predictors.py --fit-all``) have seen its
+validation motions, so that salt then gets its own nets too. So every stored prediction is out of sample for the
+net that made it.
 
 "fit" fits each correction on the pooled predictions of two salts (without the motions that are in the third
 salt's validation set) and scores it on the third salt's validation set; reported: per-salt and mean errors at
@@ -63,6 +65,19 @@ def save_preds(path: Path, task, preds):
              preds=np.concatenate(preds).astype(np.float64))
 
 
+def _shipped_fit_all(kind: str) -> bool:
+    """Whether the shipped checkpoint was trained on every motion (``--fit-all``): then it has seen this salt's
+    validation motions, and its fold gets a net of its own trained like the others (on that salt's training part)."""
+    info = P.load_predictor(ROOT / "checkpoints" / f"dynamic_handover_{kind}").info or {}
+    return bool((info.get("args") or {}).get("fit_all"))
+
+
+def _checkpoint(work: Path, kind: str, salt: str) -> Path:
+    """The net whose stored predictions are (kind, salt)'s: a per-salt one under ``work``, or the shipped one."""
+    ck = work / f"ckpt_{kind}_{salt}"
+    return ck if ck.is_dir() or salt != real.DEFAULT_SPLIT_SALT else ROOT / "checkpoints" / f"dynamic_handover_{kind}"
+
+
 def train(args):
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
@@ -74,7 +89,7 @@ def train(args):
                 continue
             tr, va = real.split_indices(task.names, real.DEFAULT_VAL_FRACTION, salt)
             task_tr, task_va = task.subset(tr), task.subset(va)
-            if salt == real.DEFAULT_SPLIT_SALT:
+            if salt == real.DEFAULT_SPLIT_SALT and not _shipped_fit_all(kind):
                 # the network's own output: without any correction its config.json may carry
                 pred = dataclasses.replace(P.load_predictor(ROOT / "checkpoints" / f"dynamic_handover_{kind}"),
                                            correction=None)
@@ -126,9 +141,7 @@ def load_salt(work: Path, kind: str, salt: str, task: real.HandoverTask, name_id
     vel_lag samples, m/s), and the net's prior point ``center`` (3,) and ``hand_offset``.
     """
     d = np.load(work / f"preds_{kind}_{salt}.npz")
-    ck = ROOT / "checkpoints" / f"dynamic_handover_{kind}" if salt == real.DEFAULT_SPLIT_SALT else \
-        work / f"ckpt_{kind}_{salt}"
-    fc = P.load_predictor(ck).features
+    fc = P.load_predictor(_checkpoint(work, kind, salt)).features
     names, lens, allp = list(d["names"]), d["lens"], d["preds"]
     offs = np.r_[0, np.cumsum(lens)]
     F = len(real.FRACTIONS)

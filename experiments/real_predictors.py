@@ -223,7 +223,7 @@ def train_member(module, init_params, fc, data, args, seed, log):
         if it % args.eval_every == 0 or it == args.steps:
             e = np.asarray(val_errors(ema))  # the parameter average (Polyak/EMA) is what gets selected
             score = float(e.mean())
-            if score < best[0]:
+            if score < best[0] or (args.last and it == args.steps):  # --last: the last average, no selection
                 best = (score, ema, it, e)
             log(f"  seed {seed} step {it:5d} loss {float(loss) * 100:5.2f} cm  val "
                 + " ".join(f"{v * 100:5.1f}" for v in e) + f"  mean {score * 100:5.2f}  ({time.time() - t0:.0f}s)")
@@ -305,6 +305,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--val-fraction", type=float, default=real.DEFAULT_VAL_FRACTION)
     ap.add_argument("--salt", default=real.DEFAULT_SPLIT_SALT, help="split salt (other salts: cross-validation)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--train-fraction", type=float, default=1.0,
+                    help="train on this share of the training motions (a learning curve; validation unchanged)")
+    ap.add_argument("--last", action="store_true",
+                    help="keep each member's parameter average after --steps (no stopping step picked on validation)")
+    ap.add_argument("--fit-all", action="store_true",
+                    help="train on training + validation motions (implies --last; validation numbers are then in "
+                         "sample): the shipped form, once a validation run has fixed the recipe")
     ap.add_argument("--ship", action="store_true", help="write checkpoints/dynamic_handover_<kind>/")
     ap.add_argument("--tag", default="real_predictors")
     ap.add_argument("--evaluate-only", action="store_true",
@@ -315,6 +322,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None):
     ap = build_parser()
     args = ap.parse_args(argv)
+    args.last = args.last or args.fit_all
 
     RESULTS.mkdir(parents=True, exist_ok=True)
     logf = open(RESULTS / f"{args.tag}.log", "w")
@@ -326,6 +334,11 @@ def main(argv=None):
 
     task = real.load_task(args.data)
     tr, va = real.split_indices(task.names, args.val_fraction, args.salt)
+    if args.train_fraction < 1.0:  # learning curve: a deterministic subset of the training motions
+        keep = np.random.default_rng(12345).permutation(len(tr))[: int(round(args.train_fraction * len(tr)))]
+        tr = np.sort(np.asarray(tr)[keep])
+    if args.fit_all:  # every motion; the validation numbers below are then in sample (logged, not selected on)
+        tr = np.sort(np.concatenate([np.asarray(tr), np.asarray(va)]))
     task_tr, task_va = task.subset(tr), task.subset(va)
     log(f"{len(tr)} training / {len(va)} validation motions; args {vars(args)}")
 
@@ -352,15 +365,18 @@ def main(argv=None):
                 "members": pred.info.get("members"), "train_args": pred.info.get("args"),
                 "checkpoint_bytes": size, "config": pred.model_config, "checkpoint": str(out.relative_to(ROOT)),
                 "eval_seconds": time.time() - t0}
+            seen = bool((pred.info.get("args") or {}).get("fit_all"))  # trained on these motions too
+            results["models"][kind]["in_sample"] = seen
             log(f"{kind} (shipped) on validation: " + " ".join(f"{v * 100:5.1f}" for v in errs.mean(1))
-                + f"  (checkpoint {size / 1e6:.2f} MB)")
+                + f"  (checkpoint {size / 1e6:.2f} MB)" + ("  IN SAMPLE: trained on every motion" if seen else ""))
             continue
         t0 = time.time()
         cfg, params, fc, info = run_kind(kind, task_tr, task_va, args, log)
         train_s = time.time() - t0
         tmp = Path(tempfile.gettempdir()) / f"jaxho_{args.tag}_{kind}"
         out = ROOT / "checkpoints" / f"dynamic_handover_{kind}" if args.ship else tmp
-        extra = {"trained_on": f"{len(tr)} motions of handovers_dev.npz (split salt {args.salt})",
+        extra = {"trained_on": f"{len(tr)} motions of handovers_dev.npz (split salt {args.salt}"
+                              + (", training + validation)" if args.fit_all else ")"),
                  "members": info, "script": "experiments/real_predictors.py", "args": vars(args)}
         P.save_predictor(out, cfg, params, fc, extra)
         pred = P.load_predictor(out)
