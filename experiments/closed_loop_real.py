@@ -4,7 +4,9 @@ dataset replayed in front of the Nextage, ours vs wait-then-move vs oracle, in o
 Each motion is placed rigidly so that its true handover point lies at a reachable spot (``jaxho.demo.real_scene``);
 ours re-plans with the real-data predictor's goal after every 15 Hz sample (β and s from defaults: a 0.3 m box
 held level), wait-then-move starts when the giver's hands stop, the oracle knows the true point from the start.
-Only the predictor's validation split is used (motions it was not trained on).
+Only the predictor's validation split is used: motions it was not trained on, unless the predictor was trained on
+every motion (``real_predictors.py --fit-all``, as the shipped ones now are), which the script then says; for an
+out-of-sample run pass ``--predictor`` a checkpoint trained on the training split only.
 
     python experiments/closed_loop_real.py --data ../shared/data/dynamic_handover/handovers_dev.npz
 """
@@ -55,6 +57,8 @@ def main(argv=None):
         val = val[: args.n]
     pr = predict.load_predictor(args.predictor)
     print(f"{len(val)} validation motions; predictions from {args.predictor}", flush=True)
+    if (pr.info.get("args") or {}).get("fit_all"):
+        print("note: this predictor was trained on every motion, these included (in sample)", flush=True)
     scenes = [real_scene(task, int(i), pr) for i in val]
     Ls = np.array([len(s[0]) for s in scenes])
     Lmax = int(Ls.max())
