@@ -83,6 +83,24 @@ def time_warp(task: real.HandoverTask, scales) -> real.HandoverTask:
     return real.HandoverTask(tuple(names), tuple(inputs), np.asarray(targets), z, z, z)
 
 
+def odd_phase(data: str, names) -> real.HandoverTask:
+    """The task of the named motions built from the other half of the source frames (30 Hz frames 1, 3, 5, …
+    instead of 0, 2, 4, …): the same motions seen 1/30 s later, with their own tracker noise, handover frame and
+    point — real samples, not interpolated ones."""
+    m = real.load_motions(data)
+    keep = [i for i, n in enumerate(m.names) if n in set(names)]
+    shifted = real.Motions(tuple(m.names[i] + "@odd" for i in keep), *(tuple(c[i][1:] for i in keep) for c in
+                                                                       (m.giver, m.receiver, m.object_pos,
+                                                                        m.object_quat)))
+    return real.make_task(shifted)
+
+
+def concat_tasks(a: real.HandoverTask, b: real.HandoverTask) -> real.HandoverTask:
+    return real.HandoverTask(a.names + b.names, a.inputs + b.inputs, np.concatenate([a.targets, b.targets]),
+                             *(np.concatenate([getattr(a, k), getattr(b, k)])
+                               for k in ("handover_frame", "giver_hand", "receiver_hand")))
+
+
 def loss_weights(lens: np.ndarray, T: int, eval_share: float, share_weights=None) -> np.ndarray:
     """(M, T): per motion, (1 − eval_share) spread over its prefixes + eval_share over the scored ones
     (split between the five scored prefixes in proportion to ``share_weights``, default equal)."""
@@ -307,6 +325,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--train-fraction", type=float, default=1.0,
                     help="train on this share of the training motions (a learning curve; validation unchanged)")
+    ap.add_argument("--odd-phase", action="store_true",
+                    help="also train on each training motion's odd 30 Hz frames (a second real 15 Hz sampling)")
     ap.add_argument("--last", action="store_true",
                     help="keep each member's parameter average after --steps (no stopping step picked on validation)")
     ap.add_argument("--fit-all", action="store_true",
@@ -341,6 +361,9 @@ def main(argv=None):
         tr = np.sort(np.concatenate([np.asarray(tr), np.asarray(va)]))
     task_tr, task_va = task.subset(tr), task.subset(va)
     log(f"{len(tr)} training / {len(va)} validation motions; args {vars(args)}")
+    if args.odd_phase:
+        task_tr = concat_tasks(task_tr, odd_phase(args.data, task_tr.names))
+        log(f"+ the odd-frame copies: {len(task_tr.names)} training sequences")
 
     mean_pt = task_tr.targets.mean(0)
     base = {
