@@ -324,7 +324,9 @@ def _stack_bwd(unroll, mm, res, d_hs):
     zeros = jnp.zeros((L, B, H), dt)
     _, (dzs, dx0) = jax.lax.scan(body, (zeros, zeros), (d_last, acts, c_all, c_prev, jnp.arange(S)),
                                  reverse=True, unroll=_resolve_unroll(unroll))
-    xs_p = jnp.concatenate([xs.astype(dt), jnp.zeros((L - 1, B, H), dt)], axis=0)
+    op = dt if mm is None else mm  # the contraction reads its operands in the matmul dtype: build them in it
+    xs_p = jnp.concatenate([xs.astype(op), jnp.zeros((L - 1, B, H), op)], axis=0)
+    h_prev = h_prev.astype(op)
     x_in = jnp.concatenate([xs_p[:, None], h_prev[:, :-1]], axis=1)  # (S, L, B, H): each layer's input
     xh = jnp.concatenate([x_in, h_prev], axis=-1)  # (S, L, B, 2H)
     dw = _ein("slbk,slbn->lkn", xh, dzs, mm)
