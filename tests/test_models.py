@@ -177,7 +177,8 @@ def test_wavefront_stack_matches_layer_after_layer(mm, lstm, x):
     """The skewed scan of all layers gives the layer-after-layer values and, through its own backward pass,
     the same gradients (both against autodiff-free and autodiff references)."""
     model, params, apply, _ = lstm
-    wave = models.build(dict(LSTM_CFG, wavefront=True, matmul_dtype=mm, unroll=3))  # unroll 3 of T + 2 steps
+    wave = models.build(dict(LSTM_CFG, wavefront=True, matmul_dtype=mm, unroll=3,  # unroll 3 of T + 2 steps
+                             hoist=mm is None))  # both ∂W forms (per backend by default)
     ref = model if mm is None else models.build(dict(LSTM_CFG, matmul_dtype=mm))
     y_ref = jax.jit(ref.apply)(params, x)
     tol = 1e-5 if mm is None else 1e-3 * float(jnp.abs(y_ref).max())
@@ -196,10 +197,12 @@ def test_wavefront_stack_matches_layer_after_layer(mm, lstm, x):
     b = jax.random.normal(k[1], (3, 4 * H)) * 0.5
     xs = jax.random.normal(k[2], (T, 2, H))
     ct2 = jax.random.normal(k[3], (T, 2, H))
-    f = lambda *a: jnp.sum(models.lstm_stack(*a, 1, mm) * ct2)
     f_ref = lambda *a: jnp.sum(_stack_recurrence(*a, 1, mm) * ct2)
-    for a, b_ in zip(jax.grad(f, (0, 1, 2))(w, b, xs), jax.grad(f_ref, (0, 1, 2))(w, b, xs)):
-        np.testing.assert_allclose(a, b_, atol=(1e-5 if mm is None else 3e-2) * float(jnp.abs(b_).max()) + 1e-6)
+    g_ref = jax.grad(f_ref, (0, 1, 2))(w, b, xs)
+    for hoist in (False, True):  # ∂W accumulated per step / stacked ∂z and one contraction
+        f = lambda *a: jnp.sum(models.lstm_stack(*a, 1, mm, hoist) * ct2)
+        for a, b_ in zip(jax.grad(f, (0, 1, 2))(w, b, xs), g_ref):
+            np.testing.assert_allclose(a, b_, atol=(1e-5 if mm is None else 3e-2) * float(jnp.abs(b_).max()) + 1e-6)
 
 
 def test_bf16_matmul_lstm_close_to_float32(x):
@@ -240,6 +243,13 @@ def test_x64_mode_keeps_float32():
             y = jax.jit(model.apply)(params, x64)
             assert y.dtype == jnp.float32 and np.all(np.isfinite(y))
             assert all(a.dtype == jnp.float32 for a in jax.tree.leaves(params))
+        # the wavefront stack's hand-written backward (both ∂W forms) with float32 weights and float64 inputs
+        w, b = jnp.zeros((2, 8, 16), jnp.float32) + 0.1, jnp.zeros((2, 16), jnp.float32)
+        for hoist in (False, True):
+            g = jax.grad(lambda w, b, xs: jnp.sum(models.lstm_stack(w, b, xs, 1, None, hoist)), (0, 1, 2))(
+                w, b, x64[:, :, :4].transpose(1, 0, 2))
+            assert [a.dtype for a in g] == [jnp.float32, jnp.float32, jnp.float64] and all(
+                np.all(np.isfinite(a)) for a in g)
         model, params = models.init(dict(LSTM_CFG, n_layers=1), jax.random.key(0))
         step = jax.jit(lambda p, c, x: model.apply(p, c, x, method=LSTMNet.step))
         carry, y_t = step(params, model.init_carry(2), x64[:, 0])

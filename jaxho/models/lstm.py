@@ -277,26 +277,27 @@ def _stack_recurrence(w, b, xs, unroll, mm=None, keep=False):
     return out[L - 1 :]
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4))
-def lstm_stack(w, b, xs, unroll=1, mm=None):
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5))
+def lstm_stack(w, b, xs, unroll=1, mm=None, hoist="auto"):
     """L stacked LSTM layers of equal width (layer l + 1 reads layer l's h), zero initial state, one wavefront
     scan: step s runs layer l at time s − l, so a step's L matmuls are one batched matmul and the scan has
     T + L − 1 steps instead of the L·T of layer after layer — fewer, larger steps for accelerators, where a
     step's fixed cost dominates. Same values as :func:`lstm_layer` applied L times (to rounding).
 
     w: (L, 2H, 4H) = [W_x; W_h] of each layer, b: (L, 4H), xs: (T, B, H) → last layer's hs (T, B, H).
-    unroll, mm: as in :func:`lstm_layer`. The backward pass is a reverse wavefront scan that stacks ∂z of every
-    step; ∂W of all layers is then one batched contraction over the steps and the batch.
+    unroll, mm: as in :func:`lstm_layer`. The backward pass is a reverse wavefront scan; ``hoist`` picks how it
+    forms ∂W, as in :func:`lstm_layer`: True — ∂z of every step stacked, then one batched contraction over the
+    steps and the batch; False — accumulated in the scan's carry, one batched product per step.
     """
     return _stack_recurrence(w, b, xs, _resolve_unroll(unroll), mm)
 
 
-def _stack_fwd(w, b, xs, unroll, mm):
+def _stack_fwd(w, b, xs, unroll, mm, hoist):
     hs, h_all, c_all, acts = _stack_recurrence(w, b, xs, _resolve_unroll(unroll), mm, keep=True)
     return hs, (w, b, xs, h_all, c_all, acts)
 
 
-def _stack_bwd(unroll, mm, res, d_hs):
+def _stack_bwd(unroll, mm, hoist, res, d_hs):
     w, b, xs, h_all, c_all, acts = res
     L, S = w.shape[0], h_all.shape[0]
     T, B, H = xs.shape
@@ -308,10 +309,15 @@ def _stack_bwd(unroll, mm, res, d_hs):
     w_t = jnp.swapaxes(w, 1, 2)
     w_t = w_t if mm is None else w_t.astype(mm)  # (L, 4H, 2H)
     layer = jnp.arange(L)[:, None, None]
+    op = dt if mm is None else mm  # the ∂W products read their operands in the matmul dtype: build them in it
+    xs_p = jnp.concatenate([xs.astype(op), jnp.zeros((L - 1, B, H), op)], axis=0)
+    hp = h_prev.astype(op)
+    xh = jnp.concatenate([jnp.concatenate([xs_p[:, None], hp[:, :-1]], axis=1), hp], axis=-1)  # (S, L, B, 2H)
+    hoisted = _resolve_hoist(hoist)
+    if not hoisted and mm is not None:  # per-step bf16 ∂W with the lhs stored (2H, B): XLA:CPU's fast form
+        xh = jnp.swapaxes(xh, 2, 3)  # (S, L, 2H, B)
 
-    def body(carry, inp):
-        dh, dc = carry  # (L, B, H): ∂ of this step's h (from later steps) and c (recurrent path)
-        d_last_s, act, c, cp, s = inp
+    def dz_step(dh, dc, d_last_s, act, c, cp, s):
         dz, dc = _dz(dh.at[-1].add(d_last_s), dc, act, c, cp, H)
         valid = (s - layer >= 0) & (s - layer < T)  # cells outside 0 ≤ t < T were masked in the forward
         dz, dc = jnp.where(valid, dz, 0.0), jnp.where(valid, dc, 0.0)
@@ -319,18 +325,33 @@ def _stack_bwd(unroll, mm, res, d_hs):
         dx, dh_rec = dxh[..., :H], dxh[..., H:]
         # step s − 1 runs layer l at time t − 1: its h feeds layer l's recurrence at t and layer l + 1's input
         dh = dh_rec + jnp.concatenate([dx[1:], jnp.zeros((1, B, H), dt)], axis=0)
-        return (dh, dc), ((dz if mm is None else dz.astype(mm)), dx[0])
+        return dz, dh, dc, dx[0]
 
     zeros = jnp.zeros((L, B, H), dt)
-    _, (dzs, dx0) = jax.lax.scan(body, (zeros, zeros), (d_last, acts, c_all, c_prev, jnp.arange(S)),
-                                 reverse=True, unroll=_resolve_unroll(unroll))
-    op = dt if mm is None else mm  # the contraction reads its operands in the matmul dtype: build them in it
-    xs_p = jnp.concatenate([xs.astype(op), jnp.zeros((L - 1, B, H), op)], axis=0)
-    h_prev = h_prev.astype(op)
-    x_in = jnp.concatenate([xs_p[:, None], h_prev[:, :-1]], axis=1)  # (S, L, B, H): each layer's input
-    xh = jnp.concatenate([x_in, h_prev], axis=-1)  # (S, L, B, 2H)
-    dw = _ein("slbk,slbn->lkn", xh, dzs, mm)
-    db = jnp.sum(dzs, axis=(0, 2), dtype=jnp.float32)
+    scan_in = (d_last, acts, c_all, c_prev, jnp.arange(S))
+    if hoisted:  # stack ∂z of every step, then one batched contraction for ∂W
+        def body(carry, inp):
+            dz, dh, dc, dx0 = dz_step(*carry, *inp)
+            return (dh, dc), ((dz if mm is None else dz.astype(mm)), dx0)
+
+        _, (dzs, dx0) = jax.lax.scan(body, (zeros, zeros), scan_in, reverse=True, unroll=_resolve_unroll(unroll))
+        dw = _ein("slbk,slbn->lkn", xh, dzs, mm)
+        db = jnp.sum(dzs, axis=(0, 2), dtype=jnp.float32)
+    else:  # ∂W accumulated in the carry, one batched product per step
+        def body(carry, inp):
+            dh, dc, dw = carry
+            dz, dh, dc, dx0 = dz_step(dh, dc, *inp[:-1])
+            if mm is None:
+                step_dw = jnp.einsum("lbk,lbn->lkn", inp[-1], dz)
+            else:
+                step_dw = jnp.matmul(inp[-1], dz.astype(mm), preferred_element_type=jnp.float32)
+            dw = dw + step_dw.astype(dw.dtype)
+            return (dh, dc, dw), (jnp.sum(dz, axis=1), dx0)
+
+        carry0 = (zeros, zeros, jnp.zeros(w.shape, jnp.result_type(w, jnp.float32)))
+        (_, _, dw), (dbs, dx0) = jax.lax.scan(body, carry0, scan_in + (xh,), reverse=True,
+                                              unroll=_resolve_unroll(unroll))
+        db = jnp.sum(dbs, axis=0)
     return dw.astype(w.dtype), db.astype(b.dtype), dx0[:T].astype(xs.dtype)
 
 
@@ -406,8 +427,8 @@ class LSTMNet(nn.Module):
         (several times faster on CPUs with AMX/AVX512-BF16 and on GPUs; see BENCHMARKS.md).
       hoist: LSTM schedule (see :func:`lstm_layer`): "auto" (per backend), True (cuDNN-style, GPUs) or False.
       wavefront: run the stacked layers as one skewed scan (:func:`lstm_stack`; T + L − 1 steps instead of
-        L·T, same values) instead of layer after layer; "auto" picks it on accelerators. ``hoist`` does not
-        apply to it (its layers' inputs are only known one step ahead).
+        L·T, same values) instead of layer after layer; "auto" picks it on accelerators. With it ``hoist`` only
+        picks how the backward pass forms ∂W (the layers' inputs are known only one step ahead).
       dtype / param_dtype: compute and parameter dtypes (float32 by default, also with jax_enable_x64).
 
     ``__call__(x, mask=None, deterministic=True)``: x (B, T, n_in) → (B, T, n_out); row t depends on samples
@@ -459,7 +480,7 @@ class LSTMNet(nn.Module):
         if _resolve_wavefront(self.wavefront) and self.layers:
             wxs, whs, bs = zip(*(layer.weights() for layer in self.layers))
             w = jnp.stack([jnp.concatenate([wx, wh], axis=0) for wx, wh in zip(wxs, whs)])  # (L, 2H, 4H)
-            hs = lstm_stack(w, jnp.stack(bs), hs, self.unroll, self.matmul_dtype)
+            hs = lstm_stack(w, jnp.stack(bs), hs, self.unroll, self.matmul_dtype, self.hoist)
         else:
             zero = jnp.zeros((B, self.hidden), self.dtype)
             for layer in self.layers:
