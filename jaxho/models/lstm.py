@@ -13,8 +13,9 @@ and accumulates ``∂W`` in the carry, with nothing recomputed. Hoisting the inp
 and the weight gradients into large matmuls outside the scans (the cuDNN schedule, ``hoist=True``) measured
 1.4× slower on XLA:CPU, which runs the (B·T)-row contractions far less efficiently than per-step ones that
 stay in cache, but it is the faster schedule on GPUs; ``hoist="auto"`` (the default) picks per backend.
-``matmul_dtype="bfloat16"`` (mixed precision) runs the matmuls on bf16 units (AMX / AVX512-BF16, GPU tensor
-cores) with float32 accumulation.
+``wavefront=True`` runs the stacked layers as one skewed scan instead (:func:`lstm_stack`: step s runs layer l
+at time s − l, T + L − 1 steps instead of L·T). ``matmul_dtype="bfloat16"`` (mixed precision) runs the
+matmuls on bf16 units (AMX / AVX512-BF16, GPU tensor cores) with float32 accumulation.
 
 Streaming: :meth:`LSTMNet.init_carry` and :meth:`LSTMNet.step` run the same network one sample at a time with
 O(1) work per sample; ``step`` reproduces ``__call__`` row by row. :meth:`LSTMNet.prime` moves the recurrent
@@ -69,7 +70,7 @@ class LSTMCarry:
 
 
 def _gates(z: jax.Array, c: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """z: (..., B, 4H) pre-activations, c: (..., B, H) previous cell → (h, c_new, activated gates (B, 4H))."""
+    """z: (..., B, 4H) pre-activations, c: (..., B, H) previous cell → (h, c_new, activated gates (..., 4H))."""
     H = c.shape[-1]
     i = jax.nn.sigmoid(z[..., :H])
     f = jax.nn.sigmoid(z[..., H : 2 * H])
