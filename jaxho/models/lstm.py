@@ -129,18 +129,12 @@ def _resolve_unroll(unroll: int | str) -> int:
     return int(unroll)
 
 
-def _resolve_hoist(hoist: bool | str) -> bool:
-    """``"auto"`` → hoist on accelerators (GPU, TPU), per-step on CPU (where it measured 1.4× faster)."""
-    if hoist == "auto":
+def _per_backend(flag: bool | str) -> bool:
+    """A schedule switch (``hoist``, ``wavefront``): ``"auto"`` → on for accelerators (GPU, TPU), off on CPU
+    (per-step ∂W measured 1.4× faster there; layer after layer faster than the wavefront)."""
+    if flag == "auto":
         return jax.default_backend() != "cpu"
-    return bool(hoist)
-
-
-def _resolve_wavefront(wavefront: bool | str) -> bool:
-    """``"auto"`` → the wavefront stack on accelerators (GPU, TPU), layer after layer on CPU."""
-    if wavefront == "auto":
-        return jax.default_backend() != "cpu"
-    return bool(wavefront)
+    return bool(flag)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(6, 7, 8))
@@ -157,12 +151,12 @@ def lstm_layer(w_x, w_h, b, xs, h0, c0, unroll=1, mm=None, hoist="auto"):
     scan (faster on XLA:CPU); "auto" (default) picks by backend. Same values to rounding either way.
     """
     return _recurrence(jnp.concatenate([w_x, w_h], axis=0), b, xs, h0, c0, _resolve_unroll(unroll), mm,
-                       hoist=_resolve_hoist(hoist))
+                       hoist=_per_backend(hoist))
 
 
 def _lstm_fwd(w_x, w_h, b, xs, h0, c0, unroll, mm, hoist):
     w = jnp.concatenate([w_x, w_h], axis=0)
-    hs, cs, acts = _recurrence(w, b, xs, h0, c0, _resolve_unroll(unroll), mm, keep=True, hoist=_resolve_hoist(hoist))
+    hs, cs, acts = _recurrence(w, b, xs, h0, c0, _resolve_unroll(unroll), mm, keep=True, hoist=_per_backend(hoist))
     return hs, (w, xs, h0, c0, hs, cs, acts)
 
 
@@ -195,7 +189,7 @@ def _lstm_bwd(unroll, mm, hoist, res, d_hs):
     w_t = w.T if mm is None else w.T.astype(mm)  # (4H, d + H)
     zeros = jnp.zeros_like(h0)
 
-    if _resolve_hoist(hoist):
+    if _per_backend(hoist):
         w_h_t = w_t[:, d:]  # (4H, H)
 
         def body_h(carry, inp):
@@ -314,7 +308,7 @@ def _stack_bwd(unroll, mm, hoist, res, d_hs):
     xs_p = jnp.concatenate([xs.astype(op), jnp.zeros((L - 1, B, H), op)], axis=0)
     hp = h_prev.astype(op)
     xh = jnp.concatenate([jnp.concatenate([xs_p[:, None], hp[:, :-1]], axis=1), hp], axis=-1)  # (S, L, B, 2H)
-    hoisted = _resolve_hoist(hoist)
+    hoisted = _per_backend(hoist)
     if not hoisted and mm is not None:  # per-step bf16 ∂W with the lhs stored (2H, B): XLA:CPU's fast form
         xh = jnp.swapaxes(xh, 2, 3)  # (S, L, 2H, B)
 
@@ -478,7 +472,7 @@ class LSTMNet(nn.Module):
         act = _activation(self.activation)
         u = act(self.embed(x))  # (B, T, H)
         hs = jnp.swapaxes(u, 0, 1)  # (T, B, H) time-major for the scans
-        if _resolve_wavefront(self.wavefront) and self.layers:
+        if _per_backend(self.wavefront) and self.layers:
             wxs, whs, bs = zip(*(layer.weights() for layer in self.layers))
             w = jnp.stack([jnp.concatenate([wx, wh], axis=0) for wx, wh in zip(wxs, whs)])  # (L, 2H, 4H)
             hs = lstm_stack(w, jnp.stack(bs), hs, self.unroll, self.matmul_dtype, self.hoist)
