@@ -28,6 +28,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import machine_info  # noqa: E402
 from closed_loop_eval import print_table, summarise, three_policies  # noqa: E402
+from real_predictors import trained_on_every_motion  # noqa: E402
 
 from jaxho import control, predict, robots, sim  # noqa: E402
 from jaxho.data import real, targets as tg  # noqa: E402
@@ -57,7 +58,7 @@ def main(argv=None):
         val = val[: args.n]
     pr = predict.load_predictor(args.predictor)
     print(f"{len(val)} validation motions; predictions from {args.predictor}", flush=True)
-    if (pr.info.get("args") or {}).get("fit_all"):
+    if trained_on_every_motion(pr):
         print("note: this predictor was trained on every motion, these included (in sample)", flush=True)
     scenes = [real_scene(task, int(i), pr) for i in val]
     Ls = np.array([len(s[0]) for s in scenes])

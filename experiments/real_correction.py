@@ -65,17 +65,14 @@ def save_preds(path: Path, task, preds):
              preds=np.concatenate(preds).astype(np.float64))
 
 
-def _shipped_fit_all(kind: str) -> bool:
-    """Whether the shipped checkpoint was trained on every motion (``--fit-all``): then it has seen this salt's
-    validation motions, and its fold gets a net of its own trained like the others (on that salt's training part)."""
-    info = P.load_predictor(ROOT / "checkpoints" / f"dynamic_handover_{kind}").info or {}
-    return bool((info.get("args") or {}).get("fit_all"))
+def _shipped(kind: str) -> Path:
+    return ROOT / "checkpoints" / f"dynamic_handover_{kind}"
 
 
 def _checkpoint(work: Path, kind: str, salt: str) -> Path:
     """The net whose stored predictions are (kind, salt)'s: a per-salt one under ``work``, or the shipped one."""
     ck = work / f"ckpt_{kind}_{salt}"
-    return ck if ck.is_dir() or salt != real.DEFAULT_SPLIT_SALT else ROOT / "checkpoints" / f"dynamic_handover_{kind}"
+    return ck if ck.is_dir() or salt != real.DEFAULT_SPLIT_SALT else _shipped(kind)
 
 
 def train(args):
@@ -89,10 +86,12 @@ def train(args):
                 continue
             tr, va = real.split_indices(task.names, real.DEFAULT_VAL_FRACTION, salt)
             task_tr, task_va = task.subset(tr), task.subset(va)
-            if salt == real.DEFAULT_SPLIT_SALT and not _shipped_fit_all(kind):
+            shipped = P.load_predictor(_shipped(kind)) if salt == real.DEFAULT_SPLIT_SALT else None
+            # a shipped net trained on every motion (--fit-all) has seen this salt's validation motions: its fold
+            # then gets a net of its own, trained like the other salts' (on that salt's training part)
+            if shipped is not None and not RP.trained_on_every_motion(shipped):
                 # the network's own output: without any correction its config.json may carry
-                pred = dataclasses.replace(P.load_predictor(ROOT / "checkpoints" / f"dynamic_handover_{kind}"),
-                                           correction=None)
+                pred = dataclasses.replace(shipped, correction=None)
                 info = {"checkpoint": f"checkpoints/dynamic_handover_{kind}"}
             else:
                 a = parse_recipe(RECIPES[kind] + ["--salt", salt, "--data", args.data])

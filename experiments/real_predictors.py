@@ -83,12 +83,18 @@ def time_warp(task: real.HandoverTask, scales) -> real.HandoverTask:
     return real.HandoverTask(tuple(names), tuple(inputs), np.asarray(targets), z, z, z)
 
 
-def odd_phase(data: str, names) -> real.HandoverTask:
+def trained_on_every_motion(pred: P.HandoverPredictor) -> bool:
+    """Whether a checkpoint written by this script was trained with ``--fit-all`` (so it has seen every
+    motion of handovers_dev.npz, any validation split's included)."""
+    return bool((pred.info.get("args") or {}).get("fit_all"))
+
+
+def odd_phase(m: real.Motions, names) -> real.HandoverTask:
     """The task of the named motions built from the other half of the source frames (30 Hz frames 1, 3, 5, …
     instead of 0, 2, 4, …): the same motions seen 1/30 s later, with their own tracker noise, handover frame and
     point — real samples, not interpolated ones."""
-    m = real.load_motions(data)
-    keep = [i for i, n in enumerate(m.names) if n in set(names)]
+    wanted = set(names)
+    keep = [i for i, n in enumerate(m.names) if n in wanted]
     shifted = real.Motions(tuple(m.names[i] + "@odd" for i in keep), *(tuple(c[i][1:] for i in keep) for c in
                                                                        (m.giver, m.receiver, m.object_pos,
                                                                         m.object_quat)))
@@ -352,7 +358,8 @@ def main(argv=None):
         logf.write(s + "\n")
         logf.flush()
 
-    task = real.load_task(args.data)
+    motions = real.load_motions(args.data)
+    task = real.make_task(motions)
     tr, va = real.split_indices(task.names, args.val_fraction, args.salt)
     if args.train_fraction < 1.0:  # learning curve: a deterministic subset of the training motions
         keep = np.random.default_rng(12345).permutation(len(tr))[: int(round(args.train_fraction * len(tr)))]
@@ -362,7 +369,7 @@ def main(argv=None):
     task_tr, task_va = task.subset(tr), task.subset(va)
     log(f"{len(tr)} training / {len(va)} validation motions; args {vars(args)}")
     if args.odd_phase:
-        task_tr = concat_tasks(task_tr, odd_phase(args.data, task_tr.names))
+        task_tr = concat_tasks(task_tr, odd_phase(motions, task_tr.names))
         log(f"+ the odd-frame copies: {len(task_tr.names)} training sequences")
 
     mean_pt = task_tr.targets.mean(0)
@@ -388,7 +395,7 @@ def main(argv=None):
                 "members": pred.info.get("members"), "train_args": pred.info.get("args"),
                 "checkpoint_bytes": size, "config": pred.model_config, "checkpoint": str(out.relative_to(ROOT)),
                 "eval_seconds": time.time() - t0}
-            seen = bool((pred.info.get("args") or {}).get("fit_all"))  # trained on these motions too
+            seen = trained_on_every_motion(pred)  # trained on these motions too
             results["models"][kind]["in_sample"] = seen
             log(f"{kind} (shipped) on validation: " + " ".join(f"{v * 100:5.1f}" for v in errs.mean(1))
                 + f"  (checkpoint {size / 1e6:.2f} MB)" + ("  IN SAMPLE: trained on every motion" if seen else ""))
