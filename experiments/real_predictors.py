@@ -197,17 +197,26 @@ def make_fns(module, fc: P.FeatureConfig, args):
     def feats(X):  # (B, T, 12) → (B, T, F)
         return jax.vmap(lambda x: P.frame_features(x, fc))(X)
 
-    def predict_abs(params, X, rng=None):
+    def outputs(params, X, rng=None):  # (B, T, n_out)
         if rng is None:
-            res = module.apply(params, feats(X))
-        else:
-            res = module.apply(params, feats(X), deterministic=False, rngs={"dropout": rng})
-        return P.decode(fc, X[..., P.RIGHT_HAND], res)  # (B, T, 3)
+            return module.apply(params, feats(X))
+        return module.apply(params, feats(X), deterministic=False, rngs={"dropout": rng})
 
-    def loss_fn(params, X, Y, W, rng):
-        pred = predict_abs(params, X, rng)
+    def predict_abs(params, X, rng=None):
+        return P.decode(fc, X[..., P.RIGHT_HAND], outputs(params, X, rng))  # (B, T, 3)
+
+    def loss_fn(params, X, Y, W, L, rng):
+        res = outputs(params, X, rng)
+        pred = P.decode(fc, X[..., P.RIGHT_HAND], res)
         err = jnp.sqrt(jnp.sum((pred - Y[:, None]) ** 2, -1) + 1e-6)  # (B, T) metres
-        return jnp.sum(err * W) / jnp.sum(W)
+        loss = jnp.sum(err * W) / jnp.sum(W)
+        if args.aux_phase > 0:  # auxiliary head: the share of the motion seen so far, t / h (training only)
+            t = jnp.arange(X.shape[1])
+            valid = t[None] < L[:, None]
+            share = t[None] / jnp.maximum(L[:, None] - 1, 1)
+            perr = jnp.abs(jax.nn.sigmoid(res[..., P.HEADS[fc.head]]) - share)
+            loss = loss + args.aux_phase * jnp.sum(perr * valid) / jnp.sum(valid)
+        return loss
 
     return feats, predict_abs, loss_fn
 
@@ -225,7 +234,7 @@ def train_member(module, init_params, fc, data, args, seed, log):
         kb, ka, kd = jax.random.split(key, 3)
         idx = jax.random.choice(kb, Xtr.shape[0], (args.batch,), replace=False)
         X, Y = augment(ka, Xtr[idx], Ytr[idx], center, args.rot, args.trans, args.jitter)
-        loss, g = jax.value_and_grad(loss_fn)(params, X, Y, Wtr[idx], kd)
+        loss, g = jax.value_and_grad(loss_fn)(params, X, Y, Wtr[idx], Ltr[idx], kd)
         upd, opt_state = opt.update(g, opt_state, params)
         params = optax.apply_updates(params, upd)
         ema = jax.tree_util.tree_map(lambda e, p: args.ema * e + (1.0 - args.ema) * p, ema, params)
@@ -270,11 +279,12 @@ def run_kind(kind, task_tr, task_va, args, log):
     sw = None if args.share_weights is None else [float(v) for v in args.share_weights.split(",")]
     Wtr = loss_weights(Ltr, Xtr.shape[1], args.eval_share, sw)
     Iva = eval_index(Lva)
+    n_out = P.HEADS[args.head] + (1 if args.aux_phase > 0 else 0)
     if kind == "lstm":
-        cfg = dict(kind="lstm", n_in=nf, n_out=P.HEADS[args.head], hidden=args.hidden, n_layers=3,
+        cfg = dict(kind="lstm", n_in=nf, n_out=n_out, hidden=args.hidden, n_layers=3,
                    mlp=[args.hidden], activation="relu", dropout=args.dropout)
     else:
-        cfg = dict(kind="transformer", n_in=nf, n_out=P.HEADS[args.head], d_model=args.hidden, n_layers=4,
+        cfg = dict(kind="transformer", n_in=nf, n_out=n_out, d_model=args.hidden, n_layers=4,
                    n_heads=4, ff_dim=2 * args.hidden, mlp=[args.hidden], activation="relu", dropout=args.dropout)
     cfg = models.normalize_config(cfg)
     module = models.build(cfg)
@@ -324,6 +334,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--warp", type=float, default=0.15, help="time-warp copies at speed 1 ± warp (0: none)")
     ap.add_argument("--eval-share", type=float, default=0.7)
     ap.add_argument("--share-weights", default=None, help="loss weights of the 20..100 %% prefixes, e.g. 1,1,1,1,2")
+    ap.add_argument("--aux-phase", type=float, default=0.0,
+                    help="weight of an auxiliary output trained on the share of the motion seen (t / h; L1); "
+                         "the predictor ignores it")
     ap.add_argument("--eval-every", type=int, default=20)
     ap.add_argument("--ema", type=float, default=0.9, help="decay of the parameter average that is evaluated")
     ap.add_argument("--val-fraction", type=float, default=real.DEFAULT_VAL_FRACTION)

@@ -144,7 +144,9 @@ def decode(fc: FeatureConfig, hand: jax.Array, out: jax.Array) -> jax.Array:
     "anchor": as "gated" with the anchor hand + o in place of the hand, o = ``hand_offset`` (the training mean of
              handover point − hand at the handover frame), so that a closed gate (≈ 0) gives the prior mean
              point and an open gate (1) gives "the handing hand + the typical hand-to-midpoint offset".
+    Outputs beyond the head's HEADS[head] are auxiliary (trained, never decoded) and ignored.
     """
+    out = out[..., : HEADS[fc.head]]
     if fc.head == "hand":
         return hand + fc.target_scale * out
     c = jnp.asarray(fc.center, hand.dtype)
@@ -550,8 +552,9 @@ def load_predictor(path: str | Path) -> HandoverPredictor:
     model_config = _models.normalize_config(_portable(cfg["model"]))
     features = FeatureConfig.from_json(cfg["features"])
     nf = features.n_features
-    if model_config["n_in"] != nf or model_config["n_out"] != HEADS[features.head]:
-        raise ValueError(f"path: model config must have n_in={nf} and n_out={HEADS[features.head]}")
+    if model_config["n_in"] != nf or model_config["n_out"] < HEADS[features.head]:
+        raise ValueError(f"path: model config must have n_in={nf} and n_out >= {HEADS[features.head]} "
+                         f"(head {features.head!r}), got n_in={model_config['n_in']}, n_out={model_config['n_out']}")
     with np.load(par_path, allow_pickle=False) as d:
         flat = {k: np.asarray(d[k], np.float32) for k in d.files}
     params = jax.tree_util.tree_map(jnp.asarray, _unflatten(flat))

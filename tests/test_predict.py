@@ -27,8 +27,8 @@ def motion(n=23, seed=0):
     return np.concatenate([lw, lw + fore, rw, rw + fore], -1).astype(np.float32)
 
 
-def tiny_predictor(tmp_path, kind, members=2, head="hand", feature_set=1):
-    n_out = P.HEADS[head]
+def tiny_predictor(tmp_path, kind, members=2, head="hand", feature_set=1, n_aux=0):
+    n_out = P.HEADS[head] + n_aux
     nf = P.n_features(feature_set)
     if kind == "lstm":
         cfg = dict(kind="lstm", n_in=nf, n_out=n_out, hidden=8, n_layers=3, mlp=[8])
@@ -47,7 +47,7 @@ def tiny_predictor(tmp_path, kind, members=2, head="hand", feature_set=1):
                          feat_mask=np.r_[np.zeros(6), np.ones(nf - 6)].astype(np.float32), head=head,
                          hand_offset=np.array([0.02, -0.03, 0.04], np.float32) if head == "anchor" else None,
                          feature_set=feature_set)
-    path = tmp_path / f"pred_{kind}_{head}_{feature_set}"
+    path = tmp_path / f"pred_{kind}_{head}_{feature_set}_{n_aux}"
     P.save_predictor(path, cfg, params, fc, {"note": "test"})
     return path
 
@@ -173,6 +173,27 @@ def test_round_trip_and_bad_checkpoints(tmp_path):
         P.load_predictor(path)
     with pytest.raises(ValueError, match="path"):
         P.load_predictor(tmp_path / "missing")
+
+
+def test_auxiliary_outputs_are_ignored(tmp_path):
+    """Outputs beyond the head's (training-only auxiliary heads) never reach the point; too few are refused."""
+    fc = P.FeatureConfig(center=np.array([0.2, -0.6, 1.1], np.float32), fill=np.zeros(12, np.float32),
+                         feat_mean=np.zeros(43, np.float32), feat_std=np.ones(43, np.float32), head="hand")
+    hand = np.array([0.3, -0.3, 1.0], np.float32)
+    out = np.array([0.1, -0.2, 0.3], np.float32)
+    for extra in ([7.0], [-3.0, 2.0]):
+        np.testing.assert_array_equal(P.decode(fc, hand, np.r_[out, extra].astype(np.float32)),
+                                      P.decode(fc, hand, out))
+    pred = P.load_predictor(tiny_predictor(tmp_path, "lstm", members=1, n_aux=1))
+    x = motion(10)
+    s = pred.stream()
+    np.testing.assert_allclose([s.update(v) for v in x][-1], pred(x), atol=1e-5)
+    path = tiny_predictor(tmp_path, "lstm", members=1)
+    cfg = json.loads((path / "config.json").read_text())
+    cfg["model"]["n_out"] = 2
+    (path / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(ValueError, match="n_out"):
+        P.load_predictor(path)
 
 
 def test_x64_mode(tmp_path):
