@@ -38,6 +38,7 @@ import jaxho  # noqa: F401,E402  (XLA flags before jax)
 import real_predictors as RP  # noqa: E402
 
 from jaxho import predict as P  # noqa: E402
+from jaxho import score  # noqa: E402
 from jaxho.data import real  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -110,7 +111,7 @@ def train(args):
                 info = {"train_seconds": time.time() - t0}
             preds = predictions(pred, task_va)
             save_preds(out, task_va, preds)
-            e = RP.evaluate_predictor(pred, task_va).mean(1)
+            e = score.errors_by_share(pred, task_va).mean(1)
             print(f"{kind} {salt}: val " + " ".join(f"{v * 100:5.2f}" for v in e), info, flush=True)
 
 

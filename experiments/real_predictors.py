@@ -43,6 +43,7 @@ import optax
 
 from jaxho import models
 from jaxho import predict as P
+from jaxho import score
 from jaxho.data import real
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -300,16 +301,6 @@ def run_kind(kind, task_tr, task_va, args, log):
     return cfg, params, fc, info
 
 
-def evaluate_predictor(pred: P.HandoverPredictor, task: real.HandoverTask):
-    """Errors through the public predictor API, exactly as the scorer calls it (one predict_all per motion)."""
-    errs = np.zeros((len(real.FRACTIONS), len(task)))
-    for i, (x, t) in enumerate(zip(task.inputs, task.targets)):
-        allp = pred.predict_all(x)
-        for j, f in enumerate(real.FRACTIONS):
-            errs[j, i] = np.linalg.norm(allp[real.prefix_length(f, len(x)) - 1] - t)
-    return errs
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The command line of this script (also used by experiments/real_correction.py for the same recipes)."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -401,7 +392,7 @@ def main(argv=None):
             out = ROOT / "checkpoints" / f"dynamic_handover_{kind}"
             pred = P.load_predictor(out)
             t0 = time.time()
-            errs = evaluate_predictor(pred, task_va)
+            errs = score.errors_by_share(pred, task_va)
             size = sum(f.stat().st_size for f in out.iterdir())
             results["models"][kind] = {
                 "val_mean_m": errs.mean(1).tolist(), "val_median_m": np.median(errs, 1).tolist(),
@@ -423,7 +414,7 @@ def main(argv=None):
                  "members": info, "script": "experiments/real_predictors.py", "args": vars(args)}
         P.save_predictor(out, cfg, params, fc, extra)
         pred = P.load_predictor(out)
-        errs = evaluate_predictor(pred, task_va)
+        errs = score.errors_by_share(pred, task_va)
         size = sum(f.stat().st_size for f in out.iterdir())
         results["models"][kind] = {"val_mean_m": errs.mean(1).tolist(), "val_median_m": np.median(errs, 1).tolist(),
                                    "members": info, "train_seconds": train_s, "checkpoint_bytes": size,

@@ -8,6 +8,7 @@ COMMANDS = {
     "demo": ("jaxho.demo", "one simulated handover with a shipped checkpoint (the default)"),
     "dmp-demo": ("jaxho.switching_demo", "DMP goal switching at 15 Hz, continuity figures and a PNG"),
     "train": ("jaxho.train", "train a prediction network (see `jaxho train --help`)"),
+    "score": ("jaxho.score", "score handover-point predictors on real handovers (see `jaxho score --help`)"),
 }
 
 
@@ -28,15 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     if cmd not in COMMANDS:
         print(f"jaxho: unknown command {cmd!r}\n\n{_usage()}", file=sys.stderr)
         return 2
-    module_name = COMMANDS[cmd][0]
-    try:
-        module = importlib.import_module(module_name)
-    except ModuleNotFoundError as e:
-        if cmd == "demo" and e.name == module_name:
-            # the closed-loop handover demo is not built yet: fall back to the DMP switching demo
-            module = importlib.import_module("jaxho.switching_demo")
-        else:
-            raise
+    module = importlib.import_module(COMMANDS[cmd][0])
     return int(module.main(argv) or 0)
 
 

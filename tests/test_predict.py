@@ -271,3 +271,38 @@ def test_correction_config_checks(tmp_path):
     corr = P.Correction(by="time", a=0.5, b=2.0)
     P.save_predictor(tmp_path / "c", pred.model_config, pred.params, pred.features, {"note": "c"}, correction=corr)
     assert P.load_predictor(tmp_path / "c").correction == corr
+
+
+def test_score_command(tmp_path, capsys):
+    """``jaxho score``: one predict_all pass per motion gives the per-prefix errors; JSON, plot, bad --data."""
+    import pickle
+
+    from jaxho import score
+    from jaxho.data import real
+
+    folder = tmp_path / "whole_motions"
+    folder.mkdir()
+    rng = np.random.default_rng(3)
+    for i in range(3):
+        n = 20 + 4 * i
+        g = np.zeros((n, 34, 3), np.float32) + np.array([0.0, 0.0, 1.0], np.float32)
+        g[:, [7, 8, 14, 15]] = motion(n, seed=i).reshape(n, 4, 3)
+        r = g + np.array([0.6, 0.0, 0.0], np.float32) + 0.02 * rng.normal(size=g.shape).astype(np.float32)
+        d = {"pose_giver": g, "pose_receiver": r, "pose_object": g[:, 15], "quat_object": np.tile([1.0, 0, 0, 0], (n, 1))}
+        with open(folder / f"motion_normal_{i}.pkl", "wb") as fh:
+            pickle.dump(d, fh)
+    ckpt = tiny_predictor(tmp_path, "lstm", members=1)
+    pred = P.load_predictor(ckpt)
+    task = real.load_task(folder)
+    np.testing.assert_allclose(score.errors_by_share(pred, task), real.evaluate(task, pred)["errors"], atol=1e-5)
+    out_json, out_png = tmp_path / "s.json", tmp_path / "s.png"
+    assert score.main(["--data", str(folder), "--checkpoint", str(ckpt), "--json", str(out_json),
+                       "--plot", str(out_png)]) == 0
+    res = json.loads(out_json.read_text())
+    assert res["n_motions"] == 3 and len(res["mean_m"][ckpt.name]) == 5 and out_png.stat().st_size > 0
+    assert set(res["mean_m"]) == {ckpt.name, *score.baselines(task)}
+    assert ckpt.name in capsys.readouterr().out
+    assert score.main(["--data", str(tmp_path / "missing.npz")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert score.main(["--data", str(folder), "--checkpoint", str(tmp_path / "nothing")]) == 2
+    assert "--checkpoint" in capsys.readouterr().err
