@@ -44,7 +44,8 @@ from jaxho.data import real  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 SALTS = ("jaxho-real-split-v1", "cv-a", "cv-b")
 KINDS = ("lstm", "transformer")
-RECIPES = {  # the shipped recipes (BENCHMARKS.md)
+RECIPES = {  # the recipes the correction was fitted for (BENCHMARKS.md); the LSTM's is the balanced one shipped
+    # until the late-weighted LSTM (--eval-share 0.2 --share-weights 0,0,0,0,1), which carries no correction
     "lstm": ["--kinds", "lstm", "--members", "5", "--steps", "200", "--head", "anchor", "--feature-set", "2",
              "--center", "geomedian", "--share-weights", "1,1,1,2,2"],
     "transformer": ["--kinds", "transformer", "--members", "3", "--steps", "150", "--batch", "64"],

@@ -8,14 +8,16 @@ both ensembles and the two reference baselines on the validation part at 20/40/6
 experiments/results/real_predictors.json + real_predictors.png, and (with --ship) the checkpoints
 checkpoints/dynamic_handover_{lstm,transformer}/.
 
-The shipped LSTM (``--head anchor --feature-set 2 --center geomedian --share-weights 1,1,1,2,2``, see
-BENCHMARKS.md) decodes the network's output after sample t as a gate between a prior point (the geometric
+The shipped LSTM (``--head anchor --feature-set 2 --center geomedian --share-weights 0,0,0,0,1 --eval-share 0.2
+--fit-all``, see BENCHMARKS.md) decodes the network's output after sample t as a gate between a prior point (the geometric
 median of the training handover points) and the right hand + the typical hand-to-handover-point offset, plus a
 residual (jaxho.predict.decode). The loss is the Euclidean error in metres, weighted per motion: a share
 (1 − eval_share) of a motion's weight spread evenly over all its prefixes, the rest on the five prefixes the
 task scores (ceil(f·(h+1)), f = 20..100 %, in proportion to ``--share-weights``), so the network sees every
-prefix but is not dominated by mid-motion ones. Weighting the 80 and 100 % prefixes twice trades error at
-40-60 % for error at 100 % (the net cannot tell the handover frame from the ones just before it).
+prefix but is not dominated by mid-motion ones. Where that weight sits picks a point on a trade-off, since the
+net cannot tell the handover frame from the ones just before it: weight spread evenly is best at 40-80 %, weight
+on the last prefix at 100 %; the shipped LSTM puts 0.2 on the last prefix (the same mean over the shares as the
+earlier 0.7 on all five with 1,1,1,2,2, and 5.0 instead of 6.3 cm at 100 %).
 ``--salt`` picks another deterministic split, for cross-validating choices. The shipped LSTM uses these
 options; the shipped transformer (v1) the defaults ("hand" head: the point relative to the current right hand,
 feature set 1, equal share weights). Augmentation keeps the scene physical: a small rotation about the
