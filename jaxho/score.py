@@ -79,7 +79,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from jaxho import predict as P  # jax only once the arguments are good
 
-    task = real.load_task(args.data)
+    try:
+        task = real.load_task(args.data)
+    except (ValueError, OSError) as e:
+        print(f"jaxho score: --data {args.data}: {e}", file=sys.stderr)
+        return 2
     if args.split == "val":
         task = task.subset(real.split_indices(task.names, salt=args.salt)[1])
     print(f"{len(task)} motions from {args.data} ({args.split})", flush=True)
@@ -99,14 +103,15 @@ def main(argv: list[str] | None = None) -> int:
                 last[0] = now
                 print(f"  {Path(path).name}: {i}/{n} motions ({now:.0f} s)", flush=True)
 
-        rows[Path(path).name] = errors_by_share(pred, task, progress)
+        name = Path(path).name if Path(path).name not in rows else str(path)  # two folders of one name: full paths
+        rows[name] = errors_by_share(pred, task, progress)
         trained = pred.info.get("trained_on")
         if trained:
             print(f"  note: {Path(path).name} was trained on {trained}; any of those motions scored here is in sample",
                   flush=True)
     shares = [f"{round(f * 100)} %" for f in real.FRACTIONS]
     width = max(len(k) for k in rows)
-    print(f"\nmean error (cm)  {'':{width - 15}}" + "".join(f"{s:>8}" for s in shares))
+    print(f"\n{'mean error (cm)':{width}} " + "".join(f"{s:>8}" for s in shares))
     for name, e in rows.items():
         print(f"{name:{width}} " + "".join(f"{v * 100:8.1f}" for v in e.mean(1)))
     if args.json:

@@ -306,3 +306,6 @@ def test_score_command(tmp_path, capsys):
     assert "does not exist" in capsys.readouterr().err
     assert score.main(["--data", str(folder), "--checkpoint", str(tmp_path / "nothing")]) == 2
     assert "--checkpoint" in capsys.readouterr().err
+    (tmp_path / "junk.npz").write_bytes(b"not an npz")
+    assert score.main(["--data", str(tmp_path / "junk.npz")]) == 2
+    assert "--data" in capsys.readouterr().err
