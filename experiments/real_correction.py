@@ -112,7 +112,7 @@ def train(args):
                 info = {"train_seconds": time.time() - t0}
             preds = predictions(pred, task_va)
             save_preds(out, task_va, preds)
-            e = score.errors_by_share(pred, task_va).mean(1)
+            e = score.errors_at_shares(task_va, preds).mean(1)
             print(f"{kind} {salt}: val " + " ".join(f"{v * 100:5.2f}" for v in e), info, flush=True)
 
 

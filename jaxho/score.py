@@ -26,19 +26,27 @@ import numpy as np
 from jaxho.data import real
 
 
+def errors_at_shares(task: real.HandoverTask, preds) -> np.ndarray:
+    """(len(real.FRACTIONS), M) errors in metres of stored predictions: preds[i] (n_i, 3) is the point predicted
+    after every sample of motion i (what ``predict_all`` returns)."""
+    errs = np.zeros((len(real.FRACTIONS), len(task)))
+    for i, (x, t, allp) in enumerate(zip(task.inputs, task.targets, preds)):
+        for j, f in enumerate(real.FRACTIONS):
+            errs[j, i] = np.linalg.norm(allp[real.prefix_length(f, len(x)) - 1] - t)
+    return errs
+
+
 def errors_by_share(pred, task: real.HandoverTask, progress=None) -> np.ndarray:
     """(len(real.FRACTIONS), M) errors in metres of ``pred`` (a :class:`jaxho.predict.HandoverPredictor`).
 
     One ``pred.predict_all(x)`` per motion; ``progress(i, M)``, if given, is called after each motion.
     """
-    errs = np.zeros((len(real.FRACTIONS), len(task)))
-    for i, (x, t) in enumerate(zip(task.inputs, task.targets)):
-        allp = pred.predict_all(x)
-        for j, f in enumerate(real.FRACTIONS):
-            errs[j, i] = np.linalg.norm(allp[real.prefix_length(f, len(x)) - 1] - t)
+    preds = []
+    for i, x in enumerate(task.inputs):
+        preds.append(pred.predict_all(x))
         if progress is not None:
             progress(i + 1, len(task))
-    return errs
+    return errors_at_shares(task, preds)
 
 
 def baselines(task: real.HandoverTask) -> dict[str, np.ndarray]:
