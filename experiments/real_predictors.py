@@ -197,19 +197,24 @@ def augment(key, X, Y, center, rot_deg, trans_m, jitter_m):
 def make_fns(module, fc: P.FeatureConfig, args):
     center = jnp.asarray(fc.center)
 
-    def feats(X):  # (B, T, 12) → (B, T, F)
-        return jax.vmap(lambda x: P.frame_features(x, fc))(X)
+    def feats(X, L):  # (B, T, 12), (B,) → (B, T, F) (+ 1 with --oracle-phase)
+        f = jax.vmap(lambda x: P.frame_features(x, fc))(X)
+        if not args.oracle_phase:
+            return f
+        # diagnostic only: the true share of the motion seen, t / (L − 1), which no causal predictor knows
+        share = jnp.arange(X.shape[1])[None] / jnp.maximum(L[:, None] - 1, 1)
+        return jnp.concatenate([f, jnp.minimum(share, 1.0)[..., None].astype(f.dtype)], -1)
 
-    def outputs(params, X, rng=None):  # (B, T, n_out)
+    def outputs(params, X, L, rng=None):  # (B, T, n_out)
         if rng is None:
-            return module.apply(params, feats(X))
-        return module.apply(params, feats(X), deterministic=False, rngs={"dropout": rng})
+            return module.apply(params, feats(X, L))
+        return module.apply(params, feats(X, L), deterministic=False, rngs={"dropout": rng})
 
-    def predict_abs(params, X, rng=None):
-        return P.decode(fc, X[..., P.RIGHT_HAND], outputs(params, X, rng))  # (B, T, 3)
+    def predict_abs(params, X, L, rng=None):
+        return P.decode(fc, X[..., P.RIGHT_HAND], outputs(params, X, L, rng))  # (B, T, 3)
 
     def loss_fn(params, X, Y, W, L, rng):
-        res = outputs(params, X, rng)
+        res = outputs(params, X, L, rng)
         pred = P.decode(fc, X[..., P.RIGHT_HAND], res)
         err = jnp.sqrt(jnp.sum((pred - Y[:, None]) ** 2, -1) + 1e-6)  # (B, T) metres
         loss = jnp.sum(err * W) / jnp.sum(W)
@@ -225,7 +230,7 @@ def make_fns(module, fc: P.FeatureConfig, args):
 
 
 def train_member(module, init_params, fc, data, args, seed, log):
-    Xtr, Ltr, Ytr, Wtr, Xva, Iva, Yva = data
+    Xtr, Ltr, Ytr, Wtr, Xva, Lva, Iva, Yva = data
     _, predict_abs, loss_fn = make_fns(module, fc, args)
     sched = optax.warmup_cosine_decay_schedule(0.0, args.lr, 50, args.steps, args.lr * 0.05)
     opt = optax.chain(optax.clip_by_global_norm(1.0), optax.adamw(sched, weight_decay=args.wd))
@@ -245,7 +250,7 @@ def train_member(module, init_params, fc, data, args, seed, log):
 
     @jax.jit
     def val_errors(params):
-        pred = predict_abs(params, Xva)  # (M, T, 3)
+        pred = predict_abs(params, Xva, Lva)  # (M, T, 3)
         p = jnp.take_along_axis(pred, Iva[:, :, None], axis=1)  # (M, 5, 3)
         return jnp.linalg.norm(p - Yva[:, None], axis=-1).mean(0)  # (5,)
 
@@ -274,7 +279,7 @@ def run_kind(kind, task_tr, task_va, args, log):
     Xtr, Ltr, Ytr = pad_task(task_tr)
     fc = feature_config(Xtr, Ltr, Ytr, args.vel_lag, left_arm=args.left_arm, head=args.head,
                         feature_set=args.feature_set, center=args.center)
-    nf = P.n_features(args.feature_set)
+    nf = P.n_features(args.feature_set) + (1 if args.oracle_phase else 0)
     if args.warp > 0:
         scales = [1.0] + [float(v) for v in np.linspace(1 - args.warp, 1 + args.warp, 4)]
         Xtr, Ltr, Ytr = pad_task(time_warp(task_tr, scales))
@@ -291,7 +296,7 @@ def run_kind(kind, task_tr, task_va, args, log):
                    n_heads=4, ff_dim=2 * args.hidden, mlp=[args.hidden], activation="relu", dropout=args.dropout)
     cfg = models.normalize_config(cfg)
     module = models.build(cfg)
-    data = tuple(map(jnp.asarray, (Xtr, Ltr, Ytr, Wtr, Xva, Iva, Yva)))
+    data = tuple(map(jnp.asarray, (Xtr, Ltr, Ytr, Wtr, Xva, Lva, Iva, Yva)))
     members, info = [], []
     for m in range(args.members):
         init = module.init(jax.random.PRNGKey(args.seed * 100 + m), jnp.zeros((1, 2, nf)))
@@ -300,6 +305,11 @@ def run_kind(kind, task_tr, task_va, args, log):
         members.append(params)
         info.append({"seed": args.seed * 100 + m, "best_step": it, "val": [float(v) for v in e]})
     params = stack(members)
+    if args.oracle_phase:  # no predictor can be built from it: score the ensemble (mean point) here
+        _, predict_abs, _ = make_fns(module, fc, args)
+        pts = jnp.mean(jax.vmap(lambda p: predict_abs(p, data[4], data[5]))(params), 0)  # (M, T, 3)
+        p = jnp.take_along_axis(pts, data[6][:, :, None], axis=1)  # (M, 5, 3)
+        info.append({"oracle_ensemble_errors_m": np.asarray(jnp.linalg.norm(p - data[7][:, None], axis=-1)).T})
     return cfg, params, fc, info
 
 
@@ -330,6 +340,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--aux-phase", type=float, default=0.0,
                     help="weight of an auxiliary output trained on the share of the motion seen (t / h; L1); "
                          "the predictor ignores it")
+    ap.add_argument("--oracle-phase", action="store_true",
+                    help="diagnostic: feed the true share of the motion seen (t / h) as an extra input, to measure "
+                         "how much knowing the phase would be worth; not a predictor (no checkpoint written)")
     ap.add_argument("--eval-every", type=int, default=20)
     ap.add_argument("--ema", type=float, default=0.9, help="decay of the parameter average that is evaluated")
     ap.add_argument("--val-fraction", type=float, default=real.DEFAULT_VAL_FRACTION)
@@ -409,6 +422,13 @@ def main(argv=None):
         t0 = time.time()
         cfg, params, fc, info = run_kind(kind, task_tr, task_va, args, log)
         train_s = time.time() - t0
+        if args.oracle_phase:
+            errs = info.pop()["oracle_ensemble_errors_m"]  # (5, M)
+            results["models"][kind] = {"val_mean_m": errs.mean(1).tolist(), "members": info, "oracle_phase": True,
+                                       "train_seconds": train_s, "config": cfg}
+            log(f"{kind} ensemble WITH THE TRUE PHASE AS INPUT (diagnostic) on validation: "
+                + " ".join(f"{v * 100:5.1f}" for v in errs.mean(1)) + f"  (train {train_s:.0f}s)")
+            continue
         tmp = Path(tempfile.gettempdir()) / f"jaxho_{args.tag}_{kind}"
         out = ROOT / "checkpoints" / f"dynamic_handover_{kind}" if args.ship else tmp
         extra = {"trained_on": f"{len(tr)} motions of handovers_dev.npz (split salt {args.salt}"
