@@ -172,6 +172,16 @@ def test_lstm_layer_custom_vjp_matches_autodiff(hoist):
     assert float(jnp.max(jnp.abs(g16[0] - g[0]))) > 0  # really the bf16 path
 
 
+def test_wavefront_auto_picks_by_backend_and_batch():
+    """The default schedule: the wavefront stack on accelerators for small batches, layer after layer else."""
+    from jaxho.models.lstm import WAVEFRONT_MAX_BATCH, _use_wavefront
+    assert models.normalize_config({"kind": "lstm", "n_in": 12, "n_out": 84})["wavefront"] == "auto"
+    assert _use_wavefront("auto", 256, "gpu") and _use_wavefront("auto", WAVEFRONT_MAX_BATCH, "tpu")
+    assert not _use_wavefront("auto", WAVEFRONT_MAX_BATCH + 1, "gpu")
+    assert not _use_wavefront("auto", 1, "cpu")
+    assert _use_wavefront(True, 10**6, "cpu") and not _use_wavefront(False, 1, "gpu")
+
+
 @pytest.mark.parametrize("mm", [None, "bfloat16"])
 def test_wavefront_stack_matches_layer_after_layer(mm, lstm, x):
     """The skewed scan of all layers gives the layer-after-layer values and, through its own backward pass,

@@ -14,7 +14,8 @@ and the weight gradients into large matmuls outside the scans (the cuDNN schedul
 1.4× slower on XLA:CPU, which runs the (B·T)-row contractions far less efficiently than per-step ones that
 stay in cache, but it is the faster schedule on GPUs; ``hoist="auto"`` (the default) picks per backend.
 ``wavefront=True`` runs the stacked layers as one skewed scan instead (:func:`lstm_stack`: step s runs layer l
-at time s − l, T + L − 1 steps instead of L·T). ``matmul_dtype="bfloat16"`` (mixed precision) runs the
+at time s − l, T + L − 1 steps instead of L·T); ``"auto"`` (the default) takes it on GPUs/TPUs for batches of
+up to :data:`WAVEFRONT_MAX_BATCH` sequences, where it is faster. ``matmul_dtype="bfloat16"`` (mixed precision) runs the
 matmuls on bf16 units (AMX / AVX512-BF16, GPU tensor cores) with float32 accumulation.
 
 Streaming: :meth:`LSTMNet.init_carry` and :meth:`LSTMNet.step` run the same network one sample at a time with
@@ -130,10 +131,25 @@ def _resolve_unroll(unroll: int | str) -> int:
 
 
 def _per_backend(flag: bool | str) -> bool:
-    """A schedule switch (``hoist``, ``wavefront``): ``"auto"`` → on for accelerators (GPU, TPU), off on CPU
-    (per-step ∂W measured 1.4× faster there; layer after layer faster than the wavefront)."""
+    """A schedule switch (``hoist``): ``"auto"`` → on for accelerators (GPU, TPU), off on CPU (per-step ∂W
+    measured 1.4× faster there)."""
     if flag == "auto":
         return jax.default_backend() != "cpu"
+    return bool(flag)
+
+
+#: Largest batch for which ``wavefront="auto"`` takes the wavefront stack on accelerators. On an H200 (train
+#: step, T = 45, hidden 256, 3 layers) it was 1.15-1.24× / 1.06× faster than layer after layer at B = 256 / 1024 and
+#: 0.97× / 0.85× at 2048 / 4096, where the three layers' matmuls no longer gain from being one batched call;
+#: on CPU layer after layer is faster at every size measured. See BENCHMARKS.md, "Wavefront stack".
+WAVEFRONT_MAX_BATCH = 1024
+
+
+def _use_wavefront(flag: bool | str, batch: int, backend: str | None = None) -> bool:
+    """``wavefront`` switch: ``"auto"`` → on for accelerators at ``batch`` ≤ :data:`WAVEFRONT_MAX_BATCH`."""
+    if flag == "auto":
+        backend = jax.default_backend() if backend is None else backend
+        return backend != "cpu" and batch <= WAVEFRONT_MAX_BATCH
     return bool(flag)
 
 
@@ -422,8 +438,9 @@ class LSTMNet(nn.Module):
         (several times faster on CPUs with AMX/AVX512-BF16 and on GPUs; see BENCHMARKS.md).
       hoist: LSTM schedule (see :func:`lstm_layer`): "auto" (per backend), True (cuDNN-style, GPUs) or False.
       wavefront: run the stacked layers as one skewed scan (:func:`lstm_stack`; T + L − 1 steps instead of
-        L·T, same values) instead of layer after layer; "auto" picks it on accelerators. With it ``hoist`` only
-        picks how the backward pass forms ∂W (the layers' inputs are known only one step ahead).
+        L·T, same values) instead of layer after layer; "auto" (default) picks it on accelerators for batches
+        up to :data:`WAVEFRONT_MAX_BATCH`. With it ``hoist`` only picks how the backward pass forms ∂W (the
+        layers' inputs are known only one step ahead).
       dtype / param_dtype: compute and parameter dtypes (float32 by default, also with jax_enable_x64).
 
     ``__call__(x, mask=None, deterministic=True)``: x (B, T, n_in) → (B, T, n_out); row t depends on samples
@@ -440,7 +457,7 @@ class LSTMNet(nn.Module):
     unroll: int | str = "auto"
     matmul_dtype: str | None = None
     hoist: bool | str = "auto"
-    wavefront: bool | str = False
+    wavefront: bool | str = "auto"
     dtype: Any = jnp.float32
     param_dtype: Any = jnp.float32
 
@@ -472,7 +489,7 @@ class LSTMNet(nn.Module):
         act = _activation(self.activation)
         u = act(self.embed(x))  # (B, T, H)
         hs = jnp.swapaxes(u, 0, 1)  # (T, B, H) time-major for the scans
-        if _per_backend(self.wavefront) and self.layers:
+        if _use_wavefront(self.wavefront, B) and self.layers:
             wxs, whs, bs = zip(*(layer.weights() for layer in self.layers))
             w = jnp.stack([jnp.concatenate([wx, wh], axis=0) for wx, wh in zip(wxs, whs)])  # (L, 2H, 4H)
             hs = lstm_stack(w, jnp.stack(bs), hs, self.unroll, self.matmul_dtype, self.hoist)
