@@ -307,9 +307,10 @@ def run_kind(kind, task_tr, task_va, args, log):
     params = stack(members)
     if args.oracle_phase:  # no predictor can be built from it: score the ensemble (mean point) here
         _, predict_abs, _ = make_fns(module, fc, args)
-        pts = jnp.mean(jax.vmap(lambda p: predict_abs(p, data[4], data[5]))(params), 0)  # (M, T, 3)
-        p = jnp.take_along_axis(pts, data[6][:, :, None], axis=1)  # (M, 5, 3)
-        info.append({"oracle_ensemble_errors_m": np.asarray(jnp.linalg.norm(p - data[7][:, None], axis=-1)).T})
+        Xv, Lv, Iv, Yv = data[4:]
+        pts = jnp.mean(jax.vmap(lambda p: predict_abs(p, Xv, Lv))(params), 0)  # (M, T, 3)
+        p = jnp.take_along_axis(pts, Iv[:, :, None], axis=1)  # (M, 5, 3)
+        info.append({"oracle_ensemble_errors_m": np.asarray(jnp.linalg.norm(p - Yv[:, None], axis=-1)).T})  # (5, M)
     return cfg, params, fc, info
 
 
@@ -368,6 +369,8 @@ def main(argv=None):
     ap = build_parser()
     args = ap.parse_args(argv)
     args.last = args.last or args.fit_all
+    if args.oracle_phase and (args.ship or args.evaluate_only):
+        ap.error("--oracle-phase is a diagnostic (its nets read the true phase): no --ship or --evaluate-only")
 
     RESULTS.mkdir(parents=True, exist_ok=True)
     logf = open(RESULTS / f"{args.tag}.log", "w")
