@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The GPU measurements the open issues still wait for, each short enough for one ≤ 10-minute device call.
 #
-#   bash experiments/gpu_pending.sh OUT_DIR ik|dmp|dmp-unroll|train|train-wave[-unroll]|fig3 [SEED]
+#   bash experiments/gpu_pending.sh OUT_DIR ik|dmp|dmp-unroll|train|train-wave[-unroll|-batches]|train-auto|fig3 [SEED]
 #
 #   ik          IK solves/s at batch 1024 and 65,536 (issue 3; target ≥ 100,000/s), MJX and chain kinematics
 #   dmp         Cartesian DMP rollouts at 1 … 262,144, RK4 and Heun, this code against an earlier one (issue 2;
@@ -13,10 +13,12 @@
 #   train-wave  the same with the wavefront LSTM stack against layer after layer (issue 5); UNROLL=N sets the
 #               scan unroll (default auto = 5)
 #   train-wave-unroll  the wavefront stack at B = 4096 with scan unroll 1 / 10 / 47 (full), each beside cuDNN bf16
+#   train-wave-batches the wavefront against layer after layer at B = 256 / 1024 / 2048 (bf16 and f32, no torch)
+#   train-auto  the default schedule (wavefront="auto") against layer after layer and cuDNN at B = 256 / 4096
 #   fig3  Fig. 3 at the paper's sizes, one seed per call (issue 5); afterwards, here:
 #         python experiments/fig3_prediction_errors.py --merge OUT/fig3_prediction_errors_gpu_s*.json --tag gpu
 set -euo pipefail
-usage="usage: gpu_pending.sh OUT_DIR ik|dmp|dmp-unroll|train|train-wave[-unroll]|fig3 [SEED]"
+usage="usage: gpu_pending.sh OUT_DIR ik|dmp|dmp-unroll|train|train-wave[-unroll|-batches]|train-auto|fig3 [SEED]"
 out=${1:?$usage}
 job=${2:?$usage}
 mkdir -p "$out"
@@ -42,9 +44,16 @@ case "$job" in
       python experiments/bench_train.py --device-batch 4096 --rounds 8 --threads 16 --stream-samples 10 --unroll "$u" \
         --variants jaxho_bf16_wave,torch_bf16 --out "$out/bench_train_gpu_wave_unroll$u.json"
     done ;;
+  train-wave-batches)
+    python experiments/bench_train.py --device-batch 256 1024 2048 --rounds 10 --threads 16 --stream-samples 10 \
+      --no-torch --variants jaxho_bf16_layers,jaxho_bf16_wave,jaxho_f32_layers,jaxho_f32_wave \
+      --out "$out/bench_train_gpu_wave_batches.json" ;;
+  train-auto)
+    python experiments/bench_train.py --device-batch 256 4096 --rounds 8 --threads 16 --stream-samples 10 \
+      --variants jaxho_bf16,jaxho_bf16_layers,jaxho_f32,torch_f32,torch_bf16 --out "$out/bench_train_gpu_auto.json" ;;
   fig3)
     seed=${3:-0}
     python experiments/fig3_prediction_errors.py --hidden 256 --tf-layers 4 --steps 3000 --seeds "$seed" \
       --device-batch 256 --tag "gpu_s$seed" --out-dir "$out" ;;
-  *) echo "unknown job '$job' (ik, dmp, dmp-unroll, train, train-wave, train-wave-unroll or fig3)" >&2; exit 2 ;;
+  *) echo "unknown job '$job' (ik, dmp, dmp-unroll, train, train-wave, train-wave-unroll, train-wave-batches, train-auto or fig3)" >&2; exit 2 ;;
 esac
