@@ -194,16 +194,19 @@ def augment(key, X, Y, center, rot_deg, trans_m, jitter_m):
 # ----------------------------------------------------------------------------------------------- training
 
 
-def make_fns(module, fc: P.FeatureConfig, args):
-    center = jnp.asarray(fc.center)
+def true_share(T: int, L):
+    """(B, T) share of the motion seen after each sample, t / (L − 1) (> 1 in the padding); L: (B,) lengths."""
+    return jnp.arange(T)[None] / jnp.maximum(L[:, None] - 1, 1)
 
+
+def make_fns(module, fc: P.FeatureConfig, args):
     def feats(X, L):  # (B, T, 12), (B,) → (B, T, F) (+ 1 with --oracle-phase)
         f = jax.vmap(lambda x: P.frame_features(x, fc))(X)
         if not args.oracle_phase:
             return f
-        # diagnostic only: the true share of the motion seen, t / (L − 1), which no causal predictor knows
-        share = jnp.arange(X.shape[1])[None] / jnp.maximum(L[:, None] - 1, 1)
-        return jnp.concatenate([f, jnp.minimum(share, 1.0)[..., None].astype(f.dtype)], -1)
+        # diagnostic only: the true share of the motion seen, which no causal predictor knows
+        share = jnp.minimum(true_share(X.shape[1], L), 1.0)
+        return jnp.concatenate([f, share[..., None].astype(f.dtype)], -1)
 
     def outputs(params, X, L, rng=None):  # (B, T, n_out)
         if rng is None:
@@ -219,10 +222,8 @@ def make_fns(module, fc: P.FeatureConfig, args):
         err = jnp.sqrt(jnp.sum((pred - Y[:, None]) ** 2, -1) + 1e-6)  # (B, T) metres
         loss = jnp.sum(err * W) / jnp.sum(W)
         if args.aux_phase > 0:  # auxiliary head: the share of the motion seen so far, t / h (training only)
-            t = jnp.arange(X.shape[1])
-            valid = t[None] < L[:, None]
-            share = t[None] / jnp.maximum(L[:, None] - 1, 1)
-            perr = jnp.abs(jax.nn.sigmoid(res[..., P.HEADS[fc.head]]) - share)
+            valid = jnp.arange(X.shape[1])[None] < L[:, None]
+            perr = jnp.abs(jax.nn.sigmoid(res[..., P.HEADS[fc.head]]) - true_share(X.shape[1], L))
             loss = loss + args.aux_phase * jnp.sum(perr * valid) / jnp.sum(valid)
         return loss
 
@@ -305,13 +306,16 @@ def run_kind(kind, task_tr, task_va, args, log):
         members.append(params)
         info.append({"seed": args.seed * 100 + m, "best_step": it, "val": [float(v) for v in e]})
     params = stack(members)
-    if args.oracle_phase:  # no predictor can be built from it: score the ensemble (mean point) here
-        _, predict_abs, _ = make_fns(module, fc, args)
-        Xv, Lv, Iv, Yv = data[4:]
-        pts = jnp.mean(jax.vmap(lambda p: predict_abs(p, Xv, Lv))(params), 0)  # (M, T, 3)
-        p = jnp.take_along_axis(pts, Iv[:, :, None], axis=1)  # (M, 5, 3)
-        info.append({"oracle_ensemble_errors_m": np.asarray(jnp.linalg.norm(p - Yv[:, None], axis=-1)).T})  # (5, M)
     return cfg, params, fc, info
+
+
+def oracle_errors(cfg, params, fc, task_va, args) -> np.ndarray:
+    """(5, M) errors of the --oracle-phase ensemble (mean of the members' points, as a predictor averages them),
+    scored here since no predictor can be built from nets that read the true phase."""
+    _, predict_abs, _ = make_fns(models.build(cfg), fc, args)
+    X, L, _ = pad_task(task_va)
+    pts = jnp.mean(jax.vmap(lambda p: predict_abs(p, jnp.asarray(X), jnp.asarray(L)))(params), 0)  # (M, T, 3)
+    return score.errors_at_shares(task_va, np.asarray(pts))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -426,7 +430,7 @@ def main(argv=None):
         cfg, params, fc, info = run_kind(kind, task_tr, task_va, args, log)
         train_s = time.time() - t0
         if args.oracle_phase:
-            errs = info.pop()["oracle_ensemble_errors_m"]  # (5, M)
+            errs = oracle_errors(cfg, params, fc, task_va, args)
             results["models"][kind] = {"val_mean_m": errs.mean(1).tolist(), "members": info, "oracle_phase": True,
                                        "train_seconds": train_s, "config": cfg}
             log(f"{kind} ensemble WITH THE TRUE PHASE AS INPUT (diagnostic) on validation: "
