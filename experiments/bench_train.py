@@ -47,7 +47,7 @@ def parse(argv=None):
     p.add_argument("--variants", default="jaxho_f32,jaxho_bf16,flax_rnn,torch_f32,torch_bf16",
                    help="comma-separated subset of jaxho_f32, jaxho_bf16 (add _hoist or _perstep to force the "
                         "layer-after-layer LSTM schedule, _wave for the wavefront stack, _layers for layer after "
-                        "layer with its per-backend schedule; default per backend), flax_rnn, torch_f32, torch_bf16")
+                        "layer with its per-backend schedule, _fused for the Pallas LSTM kernel; default per backend), flax_rnn, torch_f32, torch_bf16")
     p.add_argument("--unroll", type=lambda v: v if v == "auto" else int(v), default="auto",
                    help="lax.scan unroll of jaxho's LSTM: an int or auto (1 on CPU, 5 on GPU)")
     p.add_argument("--no-torch", action="store_true", help="skip PyTorch even if installed")
@@ -141,14 +141,14 @@ def jax_train_step(variant: str, batch: dict, unroll: int):
     if variant.startswith("jaxho_"):  # jaxho_{f32|bf16}[_{hoist|perstep|wave|layers}]: default is per backend
         parts = variant.split("_")
         if parts[1] not in ("f32", "bf16") or len(parts) > 3 or (len(parts) == 3 and parts[2] not in
-                                                                  ("hoist", "perstep", "wave", "layers")):
+                                                                  ("hoist", "perstep", "wave", "layers", "fused")):
             raise ValueError(f"unknown jax variant {variant!r}")
         sched = parts[2] if len(parts) == 3 else "auto"
         hoist = sched == "hoist" if sched in ("hoist", "perstep") else "auto"
-        wavefront = {"wave": True, "layers": False, "hoist": False, "perstep": False}.get(sched, "auto")
+        wavefront = {"wave": True, "layers": False, "hoist": False, "perstep": False, "fused": False}.get(sched, "auto")
         cfg = {"kind": "lstm", "n_in": D_IN, "n_out": N_OUT, "hidden": HIDDEN, "n_layers": N_LAYERS,
                "unroll": unroll, "matmul_dtype": "bfloat16" if parts[1] == "bf16" else None, "hoist": hoist,
-               "wavefront": wavefront}
+               "wavefront": wavefront, "fused": sched == "fused"}
         model = models.build(cfg)
         step = train.make_train_step(model, opt)
         state = train.init_state(model, opt, jax.random.key(0), D_IN)

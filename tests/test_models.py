@@ -215,6 +215,38 @@ def test_wavefront_stack_matches_layer_after_layer(mm, lstm, x):
             np.testing.assert_allclose(a, b_, atol=(1e-5 if mm is None else 3e-2) * float(jnp.abs(b_).max()) + 1e-6)
 
 
+@pytest.mark.parametrize("mm", [None, "bfloat16"])
+def test_fused_kernel_matches_lstm_layer(mm, lstm, x):
+    """The Pallas kernel (run in the Pallas interpreter here) against the XLA scan of lstm_layer: values and all
+    six gradients, a batch that needs padding, two hidden chunks (the in-kernel matmul crosses chunks), nonzero
+    initial state; and LSTMNet(fused=True) against the default model."""
+    from jaxho.models.lstm import lstm_layer
+    from jaxho.models.lstm_fused import lstm_layer_fused
+
+    k = jax.random.split(jax.random.key(11), 7)
+    Tn, Bn, d, H = 3, 18, 8, 32
+    args = (jax.random.normal(k[0], (d, 4 * H)) * 0.3, jax.random.normal(k[1], (H, 4 * H)) * 0.3,
+            jax.random.normal(k[2], (4 * H,)) * 0.3, jax.random.normal(k[3], (Tn, Bn, d)),
+            jax.random.normal(k[4], (Bn, H)) * 0.5, jax.random.normal(k[5], (Bn, H)) * 0.5)
+    ct = jax.random.normal(k[6], (Tn, Bn, H))
+    f_ref = lambda *a: jnp.sum(lstm_layer(*a, 1, mm, True) * ct)
+    f_fused = lambda *a: jnp.sum(lstm_layer_fused(*a, mm, 16, 16, None, True) * ct)
+    l_ref, g_ref = jax.value_and_grad(f_ref, range(6))(*args)
+    l_fused, g_fused = jax.value_and_grad(f_fused, range(6))(*args)
+    np.testing.assert_allclose(l_fused, l_ref, rtol=1e-5, atol=1e-4)
+    for a, b_ in zip(g_fused, g_ref):
+        np.testing.assert_allclose(a, b_, atol=1e-5 * float(jnp.abs(b_).max()) + 1e-7)
+    with pytest.raises(ValueError, match="block_h"):
+        lstm_layer_fused(*args, mm, 16, 24, None, True)
+    with pytest.raises(ValueError, match="block_b"):
+        lstm_layer_fused(*args, mm, 8, 16, None, True)
+    model, params, apply, _ = lstm
+    ref = model if mm is None else models.build(dict(LSTM_CFG, matmul_dtype=mm))
+    fused = models.build(dict(LSTM_CFG, fused=True, matmul_dtype=mm))
+    xs = x[:, :3]
+    np.testing.assert_allclose(jax.jit(fused.apply)(params, xs), jax.jit(ref.apply)(params, xs), atol=1e-5)
+
+
 def test_bf16_matmul_lstm_close_to_float32(x):
     cfg = dict(LSTM_CFG, n_layers=1)
     m32, params = models.init(cfg, jax.random.key(0))
@@ -260,6 +292,13 @@ def test_x64_mode_keeps_float32():
                 w, b, x64[:, :, :4].transpose(1, 0, 2))
             assert [a.dtype for a in g] == [jnp.float32, jnp.float32, jnp.float64] and all(
                 np.all(np.isfinite(a)) for a in g)
+        # the fused kernel (interpreted) with float32 weights and float64 inputs
+        from jaxho.models.lstm_fused import lstm_layer_fused
+        wx, wh, bb = jnp.full((4, 64), 0.1, jnp.float32), jnp.full((16, 64), 0.1, jnp.float32), jnp.zeros(64, jnp.float32)
+        h0 = jnp.zeros((2, 16), jnp.float32)
+        g = jax.grad(lambda wx, xs: jnp.sum(lstm_layer_fused(wx, wh, bb, xs, h0, h0, None, 16, 16, None, True)),
+                     (0, 1))(wx, x64[:, :2, :4].transpose(1, 0, 2))
+        assert g[0].dtype == jnp.float32 and all(np.all(np.isfinite(a)) for a in g)
         model, params = models.init(dict(LSTM_CFG, n_layers=1), jax.random.key(0))
         step = jax.jit(lambda p, c, x: model.apply(p, c, x, method=LSTMNet.step))
         carry, y_t = step(params, model.init_carry(2), x64[:, 0])
@@ -287,5 +326,7 @@ def test_build_and_config_validation():
         models.build({"kind": "lstm", "n_in": 12, "n_out": 84, "hoist": "yes"})
     with pytest.raises(ValueError, match="wavefront"):
         models.build({"kind": "lstm", "n_in": 12, "n_out": 84, "wavefront": "yes"})
+    with pytest.raises(ValueError, match="fused"):
+        models.build({"kind": "lstm", "n_in": 12, "n_out": 84, "fused": 1.5})
     with pytest.raises(ValueError, match="unroll"):
         models.build({"kind": "lstm", "n_in": 12, "n_out": 84, "unroll": 0})

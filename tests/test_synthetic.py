@@ -56,8 +56,9 @@ def test_deterministic_by_seed_and_independent_of_n(ds):
     np.testing.assert_array_equal(np.asarray(again.landmarks), ds.landmarks)
     other = _gen(jax.random.key(1), CFG, N)
     assert not np.allclose(np.asarray(other.clean), ds.clean)
-    few = _gen(jax.random.key(0), CFG, 3)
-    np.testing.assert_array_equal(np.asarray(few.clean), ds.clean[:3])
+    few = _gen(jax.random.key(0), CFG, 3)  # the same motions: random streams do not depend on n (the compiled
+    # program does, so rounding may differ: the test suite runs XLA at -O0, see conftest.py)
+    np.testing.assert_allclose(np.asarray(few.clean), ds.clean[:3], rtol=1e-5, atol=1e-6)
 
 
 def test_camera_measurements_map_to_robot_frame(ds):

@@ -34,7 +34,8 @@ KINDS = {"lstm": LSTMNet, "transformer": TransformerNet}
 #: Every accepted key per kind with its default (``kind``, ``n_in`` and ``n_out`` are required).
 DEFAULTS: dict[str, dict[str, Any]] = {
     "lstm": dict(hidden=256, n_layers=3, mlp=[256], activation="relu", dropout=0.0, unroll="auto",
-                 dtype="float32", matmul_dtype=None, hoist="auto", wavefront="auto"),
+                 dtype="float32", matmul_dtype=None, hoist="auto", wavefront="auto",
+                 fused=False),
     "transformer": dict(
         d_model=256, n_layers=4, n_heads=4, ff_dim=512, mlp=[256], activation="relu", dropout=0.0, dtype="float32"
     ),
@@ -76,6 +77,8 @@ def normalize_config(config: dict) -> dict:
             raise ValueError(f"config['hoist'] must be 'auto', true or false, got {out['hoist']!r}")
         if out["wavefront"] not in ("auto", True, False):
             raise ValueError(f"config['wavefront'] must be 'auto', true or false, got {out['wavefront']!r}")
+        if out["fused"] not in ("auto", True, False):
+            raise ValueError(f"config['fused'] must be 'auto', true or false, got {out['fused']!r}")
     if not 0.0 <= float(out["dropout"]) < 1.0:
         raise ValueError(f"config['dropout'] must be in [0, 1), got {out['dropout']!r}")
     if kind == "transformer" and out["d_model"] % out["n_heads"]:

@@ -33,6 +33,8 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
+from jaxho.models.lstm_fused import lstm_layer_fused
+
 __all__ = ["LSTMCarry", "LSTMNet", "lstm_layer", "lstm_stack", "ACTIVATIONS"]
 
 ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
@@ -143,6 +145,15 @@ def _per_backend(flag: bool | str) -> bool:
 #: 0.97× / 0.85× at 2048 / 4096, where the three layers' matmuls no longer gain from being one batched call;
 #: on CPU layer after layer is faster at every size measured. See BENCHMARKS.md, "Wavefront stack".
 WAVEFRONT_MAX_BATCH = 1024
+
+
+def _use_fused(flag: bool | str, batch: int, backend: str | None = None) -> bool:
+    """``fused`` switch: ``"auto"`` → the Pallas LSTM kernel on GPUs for batches above
+    :data:`WAVEFRONT_MAX_BATCH` (where the wavefront stack is not taken)."""
+    if flag == "auto":
+        backend = jax.default_backend() if backend is None else backend
+        return backend == "gpu" and batch > WAVEFRONT_MAX_BATCH
+    return bool(flag)
 
 
 def _use_wavefront(flag: bool | str, batch: int, backend: str | None = None) -> bool:
@@ -403,9 +414,13 @@ class _LSTMLayer(nn.Module):
             jnp.asarray(self.b, self.dtype),
         )
 
-    def __call__(self, xs: jax.Array, h0: jax.Array, c0: jax.Array) -> jax.Array:
-        """xs: (T, B, d_in) time-major, h0, c0: (B, H) → hs (T, B, H)."""
+    def __call__(self, xs: jax.Array, h0: jax.Array, c0: jax.Array, fused: bool = False) -> jax.Array:
+        """xs: (T, B, d_in) time-major, h0, c0: (B, H) → hs (T, B, H). ``fused``: the Pallas kernel
+        (:func:`jaxho.models.lstm_fused.lstm_layer_fused`; in its interpreter off GPUs, for tests)."""
         w_x, w_h, b = self.weights()
+        if fused:
+            return lstm_layer_fused(w_x, w_h, b, xs, h0, c0, self.matmul_dtype,
+                                    interpret=jax.default_backend() != "gpu")
         return lstm_layer(w_x, w_h, b, xs, h0, c0, self.unroll, self.matmul_dtype, self.hoist)
 
     def cell(self, h: jax.Array, c: jax.Array, x: jax.Array, zh: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
@@ -458,6 +473,7 @@ class LSTMNet(nn.Module):
     matmul_dtype: str | None = None
     hoist: bool | str = "auto"
     wavefront: bool | str = "auto"
+    fused: bool | str = False
     dtype: Any = jnp.float32
     param_dtype: Any = jnp.float32
 
@@ -489,14 +505,15 @@ class LSTMNet(nn.Module):
         act = _activation(self.activation)
         u = act(self.embed(x))  # (B, T, H)
         hs = jnp.swapaxes(u, 0, 1)  # (T, B, H) time-major for the scans
-        if _use_wavefront(self.wavefront, B) and self.layers:
+        fused = _use_fused(self.fused, B)
+        if not fused and _use_wavefront(self.wavefront, B) and self.layers:
             wxs, whs, bs = zip(*(layer.weights() for layer in self.layers))
             w = jnp.stack([jnp.concatenate([wx, wh], axis=0) for wx, wh in zip(wxs, whs)])  # (L, 2H, 4H)
             hs = lstm_stack(w, jnp.stack(bs), hs, self.unroll, self.matmul_dtype, self.hoist)
         else:
             zero = jnp.zeros((B, self.hidden), self.dtype)
             for layer in self.layers:
-                hs = layer(hs, zero, zero)
+                hs = layer(hs, zero, zero, fused)
         y = jnp.swapaxes(hs, 0, 1)
         if self.dropout > 0:
             y = self.drop(y, deterministic=deterministic)

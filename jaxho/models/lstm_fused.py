@@ -1,0 +1,235 @@
+"""A fused LSTM layer for GPUs: the whole recurrence of a batch tile in one Pallas (Triton) kernel.
+
+Same equations, gate order and mixed-precision contract as :func:`jaxho.models.lstm.lstm_layer` with
+``hoist=True`` (the cuDNN schedule), but the per-step work that XLA runs as a scan of separate launches — the
+recurrent matmul h_{t−1} W_h, the gate nonlinearities and the cell update, forward and backward — is one
+*persistent* kernel per direction: a program owns ``block_b`` sequences for all T steps and keeps h and c in
+registers, because sequences are independent in time. Everything that is not sequential stays in XLA as large
+matmuls over T·B rows: the input projections before the forward kernel, ∂W_x, ∂W_h, ∂x and ∂b after the
+backward one.
+
+    forward kernel:  zx (T, B, 4H) = x W_x + b, W_h (H, 4H), h0, c0 (B, H) → hs, cs (T, B, H), gates (T, B, 4H)
+    backward kernel: ∂hs (T, B, H), gates, cs, W_hᵀ (4H, H), c0 → ∂z (T, B, 4H), ∂h0, ∂c0 (B, H)
+
+Inside a program the hidden units are split into ``H / block_h`` column chunks, so the recurrent matmul is a
+static grid of (block_b × block_h)·(block_h × block_h) tensor-core products whose operands are registers (h)
+and W_h tiles read from L2 each step; no chunk needs another program's data and no barrier is needed.
+
+Constraints (checked): ``block_b`` and ``block_h`` powers of two ≥ 16, ``block_h`` divides H. The batch is
+padded to a multiple of ``block_b``. ``interpret=True`` runs the same kernels on any backend (slow; for tests).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+from jax.experimental import pallas as pl
+
+__all__ = ["lstm_layer_fused"]
+
+
+def _pow2(n: int) -> bool:
+    return n >= 16 and n & (n - 1) == 0
+
+
+def _check(H: int, block_b: int, block_h: int) -> None:
+    if not _pow2(block_b):
+        raise ValueError(f"block_b must be a power of two >= 16, got {block_b}")
+    if not _pow2(block_h) or H % block_h:
+        raise ValueError(f"block_h must be a power of two >= 16 that divides the hidden width {H}, got {block_h}")
+
+
+def _sigmoid(x):
+    return 1.0 / (1.0 + jnp.exp(-x))
+
+
+def _dot(a, b, mm):
+    if mm is not None:
+        a, b = a.astype(mm), b.astype(mm)
+    return jnp.dot(a, b, preferred_element_type=jnp.float32)
+
+
+def _fwd_kernel(zx_ref, wh_ref, h0_ref, c0_ref, hs_ref, cs_ref, act_ref, *, nh, mm):
+    """One batch tile, all steps. zx_ref (T, bb, 4H), wh_ref (H, 4H), h0/c0 (bb, H) → hs/cs (T, bb, H),
+    act (T, bb, 4H): the activated gates i, f, g, o."""
+    T, H = zx_ref.shape[0], h0_ref.shape[-1]
+    n = H // nh
+    cols = lambda k, j: pl.ds(k * H + j * nh, nh)  # gate k's columns for hidden chunk j
+    f32 = jnp.float32
+    h = tuple(h0_ref[:, pl.ds(m * nh, nh)].astype(f32) for m in range(n))
+    c = tuple(c0_ref[:, pl.ds(m * nh, nh)].astype(f32) for m in range(n))
+
+    def body(t, carry):
+        h, c = carry
+        h_op = [x if mm is None else x.astype(mm) for x in h]
+        h_new, c_new = [], []
+        for j in range(n):
+            z = []
+            for k in range(4):
+                acc = zx_ref[t, :, cols(k, j)].astype(f32)
+                for m in range(n):
+                    acc = acc + _dot(h_op[m], wh_ref[pl.ds(m * nh, nh), cols(k, j)], mm)
+                z.append(acc)
+            i, f, g, o = _sigmoid(z[0]), _sigmoid(z[1]), jnp.tanh(z[2]), _sigmoid(z[3])
+            cj = f * c[j] + i * g
+            hj = o * jnp.tanh(cj)
+            hs_ref[t, :, pl.ds(j * nh, nh)] = hj.astype(hs_ref.dtype)
+            cs_ref[t, :, pl.ds(j * nh, nh)] = cj.astype(cs_ref.dtype)
+            for k, a in enumerate((i, f, g, o)):
+                act_ref[t, :, cols(k, j)] = a.astype(act_ref.dtype)
+            h_new.append(hj)
+            c_new.append(cj)
+        return tuple(h_new), tuple(c_new)
+
+    jax.lax.fori_loop(0, T, body, (h, c))
+
+
+def _bwd_kernel(dhs_ref, act_ref, cs_ref, c0_ref, wt_ref, dz_ref, dh0_ref, dc0_ref, *, nh, mm):
+    """One batch tile, steps T−1 … 0. dhs_ref (T, bb, H) the loss gradient of every h_t, act_ref (T, bb, 4H),
+    cs_ref (T, bb, H), c0_ref (bb, H), wt_ref (4H, H) = W_hᵀ → dz_ref (T, bb, 4H), dh0/dc0 (bb, H)."""
+    T, H = dhs_ref.shape[0], c0_ref.shape[-1]
+    n = H // nh
+    cols = lambda k, j: pl.ds(k * H + j * nh, nh)
+    f32 = jnp.float32
+    zero = jnp.zeros((dhs_ref.shape[1], nh), f32)
+
+    def body(s, carry):
+        dh_next, dc_next = carry
+        t = T - 1 - s
+        tp = jnp.maximum(t - 1, 0)
+        dz_all, dc_new = [], []
+        for j in range(n):
+            hc = pl.ds(j * nh, nh)
+            i, f, g, o = (act_ref[t, :, cols(k, j)].astype(f32) for k in range(4))
+            c = cs_ref[t, :, hc].astype(f32)
+            cp = jnp.where(t > 0, cs_ref[tp, :, hc].astype(f32), c0_ref[:, hc].astype(f32))
+            dh = dhs_ref[t, :, hc].astype(f32) + dh_next[j]
+            tc = jnp.tanh(c)
+            dc = dc_next[j] + dh * o * (1.0 - tc * tc)
+            dz = (dc * g * i * (1.0 - i), dc * cp * f * (1.0 - f), dc * i * (1.0 - g * g), dh * tc * o * (1.0 - o))
+            for k in range(4):
+                dz_ref[t, :, cols(k, j)] = dz[k].astype(dz_ref.dtype)
+            dz_all.append([x if mm is None else x.astype(mm) for x in dz])
+            dc_new.append(dc * f)
+        dh_new = []
+        for m in range(n):  # ∂h_{t−1}, chunk m = Σ_k Σ_j ∂z_{k,j} · (W_hᵀ)[gate k, chunk j rows; chunk m cols]
+            acc = zero
+            for j in range(n):
+                for k in range(4):
+                    acc = acc + _dot(dz_all[j][k], wt_ref[cols(k, j), pl.ds(m * nh, nh)], mm)
+            dh_new.append(acc)
+        return tuple(dh_new), tuple(dc_new)
+
+    init = (tuple(zero for _ in range(n)), tuple(zero for _ in range(n)))
+    dh, dc = jax.lax.fori_loop(0, T, body, init)
+    for m in range(n):
+        dh0_ref[:, pl.ds(m * nh, nh)] = dh[m].astype(dh0_ref.dtype)
+        dc0_ref[:, pl.ds(m * nh, nh)] = dc[m].astype(dc0_ref.dtype)
+
+
+def _compiler_params(num_warps: int | None):
+    if num_warps is None:
+        return None
+    from jax.experimental.pallas import triton as pltriton
+
+    return pltriton.CompilerParams(num_warps=num_warps, num_stages=1)
+
+
+def _pad_b(x: jax.Array, axis: int, Bp: int) -> jax.Array:
+    pad = [(0, 0)] * x.ndim
+    pad[axis] = (0, Bp - x.shape[axis])
+    return jnp.pad(x, pad) if Bp != x.shape[axis] else x
+
+
+def _fwd_call(zx, w_h, h0, c0, mm, block_b, block_h, num_warps, interpret):
+    T, B, G = zx.shape
+    H = h0.shape[-1]
+    Bp = -(-B // block_b) * block_b
+    zx, h0, c0 = _pad_b(zx, 1, Bp), _pad_b(h0, 0, Bp), _pad_b(c0, 0, Bp)
+    dt = zx.dtype
+    seq = lambda width: pl.BlockSpec((T, block_b, width), lambda b: (0, b, 0))
+    state = pl.BlockSpec((block_b, H), lambda b: (b, 0))
+    hs, cs, acts = pl.pallas_call(
+        functools.partial(_fwd_kernel, nh=block_h, mm=mm),
+        grid=(Bp // block_b,),
+        in_specs=[seq(G), pl.BlockSpec((H, G), lambda b: (0, 0)), state, state],
+        out_specs=[seq(H), seq(H), seq(G)],
+        out_shape=[jax.ShapeDtypeStruct((T, Bp, H), dt), jax.ShapeDtypeStruct((T, Bp, H), dt),
+                   jax.ShapeDtypeStruct((T, Bp, G), dt)],
+        compiler_params=_compiler_params(num_warps),
+        interpret=interpret,
+        name="lstm_fused_fwd",
+    )(zx, w_h if mm is None else w_h.astype(mm), h0, c0)
+    return hs[:, :B], cs[:, :B], acts[:, :B]
+
+
+def _bwd_call(dhs, acts, cs, c0, w_h, mm, block_b, block_h, num_warps, interpret):
+    T, B, H = dhs.shape
+    G = 4 * H
+    Bp = -(-B // block_b) * block_b
+    dhs, acts, cs, c0 = _pad_b(dhs, 1, Bp), _pad_b(acts, 1, Bp), _pad_b(cs, 1, Bp), _pad_b(c0, 0, Bp)
+    dt = cs.dtype
+    seq = lambda width: pl.BlockSpec((T, block_b, width), lambda b: (0, b, 0))
+    state = pl.BlockSpec((block_b, H), lambda b: (b, 0))
+    w_t = w_h.T if mm is None else w_h.T.astype(mm)
+    dzs, dh0, dc0 = pl.pallas_call(
+        functools.partial(_bwd_kernel, nh=block_h, mm=mm),
+        grid=(Bp // block_b,),
+        in_specs=[seq(H), seq(G), seq(H), state, pl.BlockSpec((G, H), lambda b: (0, 0))],
+        out_specs=[seq(G), state, state],
+        out_shape=[jax.ShapeDtypeStruct((T, Bp, G), dt if mm is None else jnp.dtype(mm)),
+                   jax.ShapeDtypeStruct((Bp, H), dt), jax.ShapeDtypeStruct((Bp, H), dt)],
+        compiler_params=_compiler_params(num_warps),
+        interpret=interpret,
+        name="lstm_fused_bwd",
+    )(dhs, acts, cs, c0, w_t)
+    return dzs[:, :B], dh0[:B], dc0[:B]
+
+
+def _ein(spec, a, b, mm):
+    if mm is None:
+        return jnp.einsum(spec, a, b)
+    return jnp.einsum(spec, a.astype(mm), b.astype(mm), preferred_element_type=jnp.float32)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(6, 7, 8, 9, 10))
+def lstm_layer_fused(w_x, w_h, b, xs, h0, c0, mm=None, block_b=16, block_h=64, num_warps=None, interpret=False):
+    """One LSTM layer over a time-major sequence, recurrence fused into one kernel per direction.
+
+    w_x: (d, 4H), w_h: (H, 4H), b: (4H,), xs: (T, B, d), h0, c0: (B, H) → hs: (T, B, H).
+    mm: None or "bfloat16" (matmul operands; float32 accumulation, gates and cell state in the compute dtype).
+    block_b: sequences per program; block_h: hidden-unit chunk of the in-kernel matmuls (min(block_h, H) is used);
+    num_warps: Triton warps per program (None: Pallas' default); interpret: run the kernels in the Pallas
+    interpreter (any backend). Same values as :func:`jaxho.models.lstm.lstm_layer` to rounding.
+    """
+    return _fwd(w_x, w_h, b, xs, h0, c0, mm, block_b, block_h, num_warps, interpret)[0]
+
+
+def _fwd(w_x, w_h, b, xs, h0, c0, mm, block_b, block_h, num_warps, interpret):
+    H = h0.shape[-1]
+    block_h = min(block_h, H)
+    _check(H, block_b, block_h)
+    dt = jnp.result_type(xs, w_x, w_h, b, h0, c0)
+    zx = (_ein("tbd,dk->tbk", xs, w_x, mm) + b).astype(dt)  # input projections of all steps: one matmul
+    hs, cs, acts = _fwd_call(zx, w_h.astype(dt), h0.astype(dt), c0.astype(dt), mm, block_b, block_h, num_warps,
+                             interpret)
+    return hs, (w_x, w_h, xs, h0, c0, hs, cs, acts)
+
+
+def _bwd(mm, block_b, block_h, num_warps, interpret, res, d_hs):
+    w_x, w_h, xs, h0, c0, hs, cs, acts = res
+    block_h = min(block_h, h0.shape[-1])
+    dzs, dh0, dc0 = _bwd_call(d_hs.astype(cs.dtype), acts, cs, c0.astype(cs.dtype), w_h.astype(cs.dtype), mm,
+                              block_b, block_h, num_warps, interpret)
+    h_prev = jnp.concatenate([h0[None].astype(hs.dtype), hs[:-1]], axis=0)  # (T, B, H)
+    dw_x = _ein("tbd,tbk->dk", xs, dzs, mm)
+    dw_h = _ein("tbh,tbk->hk", h_prev, dzs, mm)
+    d_xs = _ein("tbk,dk->tbd", dzs, w_x, mm)
+    db = jnp.sum(dzs, axis=(0, 1), dtype=jnp.float32)
+    return (dw_x.astype(w_x.dtype), dw_h.astype(w_h.dtype), db.astype(w_x.dtype), d_xs.astype(xs.dtype),
+            dh0.astype(h0.dtype), dc0.astype(c0.dtype))
+
+
+lstm_layer_fused.defvjp(_fwd, _bwd)
