@@ -56,7 +56,7 @@ case "$job" in
   train-fused)
     python experiments/bench_lstm_fused.py --batch 4096 256 --rounds 10 --out "$out/bench_lstm_fused.json" \
       --configs ${FUSED_CONFIGS:-16x64x4 32x64x4 32x64x8 64x64x8 16x128x8}
-    python experiments/bench_train.py --device-batch 4096 256 --rounds 8 --threads 16 --stream-samples 10 \
+    python experiments/bench_train.py --device-batch 4096 256 --rounds 6 --threads 16 --stream-samples 10 \
       --variants jaxho_bf16_fused,jaxho_bf16,torch_bf16,torch_f32 --out "$out/bench_train_gpu_fused.json" ;;
   fig3)
     seed=${3:-0}
