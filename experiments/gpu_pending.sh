@@ -16,7 +16,8 @@
 #   train-wave-batches the wavefront against layer after layer at B = 256 / 1024 / 2048 (bf16 and f32, no torch)
 #   train-auto  the default schedule (wavefront="auto") against layer after layer and cuDNN at B = 256 / 4096
 #   train-fused the fused Pallas LSTM kernel: one layer's forward + backward at B = 4096 / 256 over tile sizes
-#               against the XLA scan and cuDNN, then the train step with it against the default and cuDNN (issue 5)
+#               against the XLA scan and cuDNN, then the train step with it against the default and cuDNN (issue 5);
+#               FUSED_CONFIGS="16x64x4 …" (block_b x block_h x warps) and FUSED_BATCH="4096 256" narrow it
 #   fig3  Fig. 3 at the paper's sizes, one seed per call (issue 5); afterwards, here:
 #         python experiments/fig3_prediction_errors.py --merge OUT/fig3_prediction_errors_gpu_s*.json --tag gpu
 set -euo pipefail
@@ -54,9 +55,9 @@ case "$job" in
     python experiments/bench_train.py --device-batch 256 4096 --rounds 8 --threads 16 --stream-samples 10 \
       --variants jaxho_bf16,jaxho_bf16_layers,jaxho_f32,torch_f32,torch_bf16 --out "$out/bench_train_gpu_auto.json" ;;
   train-fused)
-    python experiments/bench_lstm_fused.py --batch 4096 256 --rounds 10 --out "$out/bench_lstm_fused.json" \
+    python experiments/bench_lstm_fused.py --batch ${FUSED_BATCH:-4096 256} --rounds 10 --out "$out/bench_lstm_fused.json" \
       --configs ${FUSED_CONFIGS:-16x64x4 32x64x4 32x64x8 64x64x8 16x128x8}
-    python experiments/bench_train.py --device-batch 4096 256 --rounds 6 --threads 16 --stream-samples 10 \
+    python experiments/bench_train.py --device-batch ${FUSED_BATCH:-4096 256} --rounds 6 --threads 16 --stream-samples 10 \
       --variants jaxho_bf16_fused,jaxho_bf16,torch_bf16,torch_f32 --out "$out/bench_train_gpu_fused.json" ;;
   fig3)
     seed=${3:-0}
