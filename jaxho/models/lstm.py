@@ -13,7 +13,8 @@ and accumulates ``∂W`` in the carry, with nothing recomputed. Hoisting the inp
 and the weight gradients into large matmuls outside the scans (the cuDNN schedule, ``hoist=True``) measured
 1.4× slower on XLA:CPU, which runs the (B·T)-row contractions far less efficiently than per-step ones that
 stay in cache, but it is the faster schedule on GPUs; ``hoist="auto"`` (the default) picks per backend.
-``wavefront=True`` runs the stacked layers as one skewed scan instead (:func:`lstm_stack`: step s runs layer l
+``fused=True`` runs each layer's recurrence as one persistent Pallas kernel per direction
+(:mod:`jaxho.models.lstm_fused`). ``wavefront=True`` runs the stacked layers as one skewed scan instead (:func:`lstm_stack`: step s runs layer l
 at time s − l, T + L − 1 steps instead of L·T); ``"auto"`` (the default) takes it on GPUs/TPUs for batches of
 up to :data:`WAVEFRONT_MAX_BATCH` sequences, where it is faster. ``matmul_dtype="bfloat16"`` (mixed precision) runs the
 matmuls on bf16 units (AMX / AVX512-BF16, GPU tensor cores) with float32 accumulation.
@@ -456,6 +457,11 @@ class LSTMNet(nn.Module):
         L·T, same values) instead of layer after layer; "auto" (default) picks it on accelerators for batches
         up to :data:`WAVEFRONT_MAX_BATCH`. With it ``hoist`` only picks how the backward pass forms ∂W (the
         layers' inputs are known only one step ahead).
+      fused: run each layer's recurrence as one Pallas kernel per direction
+        (:func:`jaxho.models.lstm_fused.lstm_layer_fused`; the layers' input projections and weight gradients
+        stay XLA matmuls); False (default) or True — on GPUs it compiles through Triton, elsewhere it runs in the
+        Pallas interpreter (slow: for tests). "auto" takes it on GPUs above :data:`WAVEFRONT_MAX_BATCH`. Not
+        yet timed on a GPU (BENCHMARKS.md), hence off by default; same values either way (tested).
       dtype / param_dtype: compute and parameter dtypes (float32 by default, also with jax_enable_x64).
 
     ``__call__(x, mask=None, deterministic=True)``: x (B, T, n_in) → (B, T, n_out); row t depends on samples
