@@ -34,8 +34,6 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
-from jaxho.models.lstm_fused import lstm_layer_fused
-
 __all__ = ["LSTMCarry", "LSTMNet", "lstm_layer", "lstm_stack", "ACTIVATIONS"]
 
 ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
@@ -420,6 +418,8 @@ class _LSTMLayer(nn.Module):
         (:func:`jaxho.models.lstm_fused.lstm_layer_fused`; in its interpreter off GPUs, for tests)."""
         w_x, w_h, b = self.weights()
         if fused:
+            from jaxho.models.lstm_fused import lstm_layer_fused  # it builds on this module's helpers
+
             return lstm_layer_fused(w_x, w_h, b, xs, h0, c0, self.matmul_dtype,
                                     interpret=jax.default_backend() != "gpu")
         return lstm_layer(w_x, w_h, b, xs, h0, c0, self.unroll, self.matmul_dtype, self.hoist)

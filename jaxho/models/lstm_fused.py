@@ -27,6 +27,8 @@ import jax
 import jax.numpy as jnp
 from jax.experimental import pallas as pl
 
+from jaxho.models.lstm import _ein
+
 __all__ = ["lstm_layer_fused"]
 
 
@@ -186,12 +188,6 @@ def _bwd_call(dhs, acts, cs, c0, w_h, mm, block_b, block_h, num_warps, interpret
         name="lstm_fused_bwd",
     )(dhs, acts, cs, c0, w_t)
     return dzs[:, :B], dh0[:B], dc0[:B]
-
-
-def _ein(spec, a, b, mm):
-    if mm is None:
-        return jnp.einsum(spec, a, b)
-    return jnp.einsum(spec, a.astype(mm), b.astype(mm), preferred_element_type=jnp.float32)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(6, 7, 8, 9, 10))
