@@ -14,10 +14,11 @@ and the weight gradients into large matmuls outside the scans (the cuDNN schedul
 1.4× slower on XLA:CPU, which runs the (B·T)-row contractions far less efficiently than per-step ones that
 stay in cache, but it is the faster schedule on GPUs; ``hoist="auto"`` (the default) picks per backend.
 ``fused=True`` runs each layer's recurrence as one persistent Pallas kernel per direction
-(:mod:`jaxho.models.lstm_fused`). ``wavefront=True`` runs the stacked layers as one skewed scan instead (:func:`lstm_stack`: step s runs layer l
-at time s − l, T + L − 1 steps instead of L·T); ``"auto"`` (the default) takes it on GPUs/TPUs for batches of
-up to :data:`WAVEFRONT_MAX_BATCH` sequences, where it is faster. ``matmul_dtype="bfloat16"`` (mixed precision) runs the
-matmuls on bf16 units (AMX / AVX512-BF16, GPU tensor cores) with float32 accumulation.
+(:mod:`jaxho.models.lstm_fused`). ``wavefront=True`` runs the stacked layers as one skewed scan instead
+(:func:`lstm_stack`: step s runs layer l at time s − l, T + L − 1 steps instead of L·T); ``"auto"`` (the
+default) takes it on GPUs/TPUs for batches of up to :data:`WAVEFRONT_MAX_BATCH` sequences, where it is faster.
+``matmul_dtype="bfloat16"`` (mixed precision) runs the matmuls on bf16 units (AMX / AVX512-BF16, GPU tensor
+cores) with float32 accumulation.
 
 Streaming: :meth:`LSTMNet.init_carry` and :meth:`LSTMNet.step` run the same network one sample at a time with
 O(1) work per sample; ``step`` reproduces ``__call__`` row by row. :meth:`LSTMNet.prime` moves the recurrent
