@@ -78,9 +78,7 @@ def main(argv=None):
         a, ct = inputs(B)
         for dname in args.dtypes:
             mm = "bfloat16" if dname == "bf16" else None
-            runs = {}
-            for u in (5,):
-                runs[f"xla_hoist_u{u}"] = grad_fn(lambda *x, u=u: lstm_layer(*x, u, mm, True))
+            runs = {"xla_hoist_u5": grad_fn(lambda *x: lstm_layer(*x, 5, mm, True))}
             for c in args.configs:
                 bb, bh, nw = (int(v) for v in c.split("x"))
                 runs[f"fused_{c}"] = grad_fn(lambda *x, bb=bb, bh=bh, nw=nw:

@@ -32,6 +32,14 @@ from jaxho.models.lstm import _ein
 __all__ = ["lstm_layer_fused"]
 
 
+def _dot(a, b, mm):
+    """In-kernel product with float32 accumulation always (lstm._ein keeps the operands' dtype when mm is None,
+    which under x64 would turn the kernel's float32 h/c carries into float64)."""
+    if mm is not None:
+        a, b = a.astype(mm), b.astype(mm)
+    return jnp.dot(a, b, preferred_element_type=jnp.float32)
+
+
 def _pow2(n: int) -> bool:
     return n >= 16 and n & (n - 1) == 0
 
@@ -41,16 +49,6 @@ def _check(H: int, block_b: int, block_h: int) -> None:
         raise ValueError(f"block_b must be a power of two >= 16, got {block_b}")
     if not _pow2(block_h) or H % block_h:
         raise ValueError(f"block_h must be a power of two >= 16 that divides the hidden width {H}, got {block_h}")
-
-
-def _sigmoid(x):
-    return 1.0 / (1.0 + jnp.exp(-x))
-
-
-def _dot(a, b, mm):
-    if mm is not None:
-        a, b = a.astype(mm), b.astype(mm)
-    return jnp.dot(a, b, preferred_element_type=jnp.float32)
 
 
 def _fwd_kernel(zx_ref, wh_ref, h0_ref, c0_ref, hs_ref, cs_ref, act_ref, *, nh, mm):
@@ -74,7 +72,8 @@ def _fwd_kernel(zx_ref, wh_ref, h0_ref, c0_ref, hs_ref, cs_ref, act_ref, *, nh, 
                 for m in range(n):
                     acc = acc + _dot(h_op[m], wh_ref[pl.ds(m * nh, nh), cols(k, j)], mm)
                 z.append(acc)
-            i, f, g, o = _sigmoid(z[0]), _sigmoid(z[1]), jnp.tanh(z[2]), _sigmoid(z[3])
+            # lstm._gates / lstm._dz per hidden chunk: Triton cannot slice or concatenate register tensors
+            i, f, g, o = jax.nn.sigmoid(z[0]), jax.nn.sigmoid(z[1]), jnp.tanh(z[2]), jax.nn.sigmoid(z[3])
             cj = f * c[j] + i * g
             hj = o * jnp.tanh(cj)
             hs_ref[t, :, pl.ds(j * nh, nh)] = hj.astype(hs_ref.dtype)
@@ -145,14 +144,18 @@ def _pad_b(x: jax.Array, axis: int, Bp: int) -> jax.Array:
     return jnp.pad(x, pad) if Bp != x.shape[axis] else x
 
 
+def _tiling(T: int, B: int, H: int, block_b: int):
+    """(padded batch, BlockSpec of a (T, B, width) sequence, BlockSpec of a (B, H) state) for ``block_b`` tiles."""
+    seq = lambda width: pl.BlockSpec((T, block_b, width), lambda b: (0, b, 0))
+    return -(-B // block_b) * block_b, seq, pl.BlockSpec((block_b, H), lambda b: (b, 0))
+
+
 def _fwd_call(zx, w_h, h0, c0, mm, block_b, block_h, num_warps, interpret):
     T, B, G = zx.shape
     H = h0.shape[-1]
-    Bp = -(-B // block_b) * block_b
+    Bp, seq, state = _tiling(T, B, H, block_b)
     zx, h0, c0 = _pad_b(zx, 1, Bp), _pad_b(h0, 0, Bp), _pad_b(c0, 0, Bp)
     dt = zx.dtype
-    seq = lambda width: pl.BlockSpec((T, block_b, width), lambda b: (0, b, 0))
-    state = pl.BlockSpec((block_b, H), lambda b: (b, 0))
     hs, cs, acts = pl.pallas_call(
         functools.partial(_fwd_kernel, nh=block_h, mm=mm),
         grid=(Bp // block_b,),
@@ -170,11 +173,9 @@ def _fwd_call(zx, w_h, h0, c0, mm, block_b, block_h, num_warps, interpret):
 def _bwd_call(dhs, acts, cs, c0, w_h, mm, block_b, block_h, num_warps, interpret):
     T, B, H = dhs.shape
     G = 4 * H
-    Bp = -(-B // block_b) * block_b
+    Bp, seq, state = _tiling(T, B, H, block_b)
     dhs, acts, cs, c0 = _pad_b(dhs, 1, Bp), _pad_b(acts, 1, Bp), _pad_b(cs, 1, Bp), _pad_b(c0, 0, Bp)
     dt = cs.dtype
-    seq = lambda width: pl.BlockSpec((T, block_b, width), lambda b: (0, b, 0))
-    state = pl.BlockSpec((block_b, H), lambda b: (b, 0))
     w_t = w_h.T if mm is None else w_h.T.astype(mm)
     dzs, dh0, dc0 = pl.pallas_call(
         functools.partial(_bwd_kernel, nh=block_h, mm=mm),
