@@ -10,18 +10,6 @@ if os.environ.get("JAXHO_TEST_FULL_OPT") != "1" and "xla_backend_optimization_le
         "XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 
-# One compilation cache for the session, shared by both xdist workers and the tests' subprocesses (identical
-# programs are compiled once). JAXHO_TEST_NO_CACHE=1 turns it off.
-if os.environ.get("JAXHO_TEST_NO_CACHE") != "1" and "JAX_COMPILATION_CACHE_DIR" not in os.environ:
-    import atexit
-    import shutil
-    import tempfile
-
-    _cache = tempfile.mkdtemp(prefix="jaxho-test-cache-")  # made by the main pytest process, inherited by workers
-    atexit.register(shutil.rmtree, _cache, True)
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
-    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
-
 import jaxho  # noqa: E402,F401  (sets the fast XLA CPU flags before JAX initialises)
 from hypothesis import HealthCheck, settings  # noqa: E402
 
