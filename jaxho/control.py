@@ -153,13 +153,15 @@ class Controller:
         self.robot = robot
         self.model = model
         self.cfg = cfg
-        # generic constructed motions (Section III-E), computed once, eagerly; predictions replace their goals
+        # generic constructed motions (Section III-E), computed once; predictions replace their goals. One
+        # compiled call instead of op-by-op dispatch (the DMP fits are hundreds of small ops: ~15 s eagerly on CPU)
         tcfg = dataclasses.replace(cfg.targets, dmp=cfg.dmp)
         d0 = float(np.linalg.norm(np.asarray(tcfg.robot.rel_pos)))
         f = jnp.result_type(float)
-        self._generic_rot = tg.absolute_orientation_dmp(tcfg, jnp.asarray(0.3, f), jnp.asarray(1.5, f))
-        self._generic_rel = tg.minimum_jerk_dmp(tcfg, jnp.array([0.0, -d0, 0.0], f), jnp.array([0.0, -d0 - 0.1, 0.0], f),
-                                                jnp.asarray(1.5, f))
+        self._generic_rot, self._generic_rel = jax.jit(lambda beta, tau: (
+            tg.absolute_orientation_dmp(tcfg, beta, tau),
+            tg.minimum_jerk_dmp(tcfg, jnp.array([0.0, -d0, 0.0], f), jnp.array([0.0, -d0 - 0.1, 0.0], f), tau),
+        ))(jnp.asarray(0.3, f), jnp.asarray(1.5, f))
 
     # ------------------------------------------------------------------------------------------ set-up
     def reference(self, q0: Array):

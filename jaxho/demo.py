@@ -69,6 +69,7 @@ def real_scene(task, motion: int, predictor, spot=None):
     lands on ``spot`` (robot frame, (3,)); by default a spot drawn for this motion index (deterministic) from the
     synthetic scenes' handover region, so the robot has to move from its home pose.
     """
+    import jax
     import jax.numpy as jnp
 
     from jaxho.data import targets as tg
@@ -99,9 +100,11 @@ def real_scene(task, motion: int, predictor, spot=None):
     L = len(x)
     hands_pred = np.stack([to_robot(preds) + [0, -half, 0], to_robot(preds) + [0, half, 0]], 1)  # (left, right)
     tau = np.full(L, max(0.5, (L - 1) / 15.0))
-    y_seq = np.asarray(tg.absolute_targets(tcfg, jnp.asarray(hands_pred), jnp.asarray(tau)))
     true_hands = np.stack([to_robot(point) + [0, -half, 0], to_robot(point) + [0, half, 0]])
-    y_true = np.asarray(tg.absolute_targets(tcfg, jnp.asarray(true_hands[None]), jnp.asarray(tau[:1])))[0]
+    # one compiled call for the L predicted targets and the true one (op-by-op dispatch is ~10x slower here)
+    y_all = np.asarray(jax.jit(tg.absolute_targets, static_argnums=0)(
+        tcfg, jnp.asarray(np.concatenate([hands_pred, true_hands[None]])), jnp.asarray(np.append(tau, tau[0]))))
+    y_seq, y_true = y_all[:-1], y_all[-1]
     hands = np.stack([to_robot(x.reshape(L, 4, 3)[:, 1]), to_robot(x.reshape(L, 4, 3)[:, 3])], 1)
     # the right hand (keypoint 15) hands over; the task point is near it — keep the giver's own labels
     return x, R, t, y_seq, y_true, hands, 2 * half
@@ -119,11 +122,13 @@ def run(seed: int = 7, data: str | None = None, motion: int = 0, model_path: Pat
     robot = robots.load("nextage")
     q0 = jnp.asarray(robot.q_home)
     scfg = sim.SimConfig()
+    # the app owns the jit boundary: every set-up and scoring call below is one compiled call, not op-by-op
+    # dispatch (eagerly, generate + targets + grasp + metrics took ~30 s of the demo on a 2-core CPU)
     if data is None:
-        ds = synthetic.generate(jax.random.PRNGKey(seed), synthetic.SceneConfig(), 1)
+        ds = jax.jit(synthetic.generate, static_argnums=(1, 2))(jax.random.PRNGKey(seed), synthetic.SceneConfig(), 1)
         lm, L, R, t = ds.landmarks[0], ds.lengths[0], ds.R[0], ds.t[0]
         tau = (ds.lengths - 1) / ds.rate_hz
-        y_true = tg.absolute_targets(tg.TargetConfig(), ds.final_hands, tau)[0]
+        y_true = jax.jit(tg.absolute_targets, static_argnums=0)(tg.TargetConfig(), ds.final_hands, tau)[0]
         _, model, _ = _models(model_path)
         hands = np.asarray(ds.clean[0]).reshape(-1, 4, 3)[:, [1, 3]]
         box_width = float(ds.box_width[0])
@@ -141,7 +146,7 @@ def run(seed: int = 7, data: str | None = None, motion: int = 0, model_path: Pat
     tcfg = tg.TargetConfig()
     names = ("ours", "wait-then-move", "oracle")
     ctrl = control.Controller(robot, sim.with_constant(model), ccfg)
-    y_wait = sim.wait_inputs(lm, L, R, t, tcfg, scfg.wait_tau)
+    y_wait = jax.jit(sim.wait_inputs, static_argnums=(4, 5))(lm, L, R, t, tcfg, scfg.wait_tau)
     seqs = jnp.stack([lm, sim.wait_landmarks(lm, L), lm])
     consts = jnp.stack([jnp.zeros_like(y_true), y_wait, y_true])
     use = jnp.array([False, True, True])
@@ -160,11 +165,12 @@ def run(seed: int = 7, data: str | None = None, motion: int = 0, model_path: Pat
 
     outs_b = jax.block_until_ready(closed_loop(seqs, consts, use, gates))
     wall = time.perf_counter() - t0
-    grasp = sim.grasp_poses(ctrl, q0, y_true)
+    grasp = jax.jit(lambda q, y: sim.grasp_poses(ctrl, q, y))(q0, y_true)
+    score = jax.jit(lambda out, g, ts, bw: sim.metrics(scfg, out, g, ts, bw, ccfg.control_dt))
     results, outs = {"closed_loop_wall_s_incl_compile": wall}, {}
     for b, name in enumerate(names):
         out = jax.tree_util.tree_map(lambda a: a[b], outs_b)
-        m = {k: np.asarray(v).tolist() for k, v in sim.metrics(scfg, out, grasp, t_stop, box_width, ccfg.control_dt).items()}
+        m = {k: np.asarray(v).tolist() for k, v in score(out, grasp, t_stop, box_width).items()}
         results[name], outs[name] = m, out
         print(f"  {name:15s} success={m['success']} pos_err@stop={np.round(m['pos_err_stop'], 3)} m "
               f"rot_err@stop={np.round(np.rad2deg(m['rot_err_stop']), 1)} deg ready={m['time_to_ready']:+.2f} s "

@@ -9,14 +9,15 @@ from jaxho import control, kinematics, robots, sim
 from jaxho.data import synthetic, targets as tg
 
 DURATION = 4.0
+GRASP = jax.jit(sim.grasp_poses, static_argnums=0)  # one compiled call per controller, not op-by-op dispatch
 
 
 @pytest.fixture(scope="module")
 def setup():
     robot = robots.load("nextage")
-    ds = synthetic.generate(jax.random.PRNGKey(3), synthetic.SceneConfig(), 2)
+    ds = jax.jit(synthetic.generate, static_argnums=(1, 2))(jax.random.PRNGKey(3), synthetic.SceneConfig(), 2)
     tau = (ds.lengths - 1) / ds.rate_hz
-    y_true = tg.absolute_targets(tg.TargetConfig(), ds.final_hands, tau)
+    y_true = jax.jit(tg.absolute_targets, static_argnums=0)(tg.TargetConfig(), ds.final_hands, tau)
     ctrl = control.Controller(robot, sim.constant_model(y_true[0]))
     q0 = jnp.asarray(robot.q_home)
     lm = ds.landmarks
@@ -43,7 +44,7 @@ def _run(out, b):
 @pytest.mark.parametrize("b", [0, 1])
 def test_oracle_closed_loop_reaches_grasp_poses(setup, b):
     out = _run(setup["out"], b)
-    grasp = np.asarray(sim.grasp_poses(setup["ctrl"], setup["q0"], setup["y"][b]))
+    grasp = np.asarray(GRASP(setup["ctrl"], setup["q0"], setup["y"][b]))
     ee = out["ee"][-1]
     assert np.all(np.linalg.norm(ee[:, :3] - grasp[:, :3], axis=-1) < 0.03)
     ang = np.asarray(jax.vmap(lambda a, c: 2 * jnp.arccos(jnp.clip(jnp.abs(jnp.dot(a, c)), 0, 1)))(ee[:, 3:], grasp[:, 3:]))
@@ -138,7 +139,7 @@ def test_separate_arm_mode_with_oracle_reaches_grasp(setup):
     cfg = control.ControllerConfig(mode="separate")
     ctrl = control.Controller(robot, sim.constant_model(y164[0]), cfg)
     out = jax.jit(lambda: ctrl.run(q0, ds.landmarks[0], ds.lengths[0], ds.R[0], ds.t[0], DURATION))()
-    grasp = np.asarray(sim.grasp_poses(setup["ctrl"], q0, setup["y"][0]))
+    grasp = np.asarray(GRASP(setup["ctrl"], q0, setup["y"][0]))
     ee = np.asarray(out["ee"][-1])
     assert np.all(np.isfinite(np.asarray(out["q"])))
     assert np.all(np.linalg.norm(ee[:, :3] - grasp[:, :3], axis=-1) < 0.03)
