@@ -183,6 +183,7 @@ def _rand_cart(key, tau):
 
 
 _CFG_SUB = dataclasses.replace(CFG, max_dt=0.004)  # dt = 0.01 -> 3 sub-steps; 0.002 -> 1
+_CFG_ONE = dataclasses.replace(CFG, max_dt=0.01)  # dt = 0.01 -> 1 sub-step: for tests of batching, not integration
 _SWITCH_STEPS = (7, 8, 19)  # two switches on consecutive steps
 
 
@@ -285,7 +286,7 @@ def test_per_lane_switch_steps_under_vmap_match_single_rollouts():
     select under vmap. Both must give each lane's own rollout."""
     p0, sp = _cart_problem(2)
     steps = jnp.array([[2, 5, 9], [4, 6, 7]])
-    run = lambda st: dmp.rollout_cartesian(_CFG_SUB, p0, 0.01, 10, dmp.Schedule(params=sp, steps=st))  # noqa: E731
+    run = lambda st: dmp.rollout_cartesian(_CFG_ONE, p0, 0.01, 10, dmp.Schedule(params=sp, steps=st))  # noqa: E731
     y_b, q_b = jax.jit(jax.vmap(run))(steps)
     for k in range(2):
         y_k, q_k = jax.jit(run)(steps[k])
@@ -297,8 +298,8 @@ def test_per_lane_switch_steps_under_vmap_match_single_rollouts():
 def test_scan_unroll_changes_speed_not_results():
     p0, sp = _cart_problem(1)  # position parts only: the unroll is of the scan that both parts share
     sched = dmp.Schedule(params=sp.pos, steps=jnp.array([3, 4, 8]))
-    y1 = dmp.rollout_position(_CFG_SUB, p0.pos, 0.01, 11, sched)
-    y3 = dmp.rollout_position(dataclasses.replace(_CFG_SUB, unroll=3), p0.pos, 0.01, 11, sched)  # 11 % 3 != 0
+    y1 = dmp.rollout_position(_CFG_ONE, p0.pos, 0.01, 11, sched)
+    y3 = dmp.rollout_position(dataclasses.replace(_CFG_ONE, unroll=3), p0.pos, 0.01, 11, sched)  # 11 % 3 != 0
     np.testing.assert_allclose(np.asarray(y3), np.asarray(y1), atol=1e-6)
     assert float(jnp.max(jnp.abs(y1 - y1[0]))) > 1e-4
     for bad in (0, 1.5, True):
@@ -315,8 +316,8 @@ def test_materialize_changes_speed_not_results():
         one = lambda p0, sp: dmp.rollout_cartesian(cfg, p0, 0.01, 12, dmp.Schedule(params=sp, steps=sched_steps))
         return jax.jit(jax.vmap(one))(*probs)
 
-    y_on, q_on = run(dataclasses.replace(_CFG_SUB, materialize=True))
-    y_off, q_off = run(dataclasses.replace(_CFG_SUB, materialize=False))
+    y_on, q_on = run(dataclasses.replace(_CFG_ONE, materialize=True))
+    y_off, q_off = run(dataclasses.replace(_CFG_ONE, materialize=False))
     np.testing.assert_allclose(np.asarray(q_on), np.asarray(q_off), atol=1e-6)
     np.testing.assert_allclose(np.asarray(y_on), np.asarray(y_off), atol=1e-6)
     assert float(jnp.max(jnp.abs(q_on - q_on[:, :1]))) > 1e-3  # the orientations really move
@@ -329,12 +330,12 @@ def test_materialize_changes_speed_not_results():
 def test_switch_branch_or_select_same_results():
     p0, sp = _cart_problem(3)
     sched = dmp.Schedule(params=sp, steps=jnp.array(_SWITCH_STEPS))
-    run = lambda b: jax.jit(lambda p: dmp.rollout_cartesian(dataclasses.replace(_CFG_SUB, branch=b), p, 0.01, 21,  # noqa: E731
+    run = lambda b: jax.jit(lambda p: dmp.rollout_cartesian(dataclasses.replace(_CFG_ONE, branch=b), p, 0.01, 21,  # noqa: E731
                                                             sched))(p0)
     (y_b, q_b), (y_s, q_s) = run(True), run(False)
     np.testing.assert_allclose(np.asarray(y_s), np.asarray(y_b), atol=1e-6)
     np.testing.assert_allclose(np.asarray(q_s), np.asarray(q_b), atol=1e-6)
-    y_n, _ = jax.jit(lambda p: dmp.rollout_cartesian(_CFG_SUB, p, 0.01, 21))(p0)
+    y_n, _ = jax.jit(lambda p: dmp.rollout_cartesian(_CFG_ONE, p, 0.01, 21))(p0)
     assert float(jnp.max(jnp.abs(y_s - y_n))) > 1e-3  # the schedule really switched
     assert dataclasses.replace(CFG, branch=None).branched() == (jax.default_backend() == "cpu")
     with pytest.raises(ValueError, match="branch"):
@@ -344,7 +345,7 @@ def test_switch_branch_or_select_same_results():
 def test_batched_equals_vmap_with_a_partial_last_chunk():
     probs = jax.vmap(_cart_problem)(jnp.arange(5))
     steps = jnp.array(_SWITCH_STEPS)
-    one = lambda p0, sp: dmp.rollout_cartesian(_CFG_SUB, p0, 0.01, 9, dmp.Schedule(params=sp, steps=steps))
+    one = lambda p0, sp: dmp.rollout_cartesian(_CFG_ONE, p0, 0.01, 9, dmp.Schedule(params=sp, steps=steps))
     y_v, q_v = jax.jit(jax.vmap(one))(*probs)
     y_c, q_c = jax.jit(dmp.batched(one, chunk=2))(*probs)  # chunks of 2, 2 and 1 lanes
     np.testing.assert_allclose(np.asarray(y_c), np.asarray(y_v), atol=1e-6)
