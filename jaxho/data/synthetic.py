@@ -427,6 +427,9 @@ def _check_key(key) -> None:
 def generate(key: jax.Array, cfg: SceneConfig = SceneConfig(), n: int = N_MOTIONS) -> HandoverDataset:
     """Generate ``n`` synthetic handover recordings. Pure; jittable with ``cfg`` and ``n`` static.
 
+    Jit it: ``jax.jit(generate, static_argnums=(1, 2))(key, cfg, n)`` is one compiled call (~3 s for n = 1 on a
+    2-core CPU, compile included); called eagerly it dispatches op by op (~11 s).
+
     Deterministic by ``key``: the i-th motion depends only on (key, i, cfg).
 
     Args:
