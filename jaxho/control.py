@@ -23,6 +23,7 @@ runs a thousand handovers at once.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, Callable, Optional
 
 import jax
@@ -141,6 +142,21 @@ class ControllerState:
     model_params: Any
 
 
+@functools.partial(jax.jit, static_argnums=0)
+def _generic_motions(tcfg: tg.TargetConfig) -> tuple[dmp.QuaternionDMP, dmp.PositionDMP]:
+    """The controller's generic absolute-orientation and relative-position DMPs (their goals get replaced).
+
+    One compiled call, cached per configuration: the DMP fits are hundreds of small ops (~15 s of op-by-op
+    dispatch on a 2-core CPU).
+    """
+    d0 = float(np.linalg.norm(np.asarray(tcfg.robot.rel_pos)))
+    f = jnp.result_type(float)
+    tau = jnp.asarray(1.5, f)
+    rot = tg.absolute_orientation_dmp(tcfg, jnp.asarray(0.3, f), tau)
+    rel = tg.minimum_jerk_dmp(tcfg, jnp.array([0.0, -d0, 0.0], f), jnp.array([0.0, -d0 - 0.1, 0.0], f), tau)
+    return rot, rel
+
+
 class Controller:
     """Builds the pure ``init``/``step``/``run`` functions for one robot, predictor and configuration.
 
@@ -153,15 +169,8 @@ class Controller:
         self.robot = robot
         self.model = model
         self.cfg = cfg
-        # generic constructed motions (Section III-E), computed once; predictions replace their goals. One
-        # compiled call instead of op-by-op dispatch (the DMP fits are hundreds of small ops: ~15 s eagerly on CPU)
-        tcfg = dataclasses.replace(cfg.targets, dmp=cfg.dmp)
-        d0 = float(np.linalg.norm(np.asarray(tcfg.robot.rel_pos)))
-        f = jnp.result_type(float)
-        self._generic_rot, self._generic_rel = jax.jit(lambda beta, tau: (
-            tg.absolute_orientation_dmp(tcfg, beta, tau),
-            tg.minimum_jerk_dmp(tcfg, jnp.array([0.0, -d0, 0.0], f), jnp.array([0.0, -d0 - 0.1, 0.0], f), tau),
-        ))(jnp.asarray(0.3, f), jnp.asarray(1.5, f))
+        # generic constructed motions (Section III-E), computed once; predictions replace their goals
+        self._generic_rot, self._generic_rel = _generic_motions(dataclasses.replace(cfg.targets, dmp=cfg.dmp))
 
     # ------------------------------------------------------------------------------------------ set-up
     def reference(self, q0: Array):
