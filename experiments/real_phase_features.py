@@ -56,7 +56,8 @@ def frame_features(x: np.ndarray, reach: bool) -> np.ndarray:
     t = np.arange(len(x)) * DT
     f = [rh, rw, v, sp[:, None], disp, moved[:, None], t[:, None], _vel(rh, 6), x[:, 0:6] - x[:1, 0:6]]
     if reach:
-        ipk = np.array([int(np.argmax(sp[: i + 1])) for i in range(len(x))])  # frame of the peak so far
+        run = np.maximum.accumulate(sp)  # frame of the peak so far (the first one, as argmax picks it)
+        ipk = np.maximum.accumulate(np.where(np.r_[True, sp[1:] > run[:-1]], np.arange(len(x)), 0))
         pk = sp[ipk]
         path = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(rh, axis=0), axis=1))])
         end = rh[ipk] + (rh[ipk] - rh[0])  # minimum jerk: the peak speed is half-way
