@@ -125,7 +125,7 @@ def run(seed: int = 7, data: str | None = None, motion: int = 0, model_path: Pat
     # the app owns the jit boundary: every set-up and scoring call below is one compiled call, not op-by-op
     # dispatch (eagerly, generate + targets + grasp + metrics took ~30 s of the demo on a 2-core CPU)
     if data is None:
-        ds = synthetic.generate(jax.random.PRNGKey(seed), synthetic.SceneConfig(), 1)
+        ds = jax.jit(synthetic.generate, static_argnums=(1, 2))(jax.random.PRNGKey(seed), synthetic.SceneConfig(), 1)
         lm, L, R, t = ds.landmarks[0], ds.lengths[0], ds.R[0], ds.t[0]
         tau = (ds.lengths - 1) / ds.rate_hz
         y_true = jax.jit(tg.absolute_targets, static_argnums=0)(tg.TargetConfig(), ds.final_hands, tau)[0]

@@ -14,11 +14,12 @@ from jaxho.data.sensor import HAND_RATIO, LANDMARK_ORDER
 
 CFG = synthetic.SceneConfig()
 N = 8
+_gen = jax.jit(synthetic.generate, static_argnums=(1, 2))
 
 
 @pytest.fixture(scope="module")
 def ds():
-    return jax.tree_util.tree_map(np.asarray, synthetic.generate(jax.random.key(0), CFG, N))
+    return jax.tree_util.tree_map(np.asarray, _gen(jax.random.key(0), CFG, N))
 
 
 def test_shapes_and_dtypes(ds):
@@ -51,11 +52,11 @@ def test_padding_and_lengths(ds):
 
 
 def test_deterministic_by_seed_and_independent_of_n(ds):
-    again = synthetic.generate(jax.random.key(0), CFG, N)
+    again = _gen(jax.random.key(0), CFG, N)
     np.testing.assert_array_equal(np.asarray(again.landmarks), ds.landmarks)
-    other = synthetic.generate(jax.random.key(1), CFG, N)
+    other = _gen(jax.random.key(1), CFG, N)
     assert not np.allclose(np.asarray(other.clean), ds.clean)
-    few = synthetic.generate(jax.random.key(0), CFG, 3)  # the same motions: random streams do not depend on n (the compiled
+    few = _gen(jax.random.key(0), CFG, 3)  # the same motions: random streams do not depend on n (the compiled
     # program does, so rounding may differ: the test suite runs XLA at -O0, see conftest.py)
     np.testing.assert_allclose(np.asarray(few.clean), ds.clean[:3], rtol=1e-5, atol=1e-6)
 
@@ -187,7 +188,7 @@ def test_default_size():
 
 def test_float64_mode():
     with jax.enable_x64(True):
-        ds64 = synthetic.generate(jax.random.key(0), CFG, 2)
+        ds64 = jax.jit(synthetic.generate, static_argnums=(1, 2))(jax.random.key(0), CFG, 2)
         assert ds64.landmarks.dtype == jnp.float64 and ds64.clean.dtype == jnp.float64
         assert ds64.R.dtype == jnp.float64
         L = int(ds64.lengths[0])
