@@ -129,7 +129,7 @@ def main(argv=None):
     ccfg = control.ControllerConfig()
     scfg = sim.SimConfig()
     ctrl = control.Controller(robot, sim.with_constant(model), ccfg)
-    ds = synthetic.generate(jax.random.PRNGKey(args.seed), synthetic.SceneConfig(), args.n)
+    ds = jax.jit(synthetic.generate, static_argnums=(1, 2))(jax.random.PRNGKey(args.seed), synthetic.SceneConfig(), args.n)
     res = {"machine": info}
     lat_ctrl = control.Controller(robot, model, ccfg)
     mjx_ccfg = dataclasses.replace(ccfg, ik=dataclasses.replace(ccfg.ik, kinematics="mjx"))
