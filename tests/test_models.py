@@ -252,6 +252,26 @@ def test_fused_kernel_matches_lstm_layer(mm, lstm, x):
     np.testing.assert_allclose(jax.jit(fused.apply)(params, xs), jax.jit(ref.apply)(params, xs), atol=1e-5)
 
 
+@pytest.mark.parametrize("x64", [False, True], ids=["float32", "x64"])
+def test_fused_kernel_lowers_to_triton_for_cuda(x64):
+    """The Pallas kernels, not interpreted, lower to Triton IR for a CUDA GPU on any machine (cross-platform
+    lowering, nothing compiled or run): Pallas' checks on shapes and primitives pass at the benchmark's sizes
+    (T 45, H 256) and tiles, forward and backward, f32 and bf16 matmuls. What this cannot see: Triton's own
+    compilation to PTX (registers, shared memory) happens on the GPU."""
+    from jaxho.models.lstm_fused import lstm_layer_fused
+
+    Tn, Bn, H = 45, 64, 256
+    f32 = jax.ShapeDtypeStruct
+    args = (f32((H, 4 * H), jnp.float32), f32((H, 4 * H), jnp.float32), f32((4 * H,), jnp.float32),
+            f32((Tn, Bn, H), jnp.float32), f32((Bn, H), jnp.float32), f32((Bn, H), jnp.float32))
+    with jax.enable_x64(x64):
+        for mm, (bb, bh, nw) in ((None, (32, 64, 8)), ("bfloat16", (16, 64, 4)), ("bfloat16", (16, 128, None))):
+            loss = lambda *a: jnp.sum(lstm_layer_fused(*a, mm, bb, bh, nw, False) ** 2)
+            text = jax.jit(jax.grad(loss, range(6))).trace(*args).lower(lowering_platforms=("cuda",)).as_text()
+            assert text.count("xla.gpu.triton") == 2, (mm, bb, bh, nw)  # one forward, one backward kernel
+            assert "lstm_fused_fwd" in text and "lstm_fused_bwd" in text
+
+
 def test_bf16_matmul_lstm_close_to_float32(x):
     cfg = dict(LSTM_CFG, n_layers=1)
     m32, params = models.init(cfg, jax.random.key(0))

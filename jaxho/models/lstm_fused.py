@@ -131,8 +131,9 @@ def _bwd_kernel(dhs_ref, act_ref, cs_ref, c0_ref, wt_ref, dz_ref, dh0_ref, dc0_r
 
 
 def _compiler_params(num_warps: int | None):
-    if num_warps is None:
-        return None
+    """Always Triton's parameters: without any, Pallas picks its Mosaic GPU backend on GPUs (jax ≥ 0.10), which
+    would stage the whole (T, block_b, 4H) blocks in shared memory (~7.9 MB at the benchmark's sizes; found by
+    the cross-platform lowering test)."""
     from jax.experimental.pallas import triton as pltriton
 
     return pltriton.CompilerParams(num_warps=num_warps, num_stages=1)
@@ -198,7 +199,7 @@ def lstm_layer_fused(w_x, w_h, b, xs, h0, c0, mm=None, block_b=16, block_h=64, n
     w_x: (d, 4H), w_h: (H, 4H), b: (4H,), xs: (T, B, d), h0, c0: (B, H) → hs: (T, B, H).
     mm: None or "bfloat16" (matmul operands; float32 accumulation, gates and cell state in the compute dtype).
     block_b: sequences per program; block_h: hidden-unit chunk of the in-kernel matmuls (min(block_h, H) is used);
-    num_warps: Triton warps per program (None: Pallas' default); interpret: run the kernels in the Pallas
+    num_warps: Triton warps per program (None: Pallas' Triton default); interpret: run the kernels in the Pallas
     interpreter (any backend). Same values as :func:`jaxho.models.lstm.lstm_layer` to rounding.
     """
     return _fwd(w_x, w_h, b, xs, h0, c0, mm, block_b, block_h, num_warps, interpret)[0]
