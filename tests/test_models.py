@@ -261,9 +261,8 @@ def test_fused_kernel_lowers_to_triton_for_cuda(x64):
     from jaxho.models.lstm_fused import lstm_layer_fused
 
     Tn, Bn, H = 45, 64, 256
-    f32 = jax.ShapeDtypeStruct
-    args = (f32((H, 4 * H), jnp.float32), f32((H, 4 * H), jnp.float32), f32((4 * H,), jnp.float32),
-            f32((Tn, Bn, H), jnp.float32), f32((Bn, H), jnp.float32), f32((Bn, H), jnp.float32))
+    args = tuple(jax.ShapeDtypeStruct(shape, jnp.float32)  # shapes only: nothing is computed
+                 for shape in ((H, 4 * H), (H, 4 * H), (4 * H,), (Tn, Bn, H), (Bn, H), (Bn, H)))
     with jax.enable_x64(x64):
         for mm, (bb, bh, nw) in ((None, (32, 64, 8)), ("bfloat16", (16, 64, 4)), ("bfloat16", (16, 128, None))):
             loss = lambda *a: jnp.sum(lstm_layer_fused(*a, mm, bb, bh, nw, False) ** 2)
