@@ -129,6 +129,16 @@ def make_batch(B: int, seed: int = 0) -> dict:
 # ----------------------------------------------------------------------------------------------------------
 
 
+def check_variant(variant: str) -> None:
+    """Raise ValueError naming ``--variants`` for a name this benchmark does not know."""
+    parts = variant.split("_")
+    ok = variant in ("flax_rnn", "torch_f32", "torch_bf16") or (
+        parts[0] == "jaxho" and len(parts) in (2, 3) and parts[1] in ("f32", "bf16")
+        and (len(parts) == 2 or parts[2] in ("hoist", "perstep", "wave", "layers", "fused")))
+    if not ok:
+        raise ValueError(f"--variants: unknown variant {variant!r}")
+
+
 def jax_train_step(variant: str, batch: dict, unroll: int):
     """(run, compile_seconds) where run() does one timed, synchronised training step."""
     import jax
@@ -138,11 +148,9 @@ def jax_train_step(variant: str, batch: dict, unroll: int):
     from jaxho import models, train
 
     opt = optax.adam(1e-3)
-    if variant.startswith("jaxho_"):  # jaxho_{f32|bf16}[_{hoist|perstep|wave|layers}]: default is per backend
+    check_variant(variant)
+    if variant.startswith("jaxho_"):  # jaxho_{f32|bf16}[_{hoist|perstep|wave|layers|fused}]: default is per backend
         parts = variant.split("_")
-        if parts[1] not in ("f32", "bf16") or len(parts) > 3 or (len(parts) == 3 and parts[2] not in
-                                                                  ("hoist", "perstep", "wave", "layers", "fused")):
-            raise ValueError(f"unknown jax variant {variant!r}")
         sched = parts[2] if len(parts) == 3 else "auto"
         hoist = sched == "hoist" if sched in ("hoist", "perstep") else "auto"
         wavefront = {"wave": True, "layers": False, "hoist": False, "perstep": False, "fused": False}.get(sched, "auto")
@@ -171,8 +179,6 @@ def jax_train_step(variant: str, batch: dict, unroll: int):
         state = train.init_state(model, opt, jax.random.key(0), D_IN)
         dev_batch = train.shard_batch(batch, step.mesh)
         jitted = step.jitted
-    else:
-        raise ValueError(f"unknown jax variant {variant!r}")
     box = {"state": state}
 
     def run():
@@ -359,6 +365,8 @@ def main(argv=None) -> dict:
         except ImportError:
             print("torch not installed: skipping the PyTorch side", file=sys.stderr)
     variants = [v for v in args.variants.split(",") if v]
+    for v in variants:  # before anything compiles
+        check_variant(v)
     if torch is None:
         variants = [v for v in variants if not v.startswith("torch")]
     torch_device = "cuda" if torch is not None and torch.cuda.is_available() else "cpu"
@@ -378,12 +386,17 @@ def main(argv=None) -> dict:
         runs, res = {}, {}
         for v in variants:
             print(f"[B={B}] compiling {v} ...", file=sys.stderr, flush=True)
-            if v.startswith("torch"):
-                run, first = torch_train_step(torch, v, batch, torch_device)
-            else:
-                run, first = jax_train_step(v, batch, args.unroll)
-            for _ in range(args.warmup):
-                run()
+            try:
+                if v.startswith("torch"):
+                    run, first = torch_train_step(torch, v, batch, torch_device)
+                else:
+                    run, first = jax_train_step(v, batch, args.unroll)
+                for _ in range(args.warmup):
+                    run()
+            except Exception as e:  # noqa: BLE001 - a variant that fails to compile is recorded, the others run
+                print(f"[B={B}] {v} failed: {type(e).__name__}: {str(e)[:2000]}", file=sys.stderr, flush=True)
+                result.setdefault("failed", {})[f"{B}/{v}"] = f"{type(e).__name__}: {str(e)[:4000]}"
+                continue
             runs[v] = run
             res[v] = {"compile_or_first_s": first, "samples_s": [], "cpu_samples_s": []}
         for r in range(args.rounds):  # interleaved: every variant sees the same load
