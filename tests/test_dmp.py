@@ -198,9 +198,11 @@ def _cart_scanned(cfg, p0, sp, dt, n_steps):
     return dmp.rollout_cartesian(cfg, p0, dt, n_steps, dmp.Schedule(params=sp, steps=jnp.array(_SWITCH_STEPS)))
 
 
-@functools.partial(jax.jit, static_argnums=(0, 5))
 def _ref_step(cfg, p, ps, qs_, sw, dt):
-    """One output step of the public API: optional switch to ``sw`` = (old, new), then step_* by dt."""
+    """One output step of the public API: optional switch to ``sw`` = (old, new), then step_* by dt.
+
+    Run eagerly, op by op, as a user's Python loop would: 2.5x faster here than compiling it (with and without the
+    switch) for each (cfg, dt) of the test, and the reference shares no compiled code with the scanned rollout."""
     if sw is not None:
         old, p = sw
         ps = dmp.switch_position(cfg, old.pos, p.pos, ps)
@@ -396,19 +398,25 @@ def test_float64_mode_in_subprocess():
         from jaxho import dmp, quat, trajectory as tr
         cfg = dmp.DMPConfig()
         y = tr.minimum_jerk(np.array([0.3, 0, 1.0]), np.array([0.6, 0.2, 0.9]), 1.0, 0.01)
-        assert y.dtype == jnp.float64
-        p = dmp.fit_position(cfg, y, 0.01)
-        r = dmp.rollout_position(cfg, p, 0.01, 300)
-        assert r.dtype == jnp.float64 and float(jnp.linalg.norm(r[-1] - y[-1])) < 1e-3
         q = tr.slerp_minimum_jerk(quat.identity(), quat.from_yaw(1.0), 1.0, 0.01)
-        pq = dmp.fit_quaternion(cfg, q, 0.01)
-        rq = dmp.rollout_quaternion(cfg, pq, 0.01, 300)
+        assert y.dtype == jnp.float64 and q.dtype == jnp.float64
+
+        @jax.jit  # one compile instead of op-by-op dispatch (10 s instead of 24 s here)
+        def fit_and_roll(y, q):
+            p = dmp.fit_position(cfg, y, 0.01)
+            r = dmp.rollout_position(cfg, p, 0.01, 300)
+            pq = dmp.fit_quaternion(cfg, q, 0.01)
+            rq = dmp.rollout_quaternion(cfg, pq, 0.01, 300)
+            s = dmp.switch_quaternion(cfg, pq, pq.replace(goal=quat.from_yaw(-0.5)), dmp.init_quaternion(cfg, pq))
+            # a float32 position part beside a float64 orientation part: each part keeps its own dtype
+            p32 = jax.tree.map(lambda a: jnp.asarray(a, jnp.float32), p).replace(tau=pq.tau)
+            yc, qc = dmp.rollout_cartesian(cfg, dmp.CartesianDMP(pos=p32, rot=pq), 0.01, 20)
+            return r, rq, s, yc, qc
+
+        r, rq, s, yc, qc = fit_and_roll(y, q)
+        assert r.dtype == jnp.float64 and float(jnp.linalg.norm(r[-1] - y[-1])) < 1e-3
         assert rq.dtype == jnp.float64 and float(quat.angle_between(rq[-1], q[-1])) < 2e-3
-        s = dmp.switch_quaternion(cfg, pq, pq.replace(goal=quat.from_yaw(-0.5)), dmp.init_quaternion(cfg, pq))
         assert s.o.dtype == jnp.float64
-        # a float32 position part beside a float64 orientation part: each part keeps its own dtype
-        p32 = jax.tree.map(lambda a: jnp.asarray(a, jnp.float32), p).replace(tau=pq.tau)
-        yc, qc = dmp.rollout_cartesian(cfg, dmp.CartesianDMP(pos=p32, rot=pq), 0.01, 20)
         assert yc.dtype == jnp.float32 and qc.dtype == jnp.float64
         print("ok")
         """
