@@ -9,8 +9,9 @@ end. So the question is whether causal summaries of the speed profile so far tel
 handover point (and about the phase t / h, which ``real_predictors.py --oracle-phase`` showed to be worth
 0.6-1.4 cm at 60-80 %) than the per-frame features the networks already get.
 
-Per frame, "base" (like feature set 2): right hand and wrist, right-hand velocity over 2 and 6 frames, speed,
-displacement and distance moved since frame 0, elapsed time, left wrist and hand displacement. "reach" adds the
+Per frame, "base" is the predictors' feature set 2 (``jaxho.predict.raw_features_np``, velocity lag 2: the four
+keypoints, their velocities and displacements since frame 0, the forearms, elapsed time, and the right hand's
+speed, distance moved and velocity over 6 frames). "reach" adds the
 running peak speed, speed / peak, time since the peak, distance moved at the peak and now / then, path length,
 where the hand was at the peak, and a minimum-jerk end-point extrapolation (assuming the peak was half-way: the
 hand at the peak + the displacement from the first frame to the peak). A gradient-boosted regressor per axis
@@ -33,46 +34,46 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import machine_info  # noqa: E402
 
+from jaxho import predict  # noqa: E402
 from jaxho.data import real  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-DT = 1.0 / 15.0
+DT = predict.DT
+VEL_LAG = 2  # the shipped recipe's (real_predictors.py --vel-lag)
 
 
-def _vel(p: np.ndarray, lag: int) -> np.ndarray:
-    """(T, 3) -> (T, 3) causal difference over min(t, lag) frames, 0 at frame 0."""
-    idx = np.arange(len(p))
-    steps = np.minimum(idx, lag)
-    return (p - p[idx - steps]) / (np.maximum(steps, 1)[:, None] * DT)
+def base_features(xs) -> list[np.ndarray]:
+    """Feature set 2 of the predictors (``jaxho.predict.raw_features_np``, unstandardised, absolute positions)
+    of each (T_i, 12) sequence, in one compiled pass: edge-padded to the longest, which the causal features allow."""
+    n = max(len(x) for x in xs)
+    pad = np.stack([np.pad(np.asarray(x, np.float32), ((0, n - len(x)), (0, 0)), mode="edge") for x in xs])
+    F = predict.raw_features_np(pad, VEL_LAG, feature_set=2)
+    return [f[: len(x)].astype(np.float64) for f, x in zip(F, xs)]
 
 
-def frame_features(x: np.ndarray, reach: bool) -> np.ndarray:
-    """x: (T, 12) finite giver keypoints 7, 8, 14, 15 -> (T, F) causal per-frame features."""
-    rh, rw = x[:, 9:12], x[:, 6:9]
-    v = _vel(rh, 2)
-    sp = np.linalg.norm(v, axis=1)
-    disp = rh - rh[0]
-    moved = np.linalg.norm(disp, axis=1)
-    t = np.arange(len(x)) * DT
-    f = [rh, rw, v, sp[:, None], disp, moved[:, None], t[:, None], _vel(rh, 6), x[:, 0:6] - x[:1, 0:6]]
-    if reach:
-        run = np.maximum.accumulate(sp)  # frame of the peak so far (the first one, as argmax picks it)
-        ipk = np.maximum.accumulate(np.where(np.r_[True, sp[1:] > run[:-1]], np.arange(len(x)), 0))
-        pk = sp[ipk]
-        path = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(rh, axis=0), axis=1))])
-        end = rh[ipk] + (rh[ipk] - rh[0])  # minimum jerk: the peak speed is half-way
-        f += [pk[:, None], (sp / (pk + 1e-6))[:, None], ((np.arange(len(x)) - ipk) * DT)[:, None],
-              moved[ipk][:, None], (moved / (moved[ipk] + 1e-3))[:, None], path[:, None], rh[ipk], end]
-    return np.concatenate(f, axis=1)
+def reach_features(x: np.ndarray, base: np.ndarray) -> np.ndarray:
+    """x: (T, 12) finite giver keypoints 7, 8, 14, 15; base: its (T, 50) :func:`base_features` → (T, 13)."""
+    rh = x[:, predict.RIGHT_HAND]
+    sp = np.linalg.norm(base[:, 12:24][:, predict.RIGHT_HAND], axis=1)  # the velocity block, right hand
+    moved = np.linalg.norm(rh - rh[0], axis=1)
+    run = np.maximum.accumulate(sp)  # frame of the peak so far (the first one, as argmax picks it)
+    ipk = np.maximum.accumulate(np.where(np.r_[True, sp[1:] > run[:-1]], np.arange(len(x)), 0))
+    pk = sp[ipk]
+    path = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(rh, axis=0), axis=1))])
+    end = rh[ipk] + (rh[ipk] - rh[0])  # minimum jerk: the peak speed is half-way
+    return np.concatenate([pk[:, None], (sp / (pk + 1e-6))[:, None], ((np.arange(len(x)) - ipk) * DT)[:, None],
+                           moved[ipk][:, None], (moved / (moved[ipk] + 1e-3))[:, None], path[:, None], rh[ipk], end],
+                          axis=1)
 
 
 def rows(task: real.HandoverTask, idx, reach: bool, every_frame: bool):
     """Feature rows, target points, phases t / h and per-row weights (each motion sums to 1)."""
     X, Y, S, W = [], [], [], []
-    for i in idx:
-        x = np.asarray(task.inputs[i], np.float64)
+    xs = [np.asarray(task.inputs[i], np.float64) for i in idx]
+    for i, x, F in zip(idx, xs, base_features(xs)):
         n = len(x)
-        F = frame_features(x, reach)
+        if reach:
+            F = np.concatenate([F, reach_features(x, F)], axis=1)
         sel = np.arange(n) if every_frame else np.array([real.prefix_length(f, n) - 1 for f in real.FRACTIONS])
         X.append(F[sel])
         Y.append(np.repeat(task.targets[i][None], len(sel), 0))
