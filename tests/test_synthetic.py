@@ -188,7 +188,7 @@ def test_default_size():
 
 def test_float64_mode():
     with jax.enable_x64(True):
-        ds64 = jax.jit(synthetic.generate, static_argnums=(1, 2))(jax.random.key(0), CFG, 2)
+        ds64 = _gen(jax.random.key(0), CFG, 2)  # jit's cache keys on the x64 mode: its own compile
         assert ds64.landmarks.dtype == jnp.float64 and ds64.clean.dtype == jnp.float64
         assert ds64.R.dtype == jnp.float64
         L = int(ds64.lengths[0])
