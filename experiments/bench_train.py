@@ -140,7 +140,8 @@ def check_variant(variant: str) -> None:
 
 
 def jax_train_step(variant: str, batch: dict, unroll: int):
-    """(run, compile_seconds) where run() does one timed, synchronised training step."""
+    """(run, compile_seconds) where run() does one timed, synchronised training step; ``variant`` as checked by
+    :func:`check_variant` (``main`` checks them all before anything compiles)."""
     import jax
     import jax.numpy as jnp
     import optax
@@ -148,7 +149,6 @@ def jax_train_step(variant: str, batch: dict, unroll: int):
     from jaxho import models, train
 
     opt = optax.adam(1e-3)
-    check_variant(variant)
     if variant.startswith("jaxho_"):  # jaxho_{f32|bf16}[_{hoist|perstep|wave|layers|fused}]: default is per backend
         parts = variant.split("_")
         sched = parts[2] if len(parts) == 3 else "auto"
