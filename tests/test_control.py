@@ -94,9 +94,6 @@ def test_planned_absolute_motion_is_smooth(setup):
 
 def test_python_step_with_none_and_bad_sample(setup):
     ctrl, q0, ds = setup["ctrl"], setup["q0"], setup["ds"]
-    s = ctrl.init(q0, ds.R[0], ds.t[0])
-    s, q = ctrl.step(s, None, 0.01)
-    np.testing.assert_allclose(np.asarray(q), np.asarray(q0), atol=1e-6)
     with pytest.raises(ValueError, match="sample"):
         control.Controller.check_sample(np.zeros(11))
     with pytest.raises(ValueError, match="inf"):
@@ -104,16 +101,24 @@ def test_python_step_with_none_and_bad_sample(setup):
     assert control.Controller.check_sample(np.full((4, 3), np.nan)).shape == (12,)
     with pytest.raises(ValueError, match="q0"):
         ctrl.init(q0[:3], ds.R[0], ds.t[0])
-    # the real-time variant (parameters outside the state) gives the same command and state
     s0 = ctrl.init(q0, ds.R[0], ds.t[0])
-    x, has, t = ds.landmarks[0, 3], jnp.asarray(True), jnp.asarray(0.02)
-    s1, q1 = ctrl.tick(s0, x, has, t)
-    params, light = ctrl.split_params(s0)
-    assert light.model_params is None
-    s2, q2 = ctrl.tick_params(params, light, x, has, t)
+
+    @jax.jit  # the three ticks in one compile (eagerly they took 38 s)
+    def ticks(s0, x):
+        _, q_none = ctrl.step(s0, None, 0.01)
+        # the real-time variant (parameters outside the state) gives the same command and state
+        has, t = jnp.asarray(True), jnp.asarray(0.02, s0.q.dtype)
+        s1, q1 = ctrl.tick(s0, x, has, t)
+        params, light = ctrl.split_params(s0)
+        assert light.model_params is None
+        s2, q2 = ctrl.tick_params(params, light, x, has, t)
+        assert s2.model_params is None
+        return q_none, q1, s1.last_pred, q2, s2.last_pred
+
+    q_none, q1, p1, q2, p2 = ticks(s0, ds.landmarks[0, 3])
+    np.testing.assert_allclose(np.asarray(q_none), np.asarray(q0), atol=1e-6)
     np.testing.assert_allclose(np.asarray(q2), np.asarray(q1), atol=1e-6)
-    np.testing.assert_allclose(np.asarray(s2.last_pred), np.asarray(s1.last_pred), atol=1e-6)
-    assert s2.model_params is None
+    np.testing.assert_allclose(np.asarray(p2), np.asarray(p1), atol=1e-6)
 
 
 def test_metrics_on_a_perfect_and_a_late_run():
