@@ -66,9 +66,11 @@ def tick_latency(ctrl, q0, ds, n=600, mjx_ctrl=None):
     return res
 
 
-def three_policies(ctrl, q0, scfg, duration, lm, L, R, t, y_t, y_w, bw, model_params):
+def three_policies(ctrl, q0, scfg, duration, lm, L, R, t, y_t, y_w, bw, model_params, final=False):
     """One handover run three ways (ours, wait-then-move toward ``y_w``, oracle toward ``y_t``) in one vmap;
-    returns the :func:`jaxho.sim.metrics` dict with a leading axis of 3 (in :data:`NAMES` order)."""
+    returns the :func:`jaxho.sim.metrics` dict with a leading axis of 3 (in :data:`NAMES` order), with
+    ``final``: also each run's final joint command ``final_q`` and its final IK targets ``final_targets``
+    (abs_pos, abs_quat, rel_pos, rel_quat)."""
     ccfg = ctrl.cfg
     seqs = jnp.stack([lm, sim.wait_landmarks(lm, L), lm])
     consts = jnp.stack([jnp.zeros_like(y_t), y_w, y_t])
@@ -79,7 +81,11 @@ def three_policies(ctrl, q0, scfg, duration, lm, L, R, t, y_t, y_w, bw, model_pa
 
     def run(seq, y, u, g):
         out = ctrl.run(q0, seq, L, R, t, duration, speed_gate=g, model_params=(model_params, y, u))
-        return sim.metrics(scfg, out, grasp, t_stop, bw, ccfg.control_dt)
+        m = sim.metrics(scfg, out, grasp, t_stop, bw, ccfg.control_dt)
+        if final:
+            s = out["final"]
+            m.update(final_q=s.q, final_targets=ctrl.targets(s, s.rel_quat))
+        return m
 
     return jax.vmap(run)(seqs, consts, use, gates)
 

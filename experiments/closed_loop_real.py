@@ -9,6 +9,11 @@ every motion (``real_predictors.py --fit-all``, as the shipped ones now are), wh
 out-of-sample run pass ``--predictor`` a checkpoint trained on the training split only.
 
     python experiments/closed_loop_real.py --data ../shared/data/dynamic_handover/handovers_dev.npz
+
+``--diagnose`` also looks at the motions where wait-then-move succeeds and ours does not: ours' final tracking
+residual against its own final IK targets, the arm joints it left at a joint limit (less the controller's
+``limit_margin``), and whether a fresh
+``ik.solve_bimanual`` from q_home reaches those same targets (an IK branch problem rather than a prediction one).
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ from _machine import machine_info  # noqa: E402
 from closed_loop_eval import print_table, summarise, three_policies  # noqa: E402
 from real_predictors import trained_on_every_motion  # noqa: E402
 
-from jaxho import control, predict, robots, sim  # noqa: E402
+from jaxho import bimanual, control, ik, kinematics, predict, robots, sim  # noqa: E402
 from jaxho.data import real, targets as tg  # noqa: E402
 from jaxho.demo import precomputed_model, real_scene  # noqa: E402
 from jaxho.shipped import CHECKPOINTS  # noqa: E402
@@ -47,6 +52,9 @@ def main(argv=None):
     ap.add_argument("--n", type=int, default=0, help="at most this many validation motions (0 = all)")
     ap.add_argument("--chunk", type=int, default=32)
     ap.add_argument("--out", default=str(RESULTS / "closed_loop_real.json"))
+    ap.add_argument("--diagnose", action="store_true", help="why ours fails where wait-then-move succeeds")
+    ap.add_argument("--limit-margins", type=lambda v: [float(x) for x in v.split(",")], default=[0.0],
+                    help="ControllerConfig.limit_margin values (rad) run side by side, e.g. 0,0.15")
     args = ap.parse_args(argv)
     if not Path(args.data).exists():
         ap.error(f"--data: no such file or folder: {args.data}")
@@ -75,12 +83,36 @@ def main(argv=None):
 
     robot = robots.load("nextage")
     q0 = jnp.asarray(robot.q_home)
-    ccfg, scfg = control.ControllerConfig(), sim.SimConfig()
-    model = precomputed_model(yseq[0])
-    ctrl = control.Controller(robot, sim.with_constant(model), ccfg)
+    scfg = sim.SimConfig()
+    model = sim.with_constant(precomputed_model(yseq[0]))
     duration = float((Lmax - 1) / 15.0 + scfg.tail)
     f = jnp.float32 if not jax.config.jax_enable_x64 else jnp.float64
-    tau_at = tg.absolute_layout(ccfg.dmp.n_basis).slice("tau").start  # τ's index in the D_a vector
+    res = {"machine": info, "n": len(val), "split": "validation (jaxho.data.real.split_indices defaults)",
+           "predictor": args.predictor, "in_sample": trained_on_every_motion(pr), "by_limit_margin": {}}
+    cast = lambda *arrays: [a if a.dtype.kind == "i" else a.astype(f) for a in arrays]  # noqa: E731
+    for i_m, margin in enumerate(args.limit_margins):  # side by side in one run
+        ctrl = control.Controller(robot, model, control.ControllerConfig(limit_margin=margin))
+        print(f"ControllerConfig(limit_margin={margin})", flush=True)
+        m, wall = closed_loops(ctrl, q0, scfg, duration, args.chunk, cast(lm, Ls, R, t, ytrue, yseq, bw),
+                               final=args.diagnose)
+        table, saved = summarise(m)
+        r = {"wall_s": wall, "table": table, **saved}
+        print_table(table, r)
+        if args.diagnose:
+            r["diagnosis"] = diagnose(robot, q0, ctrl.cfg.limit_margin, m, [int(v) for v in val])
+            print("diagnosis:", json.dumps({k: v for k, v in r["diagnosis"].items() if k != "motions"}), flush=True)
+        res["by_limit_margin"][str(margin)] = r
+        if i_m == 0:
+            res.update(r)  # the first margin's results also at the top level (the layout of earlier runs)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(res, indent=1))
+
+
+def closed_loops(ctrl, q0, scfg, duration, chunk_size, arrays, final=False) -> tuple[dict, float]:
+    """Ours, wait-then-move and the oracle on every motion, ``chunk_size`` motions per compiled call.
+    arrays: (lm, L, R, t, y_true, y_seq, box width) over the motions. Returns per-motion metrics (n, 3, ...;
+    with ``final`` also the final commands and IK targets) and the wall time (s, compile included)."""
+    tau_at = tg.absolute_layout(ctrl.cfg.dmp.n_basis).slice("tau").start  # τ's index in the D_a vector
 
     @jax.jit
     def chunk(lm, L, R, t, y_t, ys, bw):
@@ -88,29 +120,59 @@ def main(argv=None):
             # wait-then-move: the predictor's goal after the last sample (the hand the giver holds out), τ of the
             # synthetic baseline; the third-order DMP is time-scale invariant, so only the τ entry changes
             y_w = ys[L - 1].at[tau_at].set(scfg.wait_tau)
-            return three_policies(ctrl, q0, scfg, duration, lm, L, R, t, y_t, y_w, bw, ys)
+            return three_policies(ctrl, q0, scfg, duration, lm, L, R, t, y_t, y_w, bw, ys, final=final)
 
         return jax.vmap(one)(lm, L, R, t, y_t, ys, bw)
 
     ms, t0 = [], time.perf_counter()
-    n = len(val)
-    for i in range(0, n, args.chunk):
-        sl = slice(i, min(n, i + args.chunk))
-        pad = args.chunk - (sl.stop - sl.start)  # keep one compiled shape
-        take = lambda a: jnp.asarray(np.concatenate([a[sl], np.repeat(a[sl][-1:], pad, 0)]))
-        m = chunk(take(lm).astype(f), jnp.asarray(np.concatenate([Ls[sl], np.repeat(Ls[sl][-1:], pad)])),
-                  take(R).astype(f), take(t).astype(f), take(ytrue).astype(f), take(yseq).astype(f), take(bw).astype(f))
+    n = len(arrays[0])
+    for i in range(0, n, chunk_size):
+        sl = slice(i, min(n, i + chunk_size))
+        pad = chunk_size - (sl.stop - sl.start)  # keep one compiled shape
+        m = chunk(*(jnp.asarray(np.concatenate([a[sl], np.repeat(a[sl][-1:], pad, 0)])) for a in arrays))
         ms.append(jax.tree_util.tree_map(lambda a: np.asarray(a)[: sl.stop - sl.start], m))
-        el = time.perf_counter() - t0
-        print(f"  {sl.stop}/{n} motions ({el:.0f} s incl. compile)", flush=True)
-    wall = time.perf_counter() - t0
-    m = {k: np.concatenate([c[k] for c in ms]) for k in ms[0]}
-    table, saved = summarise(m)
-    res = {"machine": info, "n": n, "split": "validation (jaxho.data.real.split_indices defaults)",
-           "predictor": args.predictor, "wall_s": wall, "table": table, **saved}
-    print_table(table, res)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(res, indent=1))
+        print(f"  {sl.stop}/{n} motions ({time.perf_counter() - t0:.0f} s incl. compile)", flush=True)
+    return jax.tree_util.tree_map(lambda *c: np.concatenate(c), *ms), time.perf_counter() - t0
+
+
+def diagnose(robot, q0, limit_margin, m, names) -> dict:
+    """The motions where only wait-then-move succeeded, from the scored runs' final states (``final=True``):
+    ours' tracking residual (abs, rel position, m) against its own final IK targets, its arm joints within 1 mrad
+    of a limit (less ``limit_margin``: where the commands stop), and the residual of a fresh solve from q_home
+    to the same targets."""
+    sel = np.where(m["success"][:, 1] & ~m["success"][:, 0])[0]
+    out = {"wait_only": int(len(sel)), "ours_never_ready": int(np.sum(~np.isfinite(m["time_to_ready"][sel, 0])))}
+    if len(sel) == 0:
+        return out
+    arm = np.asarray(robot.arm_qpos_flat)
+    lo, hi = np.asarray(robot.q_low)[arm], np.asarray(robot.q_high)[arm]
+    margin = np.minimum(limit_margin, 0.5 * (hi - lo))
+    lo, hi = lo + margin, hi - margin
+
+    @jax.jit
+    def check(q, tgt):
+        def one(q, tgt):
+            p = kinematics.ee_poses(robot, q)
+            got = bimanual.absolute_relative(p[0], p[1])
+            _, fresh = ik.solve_bimanual(robot, q0, *tgt)
+            return jnp.stack([jnp.linalg.norm(got[0] - tgt[0]), jnp.linalg.norm(got[2] - tgt[2])]), fresh.pos_err
+
+        return jax.vmap(one)(q, tgt)
+
+    q = m["final_q"][sel, 0]
+    resid, fresh = (np.asarray(a) for a in check(jnp.asarray(q), tuple(jnp.asarray(a[sel, 0]) for a in m["final_targets"])))
+    at_limit = (q[:, arm] <= lo + 1e-3) | (q[:, arm] >= hi - 1e-3)
+    stuck = resid.max(-1) > 0.01
+    out.update({
+        "ours_tracking_residual_over_1cm": int(stuck.sum()),
+        "of_those_with_an_arm_joint_at_a_limit": int(np.sum(stuck & at_limit.any(-1))),
+        "of_those_solved_from_q_home_to_1mm": int(np.sum(stuck & (fresh.max(-1) < 1e-3))),
+        "motions": [{"motion": names[j], "ours_time_to_ready_s": float(m["time_to_ready"][j, 0]),
+                     "tracking_residual_m": resid[k].round(4).tolist(),
+                     "joints_at_limit": [int(arm[i]) for i in np.where(at_limit[k])[0]],
+                     "fresh_solve_residual_m": fresh[k].round(5).tolist()} for k, j in enumerate(sel)],
+    })
+    return out
 
 
 if __name__ == "__main__":

@@ -44,7 +44,11 @@ class ControllerConfig:
     control_dt: control period (s); sensor_dt: landmark period (s, 15 Hz); speed_gate: publish threshold on the
     hand speed (m/s); speed_smoothing: EMA factor of the hand positions used for the gate (0 = raw);
     ik_iters: warm-started IK iterations per tick; v_max (rad/s), a_max (rad/s²): joint limits;
-    tau_range, s_range: clamps on predicted τ and s; goal_low/goal_high: workspace box for predicted goals.
+    tau_range, s_range: clamps on predicted τ and s; goal_low/goal_high: workspace box for predicted goals;
+    limit_margin: joint commands stay this far (rad) inside the joint limits (0: up to the limits). A limit can
+    be a near-singular configuration (the Nextage's elbow range ends at the straight arm): a far goal stretches
+    the arm onto it, and the warm-started tracker can stay there when the goal comes back within reach
+    (``experiments/closed_loop_real.py --diagnose``; 0.15 rad frees those arms but shortens the reach).
     """
 
     control_dt: float = 0.01
@@ -60,6 +64,7 @@ class ControllerConfig:
     beta_max: float = 1.2
     goal_low: tuple[float, float, float] = (0.15, -0.5, 0.7)
     goal_high: tuple[float, float, float] = (0.8, 0.5, 1.4)
+    limit_margin: float = 0.0
     dmp: dmp.DMPConfig = dmp.DMPConfig(max_dt=0.01)
     ik: ik.IKConfig = ik.IKConfig()
     targets: tg.TargetConfig = tg.TargetConfig()
@@ -69,6 +74,8 @@ class ControllerConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be positive, got {v!r}")
+        if not (np.isfinite(self.limit_margin) and self.limit_margin >= 0):
+            raise ValueError(f"limit_margin must be a finite number >= 0, got {self.limit_margin!r}")
         if not 0.0 <= self.speed_smoothing < 1.0:
             raise ValueError(f"speed_smoothing must be in [0, 1), got {self.speed_smoothing!r}")
         if self.sensor_dt < self.control_dt:
@@ -347,15 +354,18 @@ class Controller:
         return s2.replace(model_params=None), q
 
     def limit(self, q: Array, qd: Array, q_des: Array) -> tuple[Array, Array]:
-        """Joint position, velocity and acceleration limits; a non-finite target holds the last command."""
+        """Joint position (less ``cfg.limit_margin``), velocity and acceleration limits; a non-finite target holds
+        the last command."""
         cfg = self.cfg
         dt = cfg.control_dt
         q_des = jnp.where(jnp.all(jnp.isfinite(q_des)), q_des, q)
         v = jnp.clip((q_des - q) / dt, -cfg.v_max, cfg.v_max)
         v = jnp.clip(v, qd - cfg.a_max * dt, qd + cfg.a_max * dt)
-        lo = jnp.asarray(self.robot.q_low, q.dtype)
-        hi = jnp.asarray(self.robot.q_high, q.dtype)
-        q_new = jnp.clip(q + v * dt, lo, hi)
+        lo0, hi0 = jnp.asarray(self.robot.q_low, q.dtype), jnp.asarray(self.robot.q_high, q.dtype)
+        m = jnp.minimum(jnp.asarray(cfg.limit_margin, q.dtype), 0.5 * (hi0 - lo0))
+        # a joint already inside the margin (a start there) may move inwards, never further out
+        q_new = jnp.clip(q + v * dt, jnp.minimum(lo0 + m, q), jnp.maximum(hi0 - m, q))
+        q_new = jnp.clip(q_new, lo0, hi0)
         return q_new, (q_new - q) / dt
 
     # ------------------------------------------------------------------------------------------ closed loop

@@ -121,6 +121,30 @@ def test_python_step_with_none_and_bad_sample(setup):
     np.testing.assert_allclose(np.asarray(p2), np.asarray(p1), atol=1e-6)
 
 
+def test_limit_margin_keeps_commands_inside_the_limits(setup):
+    """ControllerConfig.limit_margin: commands pushed outwards stop that far inside the limits (mid-range for a
+    narrower range); a joint that starts inside the margin never moves further out; 0 reaches the limits."""
+    robot, m = setup["robot"], 0.1
+    lo, hi = np.asarray(robot.q_low), np.asarray(robot.q_high)
+    for margin in (m, 0.0):
+        ctrl = control.Controller(robot, sim.constant_model(setup["y"][0]), control.ControllerConfig(limit_margin=margin))
+        limit = jax.jit(ctrl.limit)
+        stop = np.minimum(margin, 0.5 * (hi - lo))
+        for push, bound in ((hi + 1.0, hi - stop), (lo - 1.0, lo + stop)):
+            q, qd = jnp.asarray(robot.q_home), jnp.zeros(robot.nq)
+            for _ in range(400):  # 4 s at ≤ 2 rad/s: every joint arrives
+                q, qd = limit(q, qd, jnp.asarray(push))
+            np.testing.assert_allclose(np.asarray(q), bound, atol=1e-5)
+        if margin:  # a start inside the margin band: no step outwards, inwards at the rate limits
+            q0 = jnp.asarray(hi - 0.02)
+            q1, _ = limit(q0, jnp.zeros(robot.nq), jnp.asarray(hi + 1.0))
+            assert np.all(np.asarray(q1) <= np.asarray(q0) + 1e-7)
+            q2, _ = limit(q0, jnp.zeros(robot.nq), jnp.asarray(lo))
+            assert np.all(np.asarray(q2) < np.asarray(q0)) and np.all(np.asarray(q0 - q2) <= 20.0 * 0.01**2 + 1e-6)
+    with pytest.raises(ValueError, match="limit_margin"):
+        control.ControllerConfig(limit_margin=-0.1)
+
+
 def test_metrics_on_a_perfect_and_a_late_run():
     n, dt = 200, 0.01
     t = np.arange(n) * dt
