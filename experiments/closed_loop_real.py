@@ -99,7 +99,7 @@ def main(argv=None):
         r = {"wall_s": wall, "table": table, **saved}
         print_table(table, r)
         if args.diagnose:
-            r["diagnosis"] = diagnose(robot, q0, ctrl.cfg.limit_margin, m, [int(v) for v in val])
+            r["diagnosis"] = diagnose(ctrl, q0, m, [int(v) for v in val])
             print("diagnosis:", json.dumps({k: v for k, v in r["diagnosis"].items() if k != "motions"}), flush=True)
         res["by_limit_margin"][str(margin)] = r
         if i_m == 0:
@@ -135,19 +135,18 @@ def closed_loops(ctrl, q0, scfg, duration, chunk_size, arrays, final=False) -> t
     return jax.tree_util.tree_map(lambda *c: np.concatenate(c), *ms), time.perf_counter() - t0
 
 
-def diagnose(robot, q0, limit_margin, m, names) -> dict:
+def diagnose(ctrl, q0, m, names) -> dict:
     """The motions where only wait-then-move succeeded, from the scored runs' final states (``final=True``):
     ours' tracking residual (abs, rel position, m) against its own final IK targets, its arm joints within 1 mrad
-    of a limit (less ``limit_margin``: where the commands stop), and the residual of a fresh solve from q_home
+    of where the commands stop (``Controller.command_limits``), and the residual of a fresh solve from q_home
     to the same targets."""
     sel = np.where(m["success"][:, 1] & ~m["success"][:, 0])[0]
     out = {"wait_only": int(len(sel)), "ours_never_ready": int(np.sum(~np.isfinite(m["time_to_ready"][sel, 0])))}
     if len(sel) == 0:
         return out
+    robot = ctrl.robot
     arm = np.asarray(robot.arm_qpos_flat)
-    lo, hi = np.asarray(robot.q_low)[arm], np.asarray(robot.q_high)[arm]
-    margin = np.minimum(limit_margin, 0.5 * (hi - lo))
-    lo, hi = lo + margin, hi - margin
+    lo, hi = (a[arm] for a in ctrl.command_limits())
 
     @jax.jit
     def check(q, tgt):

@@ -353,6 +353,13 @@ class Controller:
         s2, q = self.tick(s.replace(model_params=params), sample, has, t)
         return s2.replace(model_params=None), q
 
+    def command_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) (nq,) where the joint commands stop: the joint limits less ``cfg.limit_margin`` (the
+        mid-range where a range is narrower than twice the margin)."""
+        lo, hi = np.asarray(self.robot.q_low, np.float64), np.asarray(self.robot.q_high, np.float64)
+        m = np.minimum(self.cfg.limit_margin, 0.5 * (hi - lo))
+        return lo + m, hi - m
+
     def limit(self, q: Array, qd: Array, q_des: Array) -> tuple[Array, Array]:
         """Joint position (less ``cfg.limit_margin``), velocity and acceleration limits; a non-finite target holds
         the last command."""
@@ -361,11 +368,10 @@ class Controller:
         q_des = jnp.where(jnp.all(jnp.isfinite(q_des)), q_des, q)
         v = jnp.clip((q_des - q) / dt, -cfg.v_max, cfg.v_max)
         v = jnp.clip(v, qd - cfg.a_max * dt, qd + cfg.a_max * dt)
-        lo0, hi0 = jnp.asarray(self.robot.q_low, q.dtype), jnp.asarray(self.robot.q_high, q.dtype)
-        m = jnp.minimum(jnp.asarray(cfg.limit_margin, q.dtype), 0.5 * (hi0 - lo0))
+        lo, hi = (jnp.asarray(a, q.dtype) for a in self.command_limits())
         # a joint already inside the margin (a start there) may move inwards, never further out
-        q_new = jnp.clip(q + v * dt, jnp.minimum(lo0 + m, q), jnp.maximum(hi0 - m, q))
-        q_new = jnp.clip(q_new, lo0, hi0)
+        q_new = jnp.clip(q + v * dt, jnp.minimum(lo, q), jnp.maximum(hi, q))
+        q_new = jnp.clip(q_new, jnp.asarray(self.robot.q_low, q.dtype), jnp.asarray(self.robot.q_high, q.dtype))
         return q_new, (q_new - q) / dt
 
     # ------------------------------------------------------------------------------------------ closed loop

@@ -130,6 +130,7 @@ def test_limit_margin_keeps_commands_inside_the_limits(setup):
         ctrl = control.Controller(robot, sim.constant_model(setup["y"][0]), control.ControllerConfig(limit_margin=margin))
         limit = jax.jit(ctrl.limit)
         stop = np.minimum(margin, 0.5 * (hi - lo))
+        np.testing.assert_allclose(np.stack(ctrl.command_limits()), np.stack([lo + stop, hi - stop]))
         for push, bound in ((hi + 1.0, hi - stop), (lo - 1.0, lo + stop)):
             q, qd = jnp.asarray(robot.q_home), jnp.zeros(robot.nq)
             for _ in range(400):  # 4 s at ≤ 2 rad/s: every joint arrives
