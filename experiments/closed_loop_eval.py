@@ -33,11 +33,12 @@ RESULTS = Path(__file__).resolve().parent / "results"
 NAMES = ("ours", "wait-then-move", "oracle")
 
 
-def tick_latency(ctrl, q0, ds, n=600, mjx_ctrl=None):
+def tick_latency(ctrl, q0, ds, n=600, mjx_ctrl=None, others=None):
     """Median / p99 of one jitted control tick (prediction + switch + integration + IK), batch 1, this device:
     the real-time form ``Controller.tick_params`` (model parameters outside the state) and, for reference, the
     plain ``Controller.tick`` (state with the parameters), interleaved in one run; with ``mjx_ctrl`` (the same
-    controller with ``IKConfig(kinematics="mjx")``) also its ``tick_params``, interleaved."""
+    controller with ``IKConfig(kinematics="mjx")``) also its ``tick_params``, and ``tick_params`` of each of
+    ``others`` ({name: controller}), interleaved."""
     def real_time(c, s):
         params, light = c.split_params(s)
         return jax.jit(c.tick_params), lambda st, *a: (params, st, *a), light
@@ -46,6 +47,8 @@ def tick_latency(ctrl, q0, ds, n=600, mjx_ctrl=None):
     fns = {"tick_params": real_time(ctrl, s), "tick": (jax.jit(ctrl.tick), lambda st, *a: (st, *a), s)}
     if mjx_ctrl is not None:
         fns["tick_params_mjx"] = real_time(mjx_ctrl, mjx_ctrl.init(q0, ds.R[0], ds.t[0]))
+    for name, c in (others or {}).items():
+        fns[f"tick_params_{name}"] = real_time(c, c.init(q0, ds.R[0], ds.t[0]))
     state = {k: v[2] for k, v in fns.items()}
     ts = {k: [] for k in fns}
     for k in range(n):
@@ -63,6 +66,8 @@ def tick_latency(ctrl, q0, ds, n=600, mjx_ctrl=None):
     res = {**out["tick_params"], "ik_kinematics": ctrl.cfg.ik.kinematics, "plain_tick": out["tick"]}
     if "tick_params_mjx" in out:
         res["tick_params_mjx_kinematics"] = out["tick_params_mjx"]
+    for name in others or {}:
+        res[f"tick_params_{name}"] = out[f"tick_params_{name}"]
     return res
 
 
@@ -82,6 +87,7 @@ def three_policies(ctrl, q0, scfg, duration, lm, L, R, t, y_t, y_w, bw, model_pa
     def run(seq, y, u, g):
         out = ctrl.run(q0, seq, L, R, t, duration, speed_gate=g, model_params=(model_params, y, u))
         m = sim.metrics(scfg, out, grasp, t_stop, bw, ccfg.control_dt)
+        m["n_reseeds"] = out["n_reseeds"][-1]
         if final:
             s = out["final"]
             m.update(final_q=s.q, final_targets=ctrl.targets(s, s.rel_quat))
@@ -102,6 +108,7 @@ def summarise(m: dict) -> tuple[dict, dict]:
             "median_peak_joint_velocity": float(np.median(m["peak_joint_velocity"][:, j])),
             "median_rms_jerk": float(np.median(m["rms_jerk"][:, j])),
             "median_switches": float(np.median(m["n_switches"][:, j])),
+            "reseeded_rate": float(np.mean(m["n_reseeds"][:, j] > 0)),
         }
     both = np.isfinite(m["time_to_ready"][:, 0]) & np.isfinite(m["time_to_ready"][:, 1])
     saved = m["time_to_ready"][both, 1] - m["time_to_ready"][both, 0]
@@ -110,11 +117,11 @@ def summarise(m: dict) -> tuple[dict, dict]:
 
 
 def print_table(table: dict, res: dict) -> None:
-    print("\n| policy | success | median time to ready after stop (s) | median pos err at stop (m) | clear | median RMS jerk | switches |")
-    print("|---|---|---|---|---|---|---|")
+    print("\n| policy | success | median time to ready after stop (s) | median pos err at stop (m) | clear | median RMS jerk | switches | re-seeded |")
+    print("|---|---|---|---|---|---|---|---|")
     for name, r in table.items():
         print(f"| {name} | {r['success_rate']:.1%} | {r['median_time_to_ready_s']:+.2f} | {r['median_pos_err_at_stop_m']:.3f} | "
-              f"{r['clear_rate']:.1%} | {r['median_rms_jerk']:.0f} | {r['median_switches']:.0f} |")
+              f"{r['clear_rate']:.1%} | {r['median_rms_jerk']:.0f} | {r['median_switches']:.0f} | {r['reseeded_rate']:.1%} |")
     print(f"time saved against wait-then-move (median over {res['time_saved_n']}): {res['time_saved_vs_wait_median_s']}")
 
 
@@ -125,6 +132,9 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=1234, help="data seed (not the training seed 0)")
     ap.add_argument("--duration", type=float, default=6.0, help="simulated seconds per handover (≥ longest + tail)")
     ap.add_argument("--latency-only", action="store_true")
+    ap.add_argument("--reseed-ticks", type=lambda v: [int(x) for x in v.split(",")], default=None,
+                    help="ControllerConfig.reseed_ticks values run side by side (closed loops and tick latency); "
+                         "the first is the headline")
     ap.add_argument("--out", default=str(RESULTS / "closed_loop_eval.json"))
     args = ap.parse_args(argv)
     info = machine_info()
@@ -133,13 +143,16 @@ def main(argv=None):
     q0 = jnp.asarray(robot.q_home)
     _, model, _ = _models(CKPT / "synthetic_absrel_lstm")
     ccfg = control.ControllerConfig()
+    variants = [dataclasses.replace(ccfg, reseed_ticks=r) for r in (args.reseed_ticks or [ccfg.reseed_ticks])]
+    ccfg = variants[0]
     scfg = sim.SimConfig()
-    ctrl = control.Controller(robot, sim.with_constant(model), ccfg)
     ds = jax.jit(synthetic.generate, static_argnums=(1, 2))(jax.random.PRNGKey(args.seed), synthetic.SceneConfig(), args.n)
     res = {"machine": info}
     lat_ctrl = control.Controller(robot, model, ccfg)
     mjx_ccfg = dataclasses.replace(ccfg, ik=dataclasses.replace(ccfg.ik, kinematics="mjx"))
-    res["tick_latency"] = tick_latency(lat_ctrl, q0, ds, mjx_ctrl=control.Controller(robot, model, mjx_ccfg))
+    others = {f"reseed_ticks_{c.reseed_ticks}": control.Controller(robot, model, c) for c in variants[1:]}
+    res["tick_latency"] = tick_latency(lat_ctrl, q0, ds, mjx_ctrl=control.Controller(robot, model, mjx_ccfg),
+                                       others=others)
     print("tick latency:", res["tick_latency"], flush=True)
     if args.latency_only:
         Path(args.out).write_text(json.dumps(res, indent=1))
@@ -148,11 +161,26 @@ def main(argv=None):
     tau = (ds.lengths - 1) / ds.rate_hz
     y_true = tg.absolute_targets(tcfg, ds.final_hands, tau)
 
+    for i_v, c in enumerate(variants):  # side by side in one run; the first at the top level
+        print(f"ControllerConfig(reseed_ticks={c.reseed_ticks})", flush=True)
+        r = closed_loops(control.Controller(robot, sim.with_constant(model), c), q0, scfg, args, ds, y_true, tcfg,
+                         model.params)
+        print_table(r["table"], r)
+        if i_v == 0:
+            res.update(r)
+        if len(variants) > 1:
+            res.setdefault("by_reseed_ticks", {})[str(c.reseed_ticks)] = r
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(res, indent=1))
+
+
+def closed_loops(ctrl, q0, scfg, args, ds, y_true, tcfg, params) -> dict:
+    """The three policies on ``args.n`` handovers, ``args.chunk`` per compiled call: the summary and timing."""
     @jax.jit
     def chunk(lm, L, R, t, y_t, bw):
         def one(lm, L, R, t, y_t, bw):
             y_w = sim.wait_inputs(lm, L, R, t, tcfg, scfg.wait_tau)
-            return three_policies(ctrl, q0, scfg, args.duration, lm, L, R, t, y_t, y_w, bw, model.params)
+            return three_policies(ctrl, q0, scfg, args.duration, lm, L, R, t, y_t, y_w, bw, params)
 
         return jax.vmap(one)(lm, L, R, t, y_t, bw)
 
@@ -168,10 +196,7 @@ def main(argv=None):
     wall = time.perf_counter() - t0
     m = {k: np.concatenate([c[k] for c in ms]) for k in ms[0]}
     table, saved = summarise(m)
-    res.update({"n": args.n, "wall_s": wall, "handovers_per_s": args.n / wall, "table": table, **saved})
-    print_table(table, res)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(res, indent=1))
+    return {"n": args.n, "wall_s": wall, "handovers_per_s": args.n / wall, "table": table, **saved}
 
 
 if __name__ == "__main__":

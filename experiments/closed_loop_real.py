@@ -55,6 +55,9 @@ def main(argv=None):
     ap.add_argument("--diagnose", action="store_true", help="why ours fails where wait-then-move succeeds")
     ap.add_argument("--limit-margins", type=lambda v: [float(x) for x in v.split(",")], default=[0.0],
                     help="ControllerConfig.limit_margin values (rad) run side by side, e.g. 0,0.15")
+    ap.add_argument("--reseed-ticks", type=lambda v: [int(x) for x in v.split(",")],
+                    default=[control.ControllerConfig().reseed_ticks],
+                    help="ControllerConfig.reseed_ticks values run side by side (each with every margin), e.g. 0,10")
     args = ap.parse_args(argv)
     if not Path(args.data).exists():
         ap.error(f"--data: no such file or folder: {args.data}")
@@ -88,11 +91,14 @@ def main(argv=None):
     duration = float((Lmax - 1) / 15.0 + scfg.tail)
     f = jnp.float32 if not jax.config.jax_enable_x64 else jnp.float64
     res = {"machine": info, "n": len(val), "split": "validation (jaxho.data.real.split_indices defaults)",
-           "predictor": args.predictor, "in_sample": trained_on_every_motion(pr), "by_limit_margin": {}}
+           "predictor": args.predictor, "in_sample": trained_on_every_motion(pr), "by_limit_margin": {},
+           "by_config": {}}
     cast = lambda *arrays: [a if a.dtype.kind == "i" else a.astype(f) for a in arrays]  # noqa: E731
-    for i_m, margin in enumerate(args.limit_margins):  # side by side in one run
-        ctrl = control.Controller(robot, model, control.ControllerConfig(limit_margin=margin))
-        print(f"ControllerConfig(limit_margin={margin})", flush=True)
+    configs = [dict(limit_margin=m, reseed_ticks=r) for r in args.reseed_ticks for m in args.limit_margins]
+    for i_m, kw in enumerate(configs):  # side by side in one run
+        ctrl = control.Controller(robot, model, control.ControllerConfig(**kw))
+        name = ",".join(f"{k}={v}" for k, v in kw.items())
+        print(f"ControllerConfig({name})", flush=True)
         m, wall = closed_loops(ctrl, q0, scfg, duration, args.chunk, cast(lm, Ls, R, t, ytrue, yseq, bw),
                                final=args.diagnose)
         table, saved = summarise(m)
@@ -101,7 +107,9 @@ def main(argv=None):
         if args.diagnose:
             r["diagnosis"] = diagnose(ctrl, q0, m, [int(v) for v in val])
             print("diagnosis:", json.dumps({k: v for k, v in r["diagnosis"].items() if k != "motions"}), flush=True)
-        res["by_limit_margin"][str(margin)] = r
+        res["by_config"][name] = r
+        if kw["reseed_ticks"] == args.reseed_ticks[0]:
+            res["by_limit_margin"][str(kw["limit_margin"])] = r
         if i_m == 0:
             res.update(r)  # the first margin's results also at the top level (the layout of earlier runs)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -141,7 +149,9 @@ def diagnose(ctrl, q0, m, names) -> dict:
     of where the commands stop (``Controller.command_limits``), and the residual of a fresh solve from q_home
     to the same targets."""
     sel = np.where(m["success"][:, 1] & ~m["success"][:, 0])[0]
-    out = {"wait_only": int(len(sel)), "ours_never_ready": int(np.sum(~np.isfinite(m["time_to_ready"][sel, 0])))}
+    out = {"wait_only": int(len(sel)), "ours_never_ready": int(np.sum(~np.isfinite(m["time_to_ready"][sel, 0]))),
+           "ours_motions_with_a_reseed": int(np.sum(m["n_reseeds"][:, 0] > 0)),
+           "oracle_motions_with_a_reseed": int(np.sum(m["n_reseeds"][:, 2] > 0))}
     if len(sel) == 0:
         return out
     robot = ctrl.robot
@@ -154,12 +164,14 @@ def diagnose(ctrl, q0, m, names) -> dict:
             p = kinematics.ee_poses(robot, q)
             got = bimanual.absolute_relative(p[0], p[1])
             _, fresh = ik.solve_bimanual(robot, q0, *tgt)
-            return jnp.stack([jnp.linalg.norm(got[0] - tgt[0]), jnp.linalg.norm(got[2] - tgt[2])]), fresh.pos_err
+            q1, _ = ik.track_bimanual(robot, q, *tgt, n_iters=ctrl.cfg.ik_iters, cfg=ctrl.cfg.ik)
+            return (jnp.stack([jnp.linalg.norm(got[0] - tgt[0]), jnp.linalg.norm(got[2] - tgt[2])]), fresh.pos_err,
+                    jnp.max(jnp.abs(q1 - q)))
 
         return jax.vmap(one)(q, tgt)
 
     q = m["final_q"][sel, 0]
-    resid, fresh = (np.asarray(a) for a in check(jnp.asarray(q), tuple(jnp.asarray(a[sel, 0]) for a in m["final_targets"])))
+    resid, fresh, step = (np.asarray(a) for a in check(jnp.asarray(q), tuple(jnp.asarray(a[sel, 0]) for a in m["final_targets"])))
     at_limit = (q[:, arm] <= lo + 1e-3) | (q[:, arm] >= hi - 1e-3)
     stuck = resid.max(-1) > 0.01
     out.update({
@@ -169,7 +181,8 @@ def diagnose(ctrl, q0, m, names) -> dict:
         "motions": [{"motion": names[j], "ours_time_to_ready_s": float(m["time_to_ready"][j, 0]),
                      "tracking_residual_m": resid[k].round(4).tolist(),
                      "joints_at_limit": [int(arm[i]) for i in np.where(at_limit[k])[0]],
-                     "fresh_solve_residual_m": fresh[k].round(5).tolist()} for k, j in enumerate(sel)],
+                     "fresh_solve_residual_m": fresh[k].round(5).tolist(),
+                     "tracker_step_rad": float(step[k]), "n_reseeds": int(m["n_reseeds"][j, 0])} for k, j in enumerate(sel)],
     })
     return out
 

@@ -12,9 +12,9 @@ One pure step function per control tick::
 4. every published prediction switches the running DMPs (Eqs. 8-9 and the positional formula): absolute
    position, absolute orientation (goal yaw(β) ∗ q_grip), relative position (goal (0, −s, 0) in the object's yaw
    frame); the relative orientation stays constant;
-5. the DMPs are integrated to the next tick, the absolute/relative poses go through a warm-started dual-arm IK,
-   and the joint command respects position, velocity and acceleration limits. A non-finite IK result is never
-   sent: the previous command is held.
+5. the DMPs are integrated to the next tick, the absolute/relative poses go through a warm-started dual-arm IK
+   (re-seeded from q_home when it stalls in a local minimum), and the joint command respects position, velocity
+   and acceleration limits. A non-finite IK result is never sent: the previous command is held.
 
 The whole closed loop over a recorded landmark sequence is one jittable function (:func:`run`), so ``vmap``
 runs a thousand handovers at once.
@@ -47,8 +47,16 @@ class ControllerConfig:
     tau_range, s_range: clamps on predicted τ and s; goal_low/goal_high: workspace box for predicted goals;
     limit_margin: joint commands stay this far (rad) inside the joint limits (0: up to the limits). A limit can
     be a near-singular configuration (the Nextage's elbow range ends at the straight arm): a far goal stretches
-    the arm onto it, and the warm-started tracker can stay there when the goal comes back within reach
-    (``experiments/closed_loop_real.py --diagnose``; 0.15 rad frees those arms but shortens the reach).
+    the arm onto it, and the warm-started tracker alone can stay there when the goal comes back within reach
+    (``experiments/closed_loop_real.py --diagnose``; 0.15 rad frees those arms but shortens the reach; the
+    re-seeding below frees them without).
+    reseed_ticks: re-seeding of a stalled tracker (0: off). A tick stalls when the IK position residual
+    (absolute or relative, after the tick's warm-started iterations) exceeds ``reseed_dist`` (m): the tracker is
+    in a local minimum, typically a limit at a singular configuration. After ``reseed_ticks`` stalled ticks in a
+    row a second IK iterate starts from q_home (arm joints) and is tracked alongside for up to ``reseed_search``
+    ticks; once its residual is below ``reseed_dist`` and half the stalled one, the commands follow it (at the
+    velocity and acceleration limits) until they are within ``reseed_tol`` (rad) of it, then tracking goes on
+    from the command.
     """
 
     control_dt: float = 0.01
@@ -65,6 +73,10 @@ class ControllerConfig:
     goal_low: tuple[float, float, float] = (0.15, -0.5, 0.7)
     goal_high: tuple[float, float, float] = (0.8, 0.5, 1.4)
     limit_margin: float = 0.0
+    reseed_ticks: int = 10
+    reseed_dist: float = 0.01
+    reseed_tol: float = 1e-3
+    reseed_search: int = 30
     dmp: dmp.DMPConfig = dmp.DMPConfig(max_dt=0.01)
     ik: ik.IKConfig = ik.IKConfig()
     targets: tg.TargetConfig = tg.TargetConfig()
@@ -76,6 +88,14 @@ class ControllerConfig:
                 raise ValueError(f"{name} must be positive, got {v!r}")
         if not (np.isfinite(self.limit_margin) and self.limit_margin >= 0):
             raise ValueError(f"limit_margin must be a finite number >= 0, got {self.limit_margin!r}")
+        for name in ("reseed_ticks", "reseed_search"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or v < (0 if name == "reseed_ticks" else 1):
+                raise ValueError(f"{name} must be an int >= {0 if name == 'reseed_ticks' else 1}, got {v!r}")
+        for name in ("reseed_dist", "reseed_tol"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be positive, got {v!r}")
         if not 0.0 <= self.speed_smoothing < 1.0:
             raise ValueError(f"speed_smoothing must be in [0, 1), got {self.speed_smoothing!r}")
         if self.sensor_dt < self.control_dt:
@@ -125,6 +145,9 @@ class ControllerState:
     have_good: any finite sample yet; hands_ema: low-passed hand points (6,); speed: gate speed (m/s);
     publishing: gate open; started: motion started; carry: predictor state; plan/plan_state: running DMPs;
     n_switches: published predictions after the first; last_pred: last prediction (84,).
+    Re-seeding (``ControllerConfig.reseed_ticks``): q_ik: the IK iterate the commands follow while ``reseeded``;
+    q_alt: the iterate started from q_home while ``search`` (ticks left) > 0; stall: stalled ticks in a row;
+    n_reseeds: re-seeds so far.
     """
 
     t: Array
@@ -147,6 +170,12 @@ class ControllerState:
     rel_quat: Array
     gate: Array
     model_params: Any
+    q_ik: Array
+    q_alt: Array
+    stall: Array
+    search: Array
+    reseeded: Array
+    n_reseeds: Array
 
 
 @functools.partial(jax.jit, static_argnums=0)
@@ -251,6 +280,8 @@ class Controller:
             R=jnp.asarray(R, dtype), tcam=jnp.asarray(t, dtype), q_grip=q_grip, rel_quat=self.reference(q0)[1],
             gate=jnp.asarray(cfg.speed_gate if speed_gate is None else speed_gate, dtype),
             model_params=self.model.params if model_params is None else model_params,
+            q_ik=q0, q_alt=q0, stall=jnp.zeros((), jnp.int32), search=jnp.zeros((), jnp.int32),
+            reseeded=jnp.asarray(False), n_reseeds=jnp.zeros((), jnp.int32),
         )
 
     # ------------------------------------------------------------------------------------------ one tick
@@ -337,10 +368,39 @@ class Controller:
             rel_pos=dmp.step_position(cfg.dmp, s.plan.rel_pos, ps.rel_pos, cfg.control_dt))
         ps = jax.tree_util.tree_map(lambda a, b: jnp.where(s.started, a, b), adv, ps)
         s = s.replace(plan_state=ps)
-        ap, aq, rp, rq = self.targets(s, rel_quat)
-        q_des, _ = ik.track_bimanual(self.robot, s.q, ap, aq, rp, rq, n_iters=cfg.ik_iters, cfg=cfg.ik)
+        tgt = self.targets(s, rel_quat)
+        if not cfg.reseed_ticks:
+            q_des, _ = ik.track_bimanual(self.robot, s.q, *tgt, n_iters=cfg.ik_iters, cfg=cfg.ik)
+            q_cmd, qd = self.limit(s.q, s.qd, q_des)
+            return s.replace(t=t, q=q_cmd, qd=qd), q_cmd
+        # the tracked iterate and the searching one in one batched call (one compiled IK, not two)
+        base = jnp.where(s.reseeded, s.q_ik, s.q)
+        qq, info = ik.track_bimanual(self.robot, jnp.stack([base, s.q_alt]), *tgt, n_iters=cfg.ik_iters, cfg=cfg.ik)
+        err = jnp.max(info.pos_err, axis=-1)
+        q_des, s = self._reseed(s, qq[0], err[0], qq[1], err[1])
         q_cmd, qd = self.limit(s.q, s.qd, q_des)
-        return s.replace(t=t, q=q_cmd, qd=qd), q_cmd
+        caught = jnp.max(jnp.abs(q_cmd - q_des)) < cfg.reseed_tol  # back to tracking from the command
+        return s.replace(t=t, q=q_cmd, qd=qd, q_ik=q_des, reseeded=s.reseeded & ~caught), q_cmd
+
+    def _reseed(self, s: ControllerState, q_des: Array, err: Array, q_alt: Array, err_alt: Array
+                ) -> tuple[Array, ControllerState]:
+        """Stall detection and the search from q_home (``ControllerConfig.reseed_ticks``). q_des, err: this
+        tick's tracked IK configuration and its position residual (m); q_alt, err_alt: the same for the searching
+        iterate (ignored when not searching). Returns the configuration to command (the searched one once it
+        beats the stalled one) and the updated state."""
+        cfg = self.cfg
+        stall = jnp.where(err > cfg.reseed_dist, s.stall + 1, 0)
+        searching = s.search > 0
+        q_alt = jnp.where(searching, q_alt, s.q_alt)
+        adopt = searching & (err_alt < jnp.minimum(0.5 * err, cfg.reseed_dist))
+        begin = (stall >= cfg.reseed_ticks) & ~searching
+        arm = jnp.asarray(self.robot.arm_qpos_flat)
+        home = s.q.at[arm].set(jnp.asarray(self.robot.q_home, s.q.dtype)[arm])
+        s = s.replace(
+            q_alt=jnp.where(begin, home, q_alt), stall=jnp.where(begin | adopt, 0, stall),
+            search=jnp.where(adopt, 0, jnp.where(begin, cfg.reseed_search, jnp.maximum(s.search - 1, 0))),
+            reseeded=s.reseeded | adopt, n_reseeds=s.n_reseeds + adopt.astype(jnp.int32))
+        return jnp.where(adopt, q_alt, q_des), s
 
     def split_params(self, s: ControllerState) -> tuple[Any, ControllerState]:
         """(model parameters, the state without them) for :meth:`tick_params`."""
@@ -401,7 +461,7 @@ class Controller:
             s, qc = self.tick(s, x, has, k * cfg.control_dt)
             return s, {"t": k * cfg.control_dt, "q": qc, "ee": kinematics.ee_poses(self.robot, qc, cfg.ik.kinematics),
                        "abs_pos": s.plan_state.abs_pos.y, "publishing": s.publishing, "n_switches": s.n_switches,
-                       "started": s.started}
+                       "started": s.started, "n_reseeds": s.n_reseeds}
 
         s, out = jax.lax.scan(body, s0, (jnp.arange(n), jnp.asarray(arrive)))
         out["final"] = s

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxho import control, kinematics, robots, sim
+from jaxho import bimanual, control, ik, kinematics, robots, sim
 from jaxho.data import synthetic, targets as tg
 
 DURATION = 4.0
@@ -34,7 +34,8 @@ def setup():
         return jax.vmap(one)(lm, L, R, t, y)
 
     out = jax.block_until_ready(loop(lm, ds.lengths, ds.R, ds.t, y_true))
-    return dict(robot=robot, ds=ds, y=y_true, ctrl=ctrl, q0=q0, out=out)
+    s0 = ctrl.init(q0, ds.R[0], ds.t[0])  # one (eager, ~5 s) init shared by the tests that tick by hand
+    return dict(robot=robot, ds=ds, y=y_true, ctrl=ctrl, q0=q0, out=out, s0=s0)
 
 
 def _run(out, b):
@@ -101,7 +102,7 @@ def test_python_step_with_none_and_bad_sample(setup):
     assert control.Controller.check_sample(np.full((4, 3), np.nan)).shape == (12,)
     with pytest.raises(ValueError, match="q0"):
         ctrl.init(q0[:3], ds.R[0], ds.t[0])
-    s0 = ctrl.init(q0, ds.R[0], ds.t[0])
+    s0 = setup["s0"]
 
     @jax.jit  # the three ticks in one compile (eagerly they took 38 s)
     def ticks(s0, x):
@@ -144,6 +145,48 @@ def test_limit_margin_keeps_commands_inside_the_limits(setup):
             assert np.all(np.asarray(q2) < np.asarray(q0)) and np.all(np.asarray(q0 - q2) <= 20.0 * 0.01**2 + 1e-6)
     with pytest.raises(ValueError, match="limit_margin"):
         control.ControllerConfig(limit_margin=-0.1)
+
+
+def test_reseed_frees_an_arm_stuck_at_the_straight_elbow(setup):
+    """ControllerConfig.reseed_ticks (on by default): a far goal stretches both arms onto their straight-elbow
+    limit, then the goal comes back to the start pose. The plain warm-started tracker stays there, centimetres
+    off; the controller re-seeds and reaches the goal, never faster than the rate limits."""
+    robot, q0, ctrl, home = setup["robot"], setup["q0"], setup["ctrl"], setup["s0"]
+    cfg = ctrl.cfg
+    assert cfg.reseed_ticks > 0
+    ap, aq, rp, rq = ctrl.targets(home, home.rel_quat)  # the start pose, held: no sample ever arrives
+
+    @jax.jit
+    def trap_and_run():
+        n = 150  # far goal for n tracker ticks, then the start pose for n more
+        far = jnp.arange(2 * n) < n
+        tgt = (jnp.where(far[:, None], ap + jnp.array([0.5, 0.0, 0.0]), ap), jnp.broadcast_to(aq, (2 * n, 4)),
+               jnp.where(far[:, None], rp + jnp.array([0.0, -0.4, 0.0]), rp), jnp.broadcast_to(rq, (2 * n, 4)))
+
+        def track(q, tgt):
+            q, info = ik.track_bimanual(robot, q, *tgt, n_iters=cfg.ik_iters, cfg=cfg.ik)
+            return q, (q, jnp.max(info.pos_err))
+
+        _, (q_plain, err) = jax.lax.scan(track, q0, tgt)
+        q_far = q_plain[n - 1]
+        nan = jnp.full((12,), jnp.nan, q0.dtype)
+        body = lambda s, k: ctrl.tick(s, nan, jnp.asarray(False), k * cfg.control_dt)
+        s, qs = jax.lax.scan(body, home.replace(q=q_far, q_ik=q_far, q_alt=q_far), jnp.arange(250))
+        got = bimanual.absolute_relative(*kinematics.ee_poses(robot, qs[-1]))  # in the jit: eagerly 16 s
+        return q_far, err[-1], s.n_reseeds, qs, got[0], got[2]
+
+    q_far, plain_err, n_reseeds, qs, got_abs, got_rel = (np.asarray(a) for a in trap_and_run())
+    assert plain_err > 0.02, "the scenario must trap the plain tracker"
+    assert int(n_reseeds) >= 1
+    assert np.all(np.isfinite(qs))
+    np.testing.assert_allclose(got_abs, np.asarray(ap), atol=2e-3)
+    np.testing.assert_allclose(got_rel, np.asarray(rp), atol=2e-3)
+    qd = np.diff(np.concatenate([q_far[None], qs]), axis=0) / cfg.control_dt
+    assert np.abs(qd).max() <= cfg.v_max * (1 + 1e-4)
+    assert np.abs(np.diff(np.concatenate([np.zeros((1, qs.shape[1])), qd]), axis=0)).max() / cfg.control_dt <= cfg.a_max * (1 + 1e-3)
+    for bad in (dict(reseed_ticks=-1), dict(reseed_search=0), dict(reseed_dist=0.0), dict(reseed_tol=float("nan"))):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            control.ControllerConfig(**bad)
 
 
 def test_metrics_on_a_perfect_and_a_late_run():
