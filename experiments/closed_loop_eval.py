@@ -135,6 +135,9 @@ def main(argv=None):
     ap.add_argument("--reseed-ticks", type=lambda v: [int(x) for x in v.split(",")], default=None,
                     help="ControllerConfig.reseed_ticks values run side by side (closed loops and tick latency); "
                          "the first is the headline")
+    ap.add_argument("--baseline-control", default=None,
+                    help="another version of jaxho/control.py (e.g. `git show COMMIT:jaxho/control.py > f.py`): its "
+                         "default controller's tick_params is timed interleaved with the others, as 'baseline'")
     ap.add_argument("--out", default=str(RESULTS / "closed_loop_eval.json"))
     args = ap.parse_args(argv)
     info = machine_info()
@@ -151,6 +154,10 @@ def main(argv=None):
     lat_ctrl = control.Controller(robot, model, ccfg)
     mjx_ccfg = dataclasses.replace(ccfg, ik=dataclasses.replace(ccfg.ik, kinematics="mjx"))
     others = {f"reseed_ticks_{c.reseed_ticks}": control.Controller(robot, model, c) for c in variants[1:]}
+    if args.baseline_control:
+        base = load_module(args.baseline_control, "baseline_control")
+        others["baseline"] = base.Controller(robot, model, base.ControllerConfig())
+        res["baseline_control"] = args.baseline_control
     res["tick_latency"] = tick_latency(lat_ctrl, q0, ds, mjx_ctrl=control.Controller(robot, model, mjx_ccfg),
                                        others=others)
     print("tick latency:", res["tick_latency"], flush=True)
@@ -172,6 +179,17 @@ def main(argv=None):
             res.setdefault("by_reseed_ticks", {})[str(c.reseed_ticks)] = r
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(res, indent=1))
+
+
+def load_module(path: str, name: str):
+    """A Python file as a module (the ``--baseline-control`` version of the controller)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod  # dataclasses look their module up
+    spec.loader.exec_module(mod)
+    return mod
 
 
 def closed_loops(ctrl, q0, scfg, args, ds, y_true, tcfg, params) -> dict:
