@@ -2,6 +2,7 @@
 
     python experiments/closed_loop_eval.py --n 1000 --chunk 250        # GPU or patient CPU
     python experiments/closed_loop_eval.py --latency-only               # one control tick on this CPU
+    python experiments/closed_loop_eval.py --reseed-ticks 10,0         # IK re-seeding on / off, side by side
 
 Every synthetic handover runs three closed loops in one vmapped ``lax.scan`` (ours = the shipped abs/rel LSTM,
 wait-then-move, oracle). Success: both grippers within 3 cm and 10° of their grasp points, staying there, at

@@ -12,8 +12,9 @@ out-of-sample run pass ``--predictor`` a checkpoint trained on the training spli
 
 ``--diagnose`` also looks at the motions where wait-then-move succeeds and ours does not: ours' final tracking
 residual against its own final IK targets, the arm joints it left at a joint limit (less the controller's
-``limit_margin``), and whether a fresh
-``ik.solve_bimanual`` from q_home reaches those same targets (an IK branch problem rather than a prediction one).
+``limit_margin``), and whether a fresh ``ik.solve_bimanual`` from q_home reaches those same targets (an IK
+branch problem rather than a prediction one). ``--limit-margins 0,0.15`` and ``--reseed-ticks 10,0`` run those
+``ControllerConfig`` settings side by side.
 """
 
 from __future__ import annotations
