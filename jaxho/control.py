@@ -82,7 +82,7 @@ class ControllerConfig:
     targets: tg.TargetConfig = tg.TargetConfig()
 
     def __post_init__(self):
-        for name in ("control_dt", "sensor_dt", "v_max", "a_max"):
+        for name in ("control_dt", "sensor_dt", "v_max", "a_max", "reseed_dist", "reseed_tol"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be positive, got {v!r}")
@@ -92,10 +92,6 @@ class ControllerConfig:
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v < (0 if name == "reseed_ticks" else 1):
                 raise ValueError(f"{name} must be an int >= {0 if name == 'reseed_ticks' else 1}, got {v!r}")
-        for name in ("reseed_dist", "reseed_tol"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be positive, got {v!r}")
         if not 0.0 <= self.speed_smoothing < 1.0:
             raise ValueError(f"speed_smoothing must be in [0, 1), got {self.speed_smoothing!r}")
         if self.sensor_dt < self.control_dt:

@@ -68,7 +68,12 @@ def test_commands_finite_and_within_limits(setup, b):
     cfg = setup["ctrl"].cfg
     assert np.all(np.isfinite(q))
     assert np.all(q >= np.asarray(r.q_low) - 1e-6) and np.all(q <= np.asarray(r.q_high) + 1e-6)
-    qd = np.diff(np.concatenate([np.asarray(setup["q0"])[None], q]), axis=0) / cfg.control_dt
+    _assert_rate_limits(np.asarray(setup["q0"]), q, cfg)
+
+
+def _assert_rate_limits(q_start, q, cfg):
+    """Commands q (n, nq) after a start at rest at q_start (nq,) keep the velocity and acceleration limits."""
+    qd = np.diff(np.concatenate([q_start[None], q]), axis=0) / cfg.control_dt
     assert np.abs(qd).max() <= cfg.v_max * (1 + 1e-4)
     qdd = np.diff(np.concatenate([np.zeros((1, q.shape[1])), qd]), axis=0) / cfg.control_dt
     assert np.abs(qdd).max() <= cfg.a_max * (1 + 1e-3)
@@ -181,9 +186,7 @@ def test_reseed_frees_an_arm_stuck_at_the_straight_elbow(setup):
     assert np.all(np.isfinite(qs))
     np.testing.assert_allclose(got_abs, np.asarray(ap), atol=2e-3)
     np.testing.assert_allclose(got_rel, np.asarray(rp), atol=2e-3)
-    qd = np.diff(np.concatenate([q_far[None], qs]), axis=0) / cfg.control_dt
-    assert np.abs(qd).max() <= cfg.v_max * (1 + 1e-4)
-    assert np.abs(np.diff(np.concatenate([np.zeros((1, qs.shape[1])), qd]), axis=0)).max() / cfg.control_dt <= cfg.a_max * (1 + 1e-3)
+    _assert_rate_limits(q_far, qs, cfg)
     for bad in (dict(reseed_ticks=-1), dict(reseed_search=0), dict(reseed_dist=0.0), dict(reseed_tol=float("nan"))):
         with pytest.raises(ValueError, match=next(iter(bad))):
             control.ControllerConfig(**bad)
