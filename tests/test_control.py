@@ -109,22 +109,39 @@ def test_python_step_with_none_and_bad_sample(setup):
         ctrl.init(q0[:3], ds.R[0], ds.t[0])
     s0 = setup["s0"]
 
-    @jax.jit  # the three ticks in one compile (eagerly they took 38 s)
+    # step() is tick() with the sample's presence made static: a None becomes an all-NaN sample, has=False
+    seen = []
+
+    class Spy(control.Controller):
+        def tick(self, s, sample, has, t):
+            assert sample.dtype == t.dtype == s.q.dtype
+            seen.append((np.asarray(sample), bool(has), float(t)))
+            return s, s.q
+
+    spy = Spy(setup["robot"], sim.constant_model(setup["y"][0]))
+    spy.step(s0, None, 0.01)
+    spy.step(s0, ds.landmarks[0, 3], 0.02)
+    assert seen[0][0].shape == (12,) and np.all(np.isnan(seen[0][0])) and not seen[0][1]
+    np.testing.assert_allclose([seen[0][2], seen[1][2]], [0.01, 0.02], rtol=1e-6)
+    np.testing.assert_array_equal(seen[1][0], np.asarray(ds.landmarks[0, 3]))
+    assert seen[1][1]
+
+    @jax.jit  # two compiled ticks (eagerly they took 38 s)
     def ticks(s0, x):
-        _, q_none = ctrl.step(s0, None, 0.01)
-        # the real-time variant (parameters outside the state) gives the same command and state
-        has, t = jnp.asarray(True), jnp.asarray(0.02, s0.q.dtype)
-        s1, q1 = ctrl.tick(s0, x, has, t)
+        # the real-time variant (parameters outside the state) gives the same command and state as tick();
+        # lane 1 has no sample: before the start the command holds
+        s1, q1 = ctrl.tick(s0, x, jnp.asarray(True), jnp.asarray(0.02, s0.q.dtype))
         params, light = ctrl.split_params(s0)
         assert light.model_params is None
-        s2, q2 = ctrl.tick_params(params, light, x, has, t)
+        xs, has = jnp.stack([x, jnp.full_like(x, jnp.nan)]), jnp.array([True, False])
+        s2, q2 = jax.vmap(lambda x, h: ctrl.tick_params(params, light, x, h, jnp.asarray(0.02, s0.q.dtype)))(xs, has)
         assert s2.model_params is None
-        return q_none, q1, s1.last_pred, q2, s2.last_pred
+        return q1, s1.last_pred, q2, s2.last_pred
 
-    q_none, q1, p1, q2, p2 = ticks(s0, ds.landmarks[0, 3])
-    np.testing.assert_allclose(np.asarray(q_none), np.asarray(q0), atol=1e-6)
-    np.testing.assert_allclose(np.asarray(q2), np.asarray(q1), atol=1e-6)
-    np.testing.assert_allclose(np.asarray(p2), np.asarray(p1), atol=1e-6)
+    q1, p1, q2, p2 = ticks(s0, ds.landmarks[0, 3])
+    np.testing.assert_allclose(np.asarray(q2[1]), np.asarray(q0), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(q2[0]), np.asarray(q1), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(p2[0]), np.asarray(p1), atol=1e-6)
 
 
 def test_limit_margin_keeps_commands_inside_the_limits(setup):

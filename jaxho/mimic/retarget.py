@@ -57,6 +57,7 @@ from __future__ import annotations
 import flax.struct
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
 from jaxho import ik, kinematics, quat
@@ -137,9 +138,13 @@ def desired_pose(ctrl_pos: jax.Array, ctrl_quat: jax.Array) -> tuple[jax.Array, 
 
 
 def _upper_len(robot: Robot) -> float:
-    with jax.ensure_compile_time_eval():
-        p = arm_points(robot, jnp.asarray(robot.q_home, robot.mjx_data.qpos.dtype))
-        return float(np.linalg.norm(np.asarray(p["elbow"] - p["shoulder"])))
+    """Shoulder (s1) → elbow (e1) joint-origin distance at q_home, from MuJoCo's C kinematics: a constant
+    for the trace (an eager MJX pass here cost 2-10 s on every trace of :func:`ik_step`)."""
+    m = robot.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(robot.q_home, np.float64)
+    mujoco.mj_kinematics(m, d)
+    return float(np.linalg.norm(d.xanchor[_jnt(robot, ELBOW_JOINT)] - d.xanchor[_jnt(robot, SHOULDER_JOINT)]))
 
 
 def elbow_target(robot: Robot, shoulder: jax.Array, elbow_dir: jax.Array) -> jax.Array:
