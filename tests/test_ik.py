@@ -129,25 +129,23 @@ def test_unreachable_gives_finite_best_effort(batch):
     assert np.all(pos[:, 0] < pos0[:, 0])
 
 
-def test_compaction_resumes_the_slow_lanes_exactly():
-    """Batched solves run every lane ``compact_after`` iterations, then resume only the slowest lanes: those get
-    exactly the uncompacted result; lanes beyond the slots stop at ``compact_after`` unconverged."""
-    rng = np.random.default_rng(11)
-    n = 16
-    p = c_poses(NEXTAGE, sample_configs(NEXTAGE, rng, n))
-    targets = [np.asarray(t, np.float32) for t in ABS_REL(p[:, 0], p[:, 1])]
-    q0 = np.tile(NEXTAGE.q_home, (n, 1)).astype(np.float32)
-    solve = lambda cfg: jax.jit(lambda *a: ik.solve_bimanual(NEXTAGE, *a, cfg=cfg))(q0, *targets)  # noqa: E731
-    qc, ic = solve(ik.IKConfig(compact_after=3, compact_fraction=0.5))  # 8 of the 16 lanes go on after 3
-    qn, inn = solve(ik.IKConfig(compact_after=0))
-    it_c, it_n = np.asarray(ic.iterations), np.asarray(inn.iterations)
-    conv_c, conv_n = np.asarray(ic.converged), np.asarray(inn.converged)
-    cut = (it_c == 3) & ~conv_c
+def test_compaction_resumes_the_slow_lanes_exactly(batch):
+    """Batched solves (the fixture's: the default config) run every lane ``compact_after`` iterations, then resume
+    only the slowest lanes: those get exactly the uncompacted result; lanes beyond the slots stop at
+    ``compact_after`` unconverged."""
+    cfg = ik.IKConfig()
+    k, n = cfg.compact_after, len(batch["q0"])
+    assert k > 0
+    qn, inn = jax.jit(lambda *a: ik.solve_bimanual(NEXTAGE, *a, cfg=ik.IKConfig(compact_after=0)))(batch["q0"], *batch["targets"])
+    qc, ic = batch["q"], batch["info"]
+    it_c, it_n = ic.iterations, np.asarray(inn.iterations)
+    conv_c, conv_n = ic.converged, np.asarray(inn.converged)
+    cut = (it_c == k) & ~conv_c
     # a resumed lane follows the uncompacted solve (to rounding: the vmapped batch differs)
-    same = (np.all(np.abs(np.asarray(qc) - np.asarray(qn)) <= 1e-4, axis=-1) | (conv_c & conv_n)) & (conv_c == conv_n) & (it_c == it_n)
+    same = (np.all(np.abs(qc - np.asarray(qn)) <= 1e-4, axis=-1) | (conv_c & conv_n)) & (conv_c == conv_n) & (it_c == it_n)
     assert np.all(same | cut)
-    assert cut.sum() <= n // 2
-    assert np.sum(~cut & (it_n > 3)) > 0  # some resumed lane needed more than the first phase
+    assert cut.sum() <= n - int(np.ceil(cfg.compact_fraction * n))
+    assert np.sum(~cut & (it_n > k)) > 0  # some resumed lane needed more than the first phase
 
 
 def test_track_follows_a_moving_target():
