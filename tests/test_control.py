@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxho import bimanual, control, ik, kinematics, robots, sim
+from jaxho import bimanual, control, ik, kinematics, packing, robots, sim
 from jaxho.data import synthetic, targets as tg
 
 DURATION = 4.0
@@ -128,20 +128,24 @@ def test_python_step_with_none_and_bad_sample(setup):
 
     @jax.jit  # two compiled ticks (eagerly they took 38 s)
     def ticks(s0, x):
-        # the real-time variant (parameters outside the state) gives the same command and state as tick();
-        # lane 1 has no sample: before the start the command holds
-        s1, q1 = ctrl.tick(s0, x, jnp.asarray(True), jnp.asarray(0.02, s0.q.dtype))
+        # the real-time forms (parameters outside the state, the rest packed into flat buffers) give the same
+        # command and state as tick(); lane 1 has no sample: before the start the command holds
+        t = jnp.asarray(0.02, s0.q.dtype)
+        s1, q1 = ctrl.tick(s0, x, jnp.asarray(True), t)
         params, light = ctrl.split_params(s0)
         assert light.model_params is None
+        _, packed = ctrl.pack(s0)
         xs, has = jnp.stack([x, jnp.full_like(x, jnp.nan)]), jnp.array([True, False])
-        s2, q2 = jax.vmap(lambda x, h: ctrl.tick_params(params, light, x, h, jnp.asarray(0.02, s0.q.dtype)))(xs, has)
+        p2, q2 = jax.vmap(lambda x, h: ctrl.tick_packed(params, packed, x, h, t))(xs, has)
+        s2 = packing.Packed(tuple(b[0] for b in p2.bufs), p2.layout).unpack()
         assert s2.model_params is None
-        return q1, s1.last_pred, q2, s2.last_pred
+        return s1.replace(model_params=None), q1, s2, q2
 
-    q1, p1, q2, p2 = ticks(s0, ds.landmarks[0, 3])
+    s1, q1, s2, q2 = ticks(s0, ds.landmarks[0, 3])
     np.testing.assert_allclose(np.asarray(q2[1]), np.asarray(q0), atol=1e-6)
     np.testing.assert_allclose(np.asarray(q2[0]), np.asarray(q1), atol=1e-6)
-    np.testing.assert_allclose(np.asarray(p2[0]), np.asarray(p1), atol=1e-6)
+    for a, b in zip(jax.tree_util.tree_leaves(s1), jax.tree_util.tree_leaves(s2)):
+        np.testing.assert_allclose(np.asarray(b, np.float64), np.asarray(a, np.float64), atol=1e-6)
 
 
 def test_limit_margin_keeps_commands_inside_the_limits(setup):
