@@ -174,6 +174,18 @@ class ControllerState:
     n_reseeds: Array
 
 
+def _commit_together(tree):
+    """``tree`` with every array committed to one device when any of them is (the first committed one's; no-op
+    under tracing and when none is). A jitted tick's outputs are all committed once one input is (the loaded
+    model's parameters are), and a state that goes from partly uncommitted to committed between two calls
+    compiles the tick a second time (7-18 s on the 2-core dev VM), so a real-time loop's second tick stalled."""
+    leaves = jax.tree_util.tree_leaves(tree)
+    if any(isinstance(x, jax.core.Tracer) for x in leaves):
+        return tree
+    dev = next((next(iter(x.devices())) for x in leaves if isinstance(x, jax.Array) and x.committed), None)
+    return tree if dev is None else jax.device_put(tree, dev)
+
+
 @functools.partial(jax.jit, static_argnums=0)
 def _generic_motions(tcfg: tg.TargetConfig) -> tuple[dmp.QuaternionDMP, dmp.PositionDMP]:
     """The controller's generic absolute-orientation and relative-position DMPs (their goals get replaced).
@@ -268,7 +280,7 @@ class Controller:
         ps = PlanState(abs_pos=dmp.init_position(cfg.dmp, plan.abs_pos), abs_rot=dmp.init_quaternion(cfg.dmp, plan.abs_rot),
                        rel_pos=dmp.init_position(cfg.dmp, plan.rel_pos))
         z = jnp.zeros((), dtype)
-        return ControllerState(
+        return _commit_together(ControllerState(
             t=z, q=q0, qd=jnp.zeros_like(q0), last_good=jnp.zeros((12,), dtype), have_good=jnp.asarray(False),
             hands_ema=jnp.zeros((6,), dtype), speed=z, publishing=jnp.asarray(False), started=jnp.asarray(False),
             carry=self.model.carry0, plan=plan, plan_state=ps, n_switches=jnp.zeros((), jnp.int32),
@@ -278,7 +290,7 @@ class Controller:
             model_params=self.model.params if model_params is None else model_params,
             q_ik=q0, q_alt=q0, stall=jnp.zeros((), jnp.int32), search=jnp.zeros((), jnp.int32),
             reseeded=jnp.asarray(False), n_reseeds=jnp.zeros((), jnp.int32),
-        )
+        ))
 
     # ------------------------------------------------------------------------------------------ one tick
     def _sense(self, s: ControllerState, sample_robot: Array, has: Array) -> ControllerState:
@@ -414,7 +426,7 @@ class Controller:
         :meth:`tick_packed`; ``packed.unpack()`` gives back the state of :meth:`split_params`."""
         params, light = self.split_params(s)
         layout = packing.layout_of(light)
-        return params, packing.Packed(packing.pack(layout, light), layout)
+        return params, _commit_together(packing.Packed(packing.pack(layout, light), layout))
 
     def tick_packed(self, params, p: packing.Packed, sample: Array, has: Array, t: Array) -> tuple[packing.Packed, Array]:
         """:meth:`tick_params` on a packed state (from :meth:`pack`): the fastest real-time form. A jitted tick

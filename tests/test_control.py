@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxho import bimanual, control, ik, kinematics, packing, robots, sim
+from jaxho import bimanual, control, ik, kinematics, robots, sim
 from jaxho.data import synthetic, targets as tg
 
 DURATION = 4.0
@@ -126,26 +126,27 @@ def test_python_step_with_none_and_bad_sample(setup):
     np.testing.assert_array_equal(seen[1][0], np.asarray(ds.landmarks[0, 3]))
     assert seen[1][1]
 
-    @jax.jit  # two compiled ticks (eagerly they took 38 s)
-    def ticks(s0, x):
-        # the real-time forms (parameters outside the state, the rest packed into flat buffers) give the same
-        # command and state as tick(); lane 1 has no sample: before the start the command holds
-        t = jnp.asarray(0.02, s0.q.dtype)
-        s1, q1 = ctrl.tick(s0, x, jnp.asarray(True), t)
-        params, light = ctrl.split_params(s0)
-        assert light.model_params is None
-        _, packed = ctrl.pack(s0)
-        xs, has = jnp.stack([x, jnp.full_like(x, jnp.nan)]), jnp.array([True, False])
-        p2, q2 = jax.vmap(lambda x, h: ctrl.tick_packed(params, packed, x, h, t))(xs, has)
-        s2 = packing.Packed(tuple(b[0] for b in p2.bufs), p2.layout).unpack()
-        assert s2.model_params is None
-        return s1.replace(model_params=None), q1, s2, q2
-
-    s1, q1, s2, q2 = ticks(s0, ds.landmarks[0, 3])
-    np.testing.assert_allclose(np.asarray(q2[1]), np.asarray(q0), atol=1e-6)
-    np.testing.assert_allclose(np.asarray(q2[0]), np.asarray(q1), atol=1e-6)
-    for a, b in zip(jax.tree_util.tree_leaves(s1), jax.tree_util.tree_leaves(s2)):
+    # the real-time form: parameters outside the state, the rest packed into flat buffers. Loaded parameters
+    # are committed to a device (here: put there), so the tick's outputs are too; the state from init must be
+    # committed with them, or the second call compiles the tick again (a 7-18 s stall at tick 2)
+    y = jax.device_put(setup["y"][0], jax.devices()[0])
+    params, packed = ctrl.pack(ctrl.init(q0, ds.R[0], ds.t[0], model_params=y))
+    assert params.committed and all(b.committed for b in packed.bufs)
+    tp = jax.jit(ctrl.tick_packed)
+    t1, t2 = jnp.asarray(0.01, q0.dtype), jnp.asarray(0.02, q0.dtype)
+    x = jnp.asarray(ds.landmarks[0, 3], q0.dtype)
+    p1, q1 = tp(params, packed, jnp.full_like(x, jnp.nan), jnp.asarray(False), t1)
+    np.testing.assert_allclose(np.asarray(q1), np.asarray(q0), atol=1e-6)  # no sample before the start: hold
+    p2, q2 = tp(params, p1, x, jnp.asarray(True), t2)
+    assert tp._cache_size() == 1, "the second real-time tick compiled again"
+    # the same command and state as the plain tick (parameters in the state, nothing packed)
+    s_ref, q_ref = jax.jit(ctrl.tick)(p1.unpack().replace(model_params=params), x, jnp.asarray(True), t2)
+    np.testing.assert_allclose(np.asarray(q2), np.asarray(q_ref), atol=1e-6)
+    s2 = p2.unpack()
+    assert s2.model_params is None
+    for a, b in zip(jax.tree_util.tree_leaves(s_ref.replace(model_params=None)), jax.tree_util.tree_leaves(s2)):
         np.testing.assert_allclose(np.asarray(b, np.float64), np.asarray(a, np.float64), atol=1e-6)
+    assert int(s2.n_switches) == int(s_ref.n_switches)
 
 
 def test_limit_margin_keeps_commands_inside_the_limits(setup):
