@@ -128,6 +128,8 @@ def test_orbax_round_trip(tmp_path):
     TR.save_mapping(tmp_path / "a", m, extra={"note": "test"})
     m2 = TR.load_mapping(tmp_path / "a")
     assert m2.arch == "A" and dict(m2.cfgs)["arm"] == dict(m.cfgs)["arm"]
+    # device arrays, not numpy (which a jitted stream_step would copy in on every sample)
+    assert all(isinstance(a, jax.Array) for a in jax.tree_util.tree_leaves(m2.nets))
     np.testing.assert_allclose(PRED(m2, X), PRED(m, X), atol=1e-6)
     with pytest.raises(ValueError, match="path"):
         TR.load_mapping(tmp_path / "missing")

@@ -323,4 +323,6 @@ def load_mapping(path: str | os.PathLike) -> networks.Mapping:
     cfgs = tuple((n, networks.NetConfig(**c).validate()) for n, c in meta["cfgs"].items())
     abstract = {n: jax.eval_shape(lambda c=c: networks.init(jax.random.PRNGKey(0), c)) for n, c in cfgs}
     nets = ocp.StandardCheckpointer().restore(path / "params", abstract)
+    # device arrays: restored numpy weights would be copied in on every jitted stream_step (+30 % per sample)
+    nets = jax.tree_util.tree_map(jnp.asarray, nets)
     return networks.Mapping(nets=nets, arch=meta["arch"], cfgs=cfgs)
