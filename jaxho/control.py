@@ -426,7 +426,7 @@ class Controller:
         :meth:`tick_packed`; ``packed.unpack()`` gives back the state of :meth:`split_params`."""
         params, light = self.split_params(s)
         layout = packing.layout_of(light)
-        return params, _commit_together(packing.Packed(packing.pack(layout, light), layout))
+        return _commit_together((params, packing.Packed(packing.pack(layout, light), layout)))
 
     def tick_packed(self, params, p: packing.Packed, sample: Array, has: Array, t: Array) -> tuple[packing.Packed, Array]:
         """:meth:`tick_params` on a packed state (from :meth:`pack`): the fastest real-time form. A jitted tick
