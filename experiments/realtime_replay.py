@@ -35,22 +35,11 @@ from jaxho.demo import CKPT, _models  # noqa: E402
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
-def arrivals(n_ticks: int, n_samples: int, cfg: control.ControllerConfig) -> np.ndarray:
-    """(n_ticks,) index of the sample arriving at each tick, -1 for none (the schedule of ``Controller.run``)."""
-    arrive = np.full(n_ticks, -1, np.int64)
-    per = cfg.sensor_dt / cfg.control_dt
-    for i in range(n_samples):
-        k = int(np.ceil(i * per - 1e-9))
-        if k < n_ticks:
-            arrive[k] = i
-    return arrive
-
-
 def replay(ctrl, q0, lm, R, tcam, duration: float, wall_clock: bool = True) -> dict:
     """Run ``duration`` s of ticks on the host: returns commands (n, nq), compute times and wake-up delays (s)."""
     cfg = ctrl.cfg
     n = int(round(duration / cfg.control_dt))
-    arrive = arrivals(n, lm.shape[0], cfg)
+    arrive = control.sample_schedule(cfg, n, lm.shape[0])
     params, state = ctrl.pack(ctrl.init(q0, R, tcam))
     tick = jax.jit(ctrl.tick_packed)
     nan = np.full(12, np.nan)

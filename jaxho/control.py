@@ -174,6 +174,19 @@ class ControllerState:
     n_reseeds: Array
 
 
+def sample_schedule(cfg: ControllerConfig, n_ticks: int, n_samples: int) -> np.ndarray:
+    """(n_ticks,) int32: the index of the sample that arrives at each control tick, −1 for none. Sample i
+    (taken at i · sensor_dt) arrives at the first tick at or after that time (the schedule of
+    :meth:`Controller.run`; a real-time replay uses the same one)."""
+    arrive = np.full(n_ticks, -1, np.int32)
+    per = cfg.sensor_dt / cfg.control_dt
+    for i in range(n_samples):
+        k = int(np.ceil(i * per - 1e-9))
+        if k < n_ticks:
+            arrive[k] = i
+    return arrive
+
+
 def _commit_together(tree):
     """``tree`` with every array committed to one device when any of them is (the first committed one's; no-op
     under tracing and when none is). A jitted tick's outputs are all committed once one input is (the loaded
@@ -468,13 +481,8 @@ class Controller:
         """
         cfg = self.cfg
         n = int(round(duration / cfg.control_dt))
-        per = cfg.sensor_dt / cfg.control_dt
         L = int(landmarks.shape[0])
-        arrive = np.full(n, -1, np.int32)  # which sample (if any) arrives at each tick: sample i at t = i·sensor_dt
-        for i in range(L):
-            k = int(np.ceil(i * per - 1e-9))
-            if k < n:
-                arrive[k] = i
+        arrive = sample_schedule(cfg, n, L)
         s0 = self.init(q0, R, tcam, speed_gate, model_params)
 
         def body(s, xs):
@@ -491,4 +499,4 @@ class Controller:
         return out
 
 
-__all__ = ["ControllerConfig", "StreamingModel", "Plan", "PlanState", "ControllerState", "Controller"]
+__all__ = ["ControllerConfig", "StreamingModel", "Plan", "PlanState", "ControllerState", "Controller", "sample_schedule"]

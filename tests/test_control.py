@@ -243,3 +243,14 @@ def test_separate_arm_mode_with_oracle_reaches_grasp(setup):
     assert np.all(np.linalg.norm(ee[:, :3] - grasp[:, :3], axis=-1) < 0.03)
     with pytest.raises(ValueError, match="mode"):
         control.ControllerConfig(mode="both")
+
+
+def test_sample_schedule_delivers_each_sample_once_at_its_first_tick():
+    cfg = control.ControllerConfig()
+    per = cfg.sensor_dt / cfg.control_dt
+    arrive = control.sample_schedule(cfg, 100, 20)
+    got = {int(i): k for k, i in enumerate(arrive) if i >= 0}
+    expect = {i: int(np.ceil(i * per - 1e-9)) for i in range(20) if np.ceil(i * per - 1e-9) < 100}
+    assert got == expect and len(got) == int(np.sum(arrive >= 0))  # each sample once, none lost before the end
+    for i, k in got.items():  # the first tick at or after the sample's time (15 Hz into 100 Hz: 0, 7, 14, 20, ...)
+        assert k * cfg.control_dt >= i * cfg.sensor_dt - 1e-9 > (k - 1) * cfg.control_dt
