@@ -35,7 +35,7 @@ from jaxho.demo import CKPT, _models  # noqa: E402
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
-def replay(ctrl, q0, lm, R, tcam, duration: float, wall_clock: bool = True) -> dict:
+def replay(ctrl, q0, lm, R, tcam, duration: float) -> dict:
     """Run ``duration`` s of ticks on the host: returns commands (n, nq), compute times and wake-up delays (s)."""
     cfg = ctrl.cfg
     n = int(round(duration / cfg.control_dt))
@@ -48,12 +48,11 @@ def replay(ctrl, q0, lm, R, tcam, duration: float, wall_clock: bool = True) -> d
     qs, compute, late = [], [], []
     t_start = time.perf_counter()
     for k in range(n):
-        if wall_clock:
-            due = t_start + k * cfg.control_dt
-            while (now := time.perf_counter()) < due:
-                if due - now > 1e-3:
-                    time.sleep(due - now - 5e-4)
-            late.append(now - due)
+        due = t_start + k * cfg.control_dt
+        while (now := time.perf_counter()) < due:
+            if due - now > 1e-3:
+                time.sleep(due - now - 5e-4)
+        late.append(now - due)
         t0 = time.perf_counter()
         i = arrive[k]
         sample = ctrl.check_sample(lm[i]) if i >= 0 else nan

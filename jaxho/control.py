@@ -88,10 +88,10 @@ class ControllerConfig:
                 raise ValueError(f"{name} must be positive, got {v!r}")
         if not (np.isfinite(self.limit_margin) and self.limit_margin >= 0):
             raise ValueError(f"limit_margin must be a finite number >= 0, got {self.limit_margin!r}")
-        for name in ("reseed_ticks", "reseed_search"):
+        for name, low in (("reseed_ticks", 0), ("reseed_search", 1)):
             v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or v < (0 if name == "reseed_ticks" else 1):
-                raise ValueError(f"{name} must be an int >= {0 if name == 'reseed_ticks' else 1}, got {v!r}")
+            if not isinstance(v, (int, np.integer)) or v < low:
+                raise ValueError(f"{name} must be an int >= {low}, got {v!r}")
         if not 0.0 <= self.speed_smoothing < 1.0:
             raise ValueError(f"speed_smoothing must be in [0, 1), got {self.speed_smoothing!r}")
         if self.sensor_dt < self.control_dt:

@@ -15,6 +15,7 @@ value is converted, so unpacking gives back the same bits)::
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -26,21 +27,21 @@ from flax import struct
 __all__ = ["Layout", "Packed", "layout_of", "pack", "unpack"]
 
 
-@struct.dataclass
+@dataclasses.dataclass(frozen=True)
 class Layout:
-    """Static description of a packed pytree.
+    """Static description of a packed pytree (hashable: the static metadata of :class:`Packed`).
 
     treedef: the tree structure; shapes, dtypes: per leaf (in leaf order); group, offset: per leaf, the buffer
     (index into ``buffer_dtypes``) and the start of its values there; sizes: the length of each buffer.
     """
 
-    treedef: Any = struct.field(pytree_node=False)
-    shapes: tuple = struct.field(pytree_node=False)
-    dtypes: tuple = struct.field(pytree_node=False)
-    group: tuple = struct.field(pytree_node=False)
-    offset: tuple = struct.field(pytree_node=False)
-    buffer_dtypes: tuple = struct.field(pytree_node=False)
-    sizes: tuple = struct.field(pytree_node=False)
+    treedef: Any
+    shapes: tuple
+    dtypes: tuple
+    group: tuple
+    offset: tuple
+    buffer_dtypes: tuple
+    sizes: tuple
 
 
 @struct.dataclass
