@@ -154,7 +154,7 @@ def main(argv=None):
     variants = [dataclasses.replace(ccfg, reseed_ticks=r) for r in (args.reseed_ticks or [ccfg.reseed_ticks])]
     ccfg = variants[0]
     scfg = sim.SimConfig()
-    ds = jax.jit(synthetic.generate, static_argnums=(1, 2))(jax.random.PRNGKey(args.seed), synthetic.SceneConfig(), args.n)
+    ds = synthetic.generate(jax.random.PRNGKey(args.seed), synthetic.SceneConfig(), args.n)
     res = {"machine": info}
     lat_ctrl = control.Controller(robot, model, ccfg)
     mjx_ccfg = dataclasses.replace(ccfg, ik=dataclasses.replace(ccfg.ik, kinematics="mjx"))

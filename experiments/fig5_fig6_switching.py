@@ -55,7 +55,7 @@ def main(argv=None):
     pred = load_synthetic_predictor()
     tcfg = pred.target_config
     cfg = tcfg.dmp
-    ds = jax.jit(synthetic.generate, static_argnums=(1, 2))(jax.random.PRNGKey(args.seed), synthetic.SceneConfig(), 4)
+    ds = synthetic.generate(jax.random.PRNGKey(args.seed), synthetic.SceneConfig(), 4)
     x = ds.robot_landmarks()
     tau = (ds.lengths - 1) / ds.rate_hz
     y_true = tg.absolute_targets(tcfg, ds.final_hands, tau)

@@ -34,7 +34,7 @@ HANDS = (1, 3)  # left hand, right hand in LANDMARK_ORDER
 
 def plot_synthetic(out: Path, n: int, seed: int) -> None:
     cfg = synthetic.SceneConfig()
-    ds = jax.jit(synthetic.generate, static_argnums=(1, 2))(jax.random.key(seed), cfg, n)
+    ds = synthetic.generate(jax.random.key(seed), cfg, n)
     tcfg = targets.TargetConfig()
     tg = targets.from_dataset(tcfg, ds, "absolute")
     dec = targets.decode_absolute(tg.values)

@@ -78,7 +78,7 @@ def main(argv=None) -> None:
     q0 = jnp.asarray(robot.q_home)
     _, model, _ = _models(CKPT / "synthetic_absrel_lstm")
     ctrl = control.Controller(robot, model)
-    ds = jax.jit(synthetic.generate, static_argnums=(1, 2))(jax.random.PRNGKey(args.seed), synthetic.SceneConfig(), 1)
+    ds = synthetic.generate(jax.random.PRNGKey(args.seed), synthetic.SceneConfig(), 1)
     L = int(ds.lengths[0])
     lm = np.asarray(ds.landmarks[0, :L], np.float64)
     print(f"handover: {L} samples ({L / ds.rate_hz:.2f} s); compiling the tick and the scanned loop ...", flush=True)

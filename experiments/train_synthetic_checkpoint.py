@@ -52,7 +52,7 @@ def synthetic_data(n: int, seed: int, cache: bool = True) -> synthetic.HandoverD
         return synthetic.HandoverDataset(**{k: jnp.asarray(z[k]) for k in _FIELDS}, rate_hz=float(z["rate_hz"]))
     t0 = time.perf_counter()
     log(f"generating {n} synthetic motions (seed {seed}) ...")
-    ds = jax.jit(synthetic.generate, static_argnums=(1, 2))(jax.random.key(seed), synthetic.SceneConfig(), n)
+    ds = synthetic.generate(jax.random.key(seed), synthetic.SceneConfig(), n)
     jax.block_until_ready(ds.landmarks)
     log(f"  generated in {time.perf_counter() - t0:.1f} s")
     if cache:

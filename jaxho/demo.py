@@ -102,7 +102,7 @@ def real_scene(task, motion: int, predictor, spot=None):
     tau = np.full(L, max(0.5, (L - 1) / 15.0))
     true_hands = np.stack([to_robot(point) + [0, -half, 0], to_robot(point) + [0, half, 0]])
     # one compiled call for the L predicted targets and the true one (op-by-op dispatch is ~10x slower here)
-    y_all = np.asarray(jax.jit(tg.absolute_targets, static_argnums=0)(
+    y_all = np.asarray(tg.absolute_targets(
         tcfg, jnp.asarray(np.concatenate([hands_pred, true_hands[None]])), jnp.asarray(np.append(tau, tau[0]))))
     y_seq, y_true = y_all[:-1], y_all[-1]
     hands = np.stack([to_robot(x.reshape(L, 4, 3)[:, 1]), to_robot(x.reshape(L, 4, 3)[:, 3])], 1)
@@ -123,12 +123,13 @@ def run(seed: int = 7, data: str | None = None, motion: int = 0, model_path: Pat
     q0 = jnp.asarray(robot.q_home)
     scfg = sim.SimConfig()
     # the app owns the jit boundary: every set-up and scoring call below is one compiled call, not op-by-op
-    # dispatch (eagerly, generate + targets + grasp + metrics took ~30 s of the demo on a 2-core CPU)
+    # dispatch (eagerly, generate + targets + grasp + metrics took ~30 s of the demo on a 2-core CPU; generate and
+    # the targets jit themselves)
     if data is None:
-        ds = jax.jit(synthetic.generate, static_argnums=(1, 2))(jax.random.PRNGKey(seed), synthetic.SceneConfig(), 1)
+        ds = synthetic.generate(jax.random.PRNGKey(seed), synthetic.SceneConfig(), 1)
         lm, L, R, t = ds.landmarks[0], ds.lengths[0], ds.R[0], ds.t[0]
         tau = (ds.lengths - 1) / ds.rate_hz
-        y_true = jax.jit(tg.absolute_targets, static_argnums=0)(tg.TargetConfig(), ds.final_hands, tau)[0]
+        y_true = tg.absolute_targets(tg.TargetConfig(), ds.final_hands, tau)[0]
         _, model, _ = _models(model_path)
         hands = np.asarray(ds.clean[0]).reshape(-1, 4, 3)[:, [1, 3]]
         box_width = float(ds.box_width[0])

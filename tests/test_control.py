@@ -15,9 +15,9 @@ GRASP = jax.jit(sim.grasp_poses, static_argnums=0)  # one compiled call per cont
 @pytest.fixture(scope="module")
 def setup():
     robot = robots.load("nextage")
-    ds = jax.jit(synthetic.generate, static_argnums=(1, 2))(jax.random.PRNGKey(3), synthetic.SceneConfig(), 2)
+    ds = synthetic.generate(jax.random.PRNGKey(3), synthetic.SceneConfig(), 2)
     tau = (ds.lengths - 1) / ds.rate_hz
-    y_true = jax.jit(tg.absolute_targets, static_argnums=0)(tg.TargetConfig(), ds.final_hands, tau)
+    y_true = tg.absolute_targets(tg.TargetConfig(), ds.final_hands, tau)
     ctrl = control.Controller(robot, sim.constant_model(y_true[0]))
     q0 = jnp.asarray(robot.q_home)
     lm = ds.landmarks

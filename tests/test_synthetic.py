@@ -14,7 +14,7 @@ from jaxho.data.sensor import HAND_RATIO, LANDMARK_ORDER
 
 CFG = synthetic.SceneConfig()
 N = 8
-_gen = jax.jit(synthetic.generate, static_argnums=(1, 2))
+_gen = synthetic.generate
 
 
 @pytest.fixture(scope="module")

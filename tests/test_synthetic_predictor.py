@@ -123,7 +123,7 @@ def test_shipped_checkpoint_predicts_plausible_goals():
 
     p = load_synthetic_predictor()
     assert p.config["model"]["kind"] == "lstm" and p.n_out == 84
-    ds = jax.jit(synthetic.generate, static_argnums=(1, 2))(jax.random.key(123), synthetic.SceneConfig(), 4)
+    ds = synthetic.generate(jax.random.key(123), synthetic.SceneConfig(), 4)
     x = ds.robot_landmarks()
     ys = jax.jit(jax.vmap(p.predict_sequence))(x)
     last = ys[jnp.arange(4), ds.lengths - 1]

@@ -29,8 +29,8 @@ def _final_hands(seed, n=N):
     return hands.astype(np.float32), tau.astype(np.float32), beta, width
 
 
-_abs = jax.jit(T.absolute_targets, static_argnums=0)
-_sep = jax.jit(T.separate_targets, static_argnums=0)
+_abs = T.absolute_targets  # each jits itself (one compile per shape)
+_sep = T.separate_targets
 
 
 @jax.jit
@@ -234,7 +234,6 @@ def test_validation():
 def test_float64_mode():
     hands, tau, beta, _ = _final_hands(4, n=2)
     with jax.enable_x64(True):
-        v = jax.jit(T.absolute_targets, static_argnums=0)(CFG, np.asarray(hands, np.float64),
-                                                          np.asarray(tau, np.float64))
+        v = T.absolute_targets(CFG, np.asarray(hands, np.float64), np.asarray(tau, np.float64))
         assert v.dtype == jnp.float64
         np.testing.assert_allclose(np.asarray(v[:, 82]), beta, atol=1e-6)

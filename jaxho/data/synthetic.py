@@ -26,6 +26,7 @@ captured frames.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import flax.struct
@@ -425,10 +426,10 @@ def _check_key(key) -> None:
 
 
 def generate(key: jax.Array, cfg: SceneConfig = SceneConfig(), n: int = N_MOTIONS) -> HandoverDataset:
-    """Generate ``n`` synthetic handover recordings. Pure; jittable with ``cfg`` and ``n`` static.
+    """Generate ``n`` synthetic handover recordings. Pure; one compiled call per (cfg, n), which are static.
 
-    Jit it: ``jax.jit(generate, static_argnums=(1, 2))(key, cfg, n)`` is one compiled call (~3 s for n = 1 on a
-    2-core CPU, compile included); called eagerly it dispatches op by op (~11 s).
+    The arguments are checked here, then one jitted function runs (~3 s for n = 1 on a 2-core CPU, compile
+    included; op-by-op dispatch took ~11 s). Inside a caller's ``jit`` it inlines.
 
     Deterministic by ``key``: the i-th motion depends only on (key, i, cfg).
 
@@ -445,6 +446,11 @@ def generate(key: jax.Array, cfg: SceneConfig = SceneConfig(), n: int = N_MOTION
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"n must be a positive int, got {n!r}")
     _check_key(key)
+    return _generate(key, cfg, n)
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2))
+def _generate(key: jax.Array, cfg: SceneConfig, n: int) -> HandoverDataset:
     keys = jax.vmap(jax.random.fold_in, (None, 0))(key, jnp.arange(n, dtype=jnp.uint32))
     out = jax.vmap(lambda k: _record(k, cfg))(keys)
     return HandoverDataset(**out, rate_hz=float(cfg.capture_hz))

@@ -31,6 +31,7 @@ weight vector (:func:`loss_weights`).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import flax.struct
@@ -320,12 +321,24 @@ def _check_inputs(final_hands, tau):
 def absolute_targets(cfg: TargetConfig, final_hands: jax.Array, tau: jax.Array) -> jax.Array:
     """D_a vectors (Eq. 11) for final (left, right) giver hands (n, 2, 3) and durations tau (n,): (n, 3N + 9)."""
     final_hands, tau = _check_inputs(final_hands, tau)
-    return jax.vmap(lambda h, t: _absolute_one(cfg, h, t))(final_hands, tau)
+    return _absolute_all(cfg, final_hands, tau)
 
 
 def separate_targets(cfg: TargetConfig, final_hands: jax.Array, tau: jax.Array) -> jax.Array:
     """D_s vectors (Eq. 13) for final giver hands (n, 2, 3) and durations tau (n,): (n, 2(3N + 7))."""
     final_hands, tau = _check_inputs(final_hands, tau)
+    return _separate_all(cfg, final_hands, tau)
+
+
+# One compiled call per (configuration, shape, dtype), checked above at the boundary: eager op-by-op dispatch of
+# the DMP fits takes ~10x longer on a CPU. Nested under a caller's jit they simply inline.
+@functools.partial(jax.jit, static_argnums=0)
+def _absolute_all(cfg: TargetConfig, final_hands: jax.Array, tau: jax.Array) -> jax.Array:
+    return jax.vmap(lambda h, t: _absolute_one(cfg, h, t))(final_hands, tau)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _separate_all(cfg: TargetConfig, final_hands: jax.Array, tau: jax.Array) -> jax.Array:
     return jax.vmap(lambda h, t: _separate_one(cfg, h, t))(final_hands, tau)
 
 
