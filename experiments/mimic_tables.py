@@ -33,7 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxho import robots
-from jaxho.mimic import demos, metrics, motions, networks, retarget, train
+from jaxho.mimic import demos, metrics, motions, networks, train
+from jaxho.mimic.demo import end_effector
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "experiments" / "results"
@@ -66,11 +67,7 @@ def predict_all(m: networks.Mapping, x: jax.Array) -> jax.Array:
 
 def ee_of(robot, theta):
     """θ (..., 7) clipped to the joint limits → end-effector poses (..., 7)."""
-    lo, hi = jnp.asarray(robot.q_low, theta.dtype), jnp.asarray(robot.q_high, theta.dtype)
-    th = jnp.clip(theta, lo, hi)
-    flat = th.reshape(-1, 7)
-    ee = jax.jit(jax.vmap(lambda t: retarget.ee_pose(robot, t)))(flat)
-    return ee.reshape(theta.shape[:-1] + (7,))
+    return end_effector(robot, jnp.asarray(theta))
 
 
 def servo(theta: np.ndarray, dt: float, delay_ticks: int, tau: float) -> np.ndarray:
@@ -250,7 +247,6 @@ def main(argv=None) -> int:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        t_axis = np.arange(len(hand)) * dt - start
         fig = plt.figure(figsize=(6, 5))
         ax = fig.add_subplot(projection="3d")
         ax.plot(*hand.T, "k", lw=2.5, label="human hand (ground truth)")

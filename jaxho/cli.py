@@ -7,6 +7,7 @@ import sys
 COMMANDS = {
     "demo": ("jaxho.demo", "one simulated handover with a shipped checkpoint (the default)"),
     "dmp-demo": ("jaxho.switching_demo", "DMP goal switching at 15 Hz, continuity figures and a PNG"),
+    "mimic-demo": ("jaxho.mimic.demo", "a tracked person's rally mapped onto Baxter's arm (pose mapping, 2nd paper)"),
     "train": ("jaxho.train", "train a prediction network (see `jaxho train --help`)"),
     "score": ("jaxho.score", "score handover-point predictors on real handovers (see `jaxho score --help`)"),
 }
@@ -14,7 +15,7 @@ COMMANDS = {
 
 def _usage() -> str:
     lines = ["usage: jaxho [command] [options]", "", "commands:"]
-    lines += [f"  {name:10s} {help_}" for name, (_, help_) in COMMANDS.items()]
+    lines += [f"  {name:11s} {help_}" for name, (_, help_) in COMMANDS.items()]
     return "\n".join(lines)
 
 

@@ -113,3 +113,25 @@ def test_motions_stay_in_range_and_are_smooth():
     assert v.max() < 15.0  # rad/s: no jumps
     wrist = h[..., [human.IDX["r_pro"], human.IDX["r_wr_flex"]]]
     assert np.ptp(wrist, axis=1).max() > 1.0  # large wrist rotations
+
+
+def test_shipped_mapping_follows_a_new_stroke(three):
+    """The shipped architecture-A mapping (checkpoints/mimic_baxter_A), streamed one sample at a time over a
+    forehand it was not trained on, puts Baxter's end effector near the person's hand: within 15 cm on average
+    and at under a third of the error of an arm left at home."""
+    from jaxho import robots
+    from jaxho.mimic import demo, train
+
+    m = train.load_mapping(demo.DEFAULT_MAPPING)
+    assert m.arch == "A"
+    c = three["clean"]
+    theta, lat = demo.stream(m, c["x"])
+    assert theta.shape == (CFG.traj_len, 7) and np.all(np.isfinite(theta)) and lat.shape == (CFG.traj_len - 1,)
+    robot = robots.load("baxter")
+    got = demo.score(robot, theta, c["hand_pos"], c["hand_quat"])
+    home = demo.score(robot, np.broadcast_to(robot.q_home, theta.shape), c["hand_pos"], c["hand_quat"])
+    assert got["pos_mean"] < 0.15 and got["pos_mean"] < home["pos_mean"] / 3, (got, home)
+    with pytest.raises(ValueError, match="x must be"):
+        demo.stream(m, c["x"][:, :27])
+    assert demo.main(["--seconds", "0.1"]) == 2  # bad input: a message and exit status 2, nothing compiled
+    assert demo.main(["--mapping", "/nonexistent"]) == 2

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -123,13 +125,32 @@ def test_training_validates():
         TR.TrainConfig(n_steps=0).validate()
 
 
-def test_orbax_round_trip(tmp_path):
+@pytest.mark.parametrize("portable", [False, True], ids=["orbax", "msgpack"])
+def test_checkpoint_round_trip(tmp_path, portable):
     m = _mapping("A")
-    TR.save_mapping(tmp_path / "a", m, extra={"note": "test"})
+    TR.save_mapping(tmp_path / "a", m, extra={"note": "test"}, portable=portable)
+    assert (tmp_path / "a" / "params.msgpack").exists() == portable
     m2 = TR.load_mapping(tmp_path / "a")
     assert m2.arch == "A" and dict(m2.cfgs)["arm"] == dict(m.cfgs)["arm"]
     # device arrays, not numpy (which a jitted stream_step would copy in on every sample)
     assert all(isinstance(a, jax.Array) for a in jax.tree_util.tree_leaves(m2.nets))
-    np.testing.assert_allclose(PRED(m2, X), PRED(m, X), atol=1e-6)
+    for a, b in zip(jax.tree_util.tree_leaves(m2.nets), jax.tree_util.tree_leaves(m.nets)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     with pytest.raises(ValueError, match="path"):
         TR.load_mapping(tmp_path / "missing")
+
+
+def test_portable_checkpoint_errors(tmp_path):
+    m = _mapping("A")
+    d = TR.save_mapping(tmp_path / "a", m, portable=True)
+    blob = (d / "params.msgpack").read_bytes()
+    (d / "params.msgpack").write_bytes(blob[:-7] + bytes(7))
+    with pytest.raises(ValueError, match="checksum"):
+        TR.load_mapping(d)
+    # a mapping.json whose configs do not match the stored parameters (another width)
+    e = TR.save_mapping(tmp_path / "b", m, portable=True)
+    meta = json.loads((e / "mapping.json").read_text())
+    meta["cfgs"]["arm"]["hidden"] += 1
+    (e / "mapping.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="params.msgpack"):
+        TR.load_mapping(e)

@@ -20,3 +20,5 @@ def test_shipped_checkpoints_are_found():
     base = shipped.checkpoints_dir()
     for name in ("synthetic_absrel_lstm", "dynamic_handover_lstm", "dynamic_handover_transformer"):
         assert (base / name / "config.json").is_file(), f"{name} missing under {base}"
+    for f in ("mapping.json", "params.msgpack"):  # the pose mapping: one file, which the wheel's "*/*" carries
+        assert (base / "mimic_baxter_A" / f).is_file(), f"mimic_baxter_A/{f} missing under {base}"

@@ -23,16 +23,19 @@ gradient clipping, exactly as if trained alone.
 Loss: mean squared error of the standardised outputs. Training error (Table 1): mean absolute error in
 natural units (rad; m for wv) over a fixed sample of training windows.
 
-Checkpoints: orbax (``save_mapping`` / ``load_mapping``) with the configs as JSON next to the parameters.
+Checkpoints (``save_mapping`` / ``load_mapping``): orbax, or one msgpack file for shipping, with the configs as
+JSON next to the parameters.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import time
 from pathlib import Path
 
+import flax.serialization
 import flax.struct
 import jax
 import jax.numpy as jnp
@@ -289,30 +292,41 @@ def train_components(key: jax.Array, robot: Robot, jobs: dict, tcfg: TrainConfig
 # ----------------------------------------------------------------------------------------------- checkpoints
 
 
-def save_mapping(path: str | os.PathLike, m: networks.Mapping, extra: dict | None = None) -> Path:
-    """Write a :class:`~jaxho.mimic.networks.Mapping` to directory ``path``: orbax parameters + mapping.json."""
-    import orbax.checkpoint as ocp
+def save_mapping(path: str | os.PathLike, m: networks.Mapping, extra: dict | None = None,
+                 portable: bool = False) -> Path:
+    """Write a :class:`~jaxho.mimic.networks.Mapping` to directory ``path``: the parameters + mapping.json.
 
+    The parameters go to an orbax checkpoint (``params/``), or with ``portable=True`` to one flax msgpack file
+    (``params.msgpack``, its SHA-256 in mapping.json): the shipped form, a single small file.
+    """
     path = Path(path).absolute()
     path.mkdir(parents=True, exist_ok=True)
     meta = {"format": "jaxho-mimic-v1", "arch": m.arch, "cfgs": {n: c.to_dict() for n, c in m.cfgs},
             "extra": extra or {}}
     host = jax.tree_util.tree_map(lambda a: np.asarray(a), m.nets)
-    ckpt = ocp.StandardCheckpointer()
-    target = path / "params"
-    ckpt.save(target, host, force=True)
-    ckpt.wait_until_finished()
-    (path / "mapping.json").write_text(json.dumps(meta, indent=1))
+    if portable:
+        blob = flax.serialization.to_bytes(host)
+        (path / _MSGPACK).write_bytes(blob)
+        meta["params_sha256"] = hashlib.sha256(blob).hexdigest()
+    else:
+        import orbax.checkpoint as ocp
+
+        ckpt = ocp.StandardCheckpointer()
+        ckpt.save(path / "params", host, force=True)
+        ckpt.wait_until_finished()
+    (path / "mapping.json").write_text(json.dumps(meta, indent=1))  # last: it describes complete parameters
     return path
 
 
+_MSGPACK = "params.msgpack"
+
+
 def load_mapping(path: str | os.PathLike) -> networks.Mapping:
-    """Rebuild a Mapping written by :func:`save_mapping` (configs from JSON, parameters restored by orbax).
+    """Rebuild a Mapping written by :func:`save_mapping` (configs from JSON, parameters from either form).
 
-    Raises ValueError naming the file when it is missing or not a jaxho mimic checkpoint.
+    Raises ValueError naming the file when it is missing, not a jaxho mimic checkpoint, corrupt, or does not
+    match its configs.
     """
-    import orbax.checkpoint as ocp
-
     path = Path(path).absolute()
     mfile = path / "mapping.json"
     if not mfile.exists():
@@ -322,7 +336,23 @@ def load_mapping(path: str | os.PathLike) -> networks.Mapping:
         raise ValueError(f"path: {mfile} is not a jaxho-mimic-v1 checkpoint")
     cfgs = tuple((n, networks.NetConfig(**c).validate()) for n, c in meta["cfgs"].items())
     abstract = {n: jax.eval_shape(lambda c=c: networks.init(jax.random.PRNGKey(0), c)) for n, c in cfgs}
-    nets = ocp.StandardCheckpointer().restore(path / "params", abstract)
+    if (path / _MSGPACK).exists():
+        blob = (path / _MSGPACK).read_bytes()
+        if hashlib.sha256(blob).hexdigest() != meta.get("params_sha256"):
+            raise ValueError(f"path: {path / _MSGPACK} does not match the checksum in {mfile} (corrupt?)")
+        target = jax.tree_util.tree_map(lambda a: np.zeros(a.shape, a.dtype), abstract)
+        try:
+            nets = flax.serialization.from_bytes(target, blob)
+        except Exception as err:  # msgpack errors, or a tree that is not the configs' one
+            raise ValueError(f"path: {path / _MSGPACK} does not hold this mapping's parameters ({err})") from None
+        for (kp, a), b in zip(jax.tree_util.tree_leaves_with_path(abstract), jax.tree_util.tree_leaves(nets)):
+            if np.shape(b) != a.shape:
+                raise ValueError(f"path: {path / _MSGPACK} has shape {np.shape(b)} at "
+                                 f"{jax.tree_util.keystr(kp)}, its config wants {a.shape}")
+    else:
+        import orbax.checkpoint as ocp
+
+        nets = ocp.StandardCheckpointer().restore(path / "params", abstract)
     # device arrays: restored numpy weights would be copied in on every jitted stream_step (+30 % per sample)
-    nets = jax.tree_util.tree_map(jnp.asarray, nets)
+    nets = jax.tree_util.tree_map(lambda a, t: jnp.asarray(a, t.dtype), nets, abstract)
     return networks.Mapping(nets=nets, arch=meta["arch"], cfgs=cfgs)
