@@ -24,7 +24,6 @@ import json
 import os
 import platform
 import subprocess
-import sys
 import time
 
 import jaxho  # noqa: F401  (XLA flags before JAX initialises)

@@ -143,7 +143,6 @@ def jax_train_step(variant: str, batch: dict, unroll: int):
     """(run, compile_seconds) where run() does one timed, synchronised training step; ``variant`` as checked by
     :func:`check_variant` (``main`` checks them all before anything compiles)."""
     import jax
-    import jax.numpy as jnp
     import optax
 
     from jaxho import models, train

@@ -69,7 +69,6 @@ def real_scene(task, motion: int, predictor, spot=None):
     lands on ``spot`` (robot frame, (3,)); by default a spot drawn for this motion index (deterministic) from the
     synthetic scenes' handover region, so the robot has to move from its home pose.
     """
-    import jax
     import jax.numpy as jnp
 
     from jaxho.data import targets as tg

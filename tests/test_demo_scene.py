@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from jaxho.data import real, targets as tg
+from jaxho.data import real
 from jaxho.data.synthetic import to_robot_frame
 from jaxho.demo import real_scene
 

@@ -109,7 +109,7 @@ def test_hand_noise_is_wrist_noise_and_arms_independent(measured):
 
 
 def test_noise_larger_along_line_of_sight_when_slow(measured):
-    noisy, clean, speed = measured["noisy"], measured["clean"], measured["speed"]
+    clean, speed = measured["clean"], measured["speed"]
     res = measured["res"][:, :, 0]  # left wrist, (n, T', 3), camera frame
     sight = clean[:, HALF:-HALF, 0]
     sight = sight / np.linalg.norm(sight, axis=-1, keepdims=True)

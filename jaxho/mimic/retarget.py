@@ -60,7 +60,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from jaxho import ik, kinematics, quat
+from jaxho import kinematics, quat
 from jaxho.mimic.human import rot_x
 from jaxho.mimic.tracking import controller_offset
 from jaxho.robots import Robot
