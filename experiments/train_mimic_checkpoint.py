@@ -6,8 +6,8 @@
 The same pipeline as ``experiments/mimic_tables.py`` at the paper's data size (LfD and LfDr sets of ~55,000
 vectors each, the hybrid set half of each), but only architecture A's three components (wv-RNN, arm-RNN,
 wrist-RNN1) and at 3 x 64 LSTMs instead of the paper's 5 x 101: the smaller networks scored the same on the
-held-out rallies there (Eq. 12: 0.085 vs 0.089 m) and keep the checkpoint under 1 MB. Held-out clean rallies by new
-demonstrators score the result (Eqs. 12-14); the numbers go into the checkpoint's ``mapping.json`` ("extra").
+held-out rallies there (Eq. 12: 0.085 vs 0.089 m) and keep the checkpoint at 1 MB. Held-out clean rallies by
+new demonstrators score the result (Eqs. 12-14); the numbers go into the checkpoint's ``mapping.json`` ("extra").
 """
 
 from __future__ import annotations

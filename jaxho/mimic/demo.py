@@ -152,8 +152,9 @@ def _plot(path: Path, dt, hand_p, hand_q, ee, ee_ik) -> str | None:
     ax.set_xlabel("x (m)"), ax.set_ylabel("y (m)"), ax.set_zlabel("z (m)")
     ax.legend(fontsize=7)
     ax.set_title("end-effector path")
-    for k, (name, f) in enumerate((("position error (m)", lambda e: np.linalg.norm(e[:, :3] - hand_p, axis=-1)),
-                                   ("orientation θ (rad), Eq. 14", lambda e: np.asarray(metrics.angle(hand_q, e[:, 3:]))))):
+    curves = (("position error (m)", lambda e: np.linalg.norm(e[:, :3] - hand_p, axis=-1)),
+              ("orientation θ (rad), Eq. 14", lambda e: np.asarray(metrics.angle(hand_q, e[:, 3:]))))
+    for k, (name, f) in enumerate(curves):
         a = fig.add_subplot(1, 3, 2 + k)
         a.plot(t, f(ee), "C0", lw=1, label="mapping")
         a.plot(t, f(ee_ik), "C1", lw=0.8, ls="--", label="IK retargeting")
