@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import sys
+from collections.abc import Mapping
 
 COMMANDS = {
     "demo": ("jaxho.demo", "one simulated handover with a shipped checkpoint (the default)"),
@@ -19,6 +21,19 @@ def _usage() -> str:
     return "\n".join(lines)
 
 
+def compile_cache_dir(env: Mapping[str, str]) -> str | None:
+    """Where the commands keep XLA's persistent compilation cache (later runs skip most compiling: the demo
+    35 -> 20 s, the pose-mapping demo 69 -> 26 s on a 2-core CPU): ``$JAX_COMPILATION_CACHE_DIR`` if set,
+    else ``$XDG_CACHE_HOME/jaxho/xla`` (default ``~/.cache/jaxho/xla``); None when ``JAXHO_NO_COMPILE_CACHE=1``.
+    Only the command line uses it; importing the library changes no JAX setting."""
+    if env.get("JAXHO_NO_COMPILE_CACHE", "") not in ("", "0"):
+        return None
+    if env.get("JAX_COMPILATION_CACHE_DIR"):
+        return env["JAX_COMPILATION_CACHE_DIR"]
+    base = env.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "jaxho", "xla")
+
+
 def main(argv: list[str] | None = None) -> int:
     import importlib
 
@@ -30,6 +45,12 @@ def main(argv: list[str] | None = None) -> int:
     if cmd not in COMMANDS:
         print(f"jaxho: unknown command {cmd!r}\n\n{_usage()}", file=sys.stderr)
         return 2
+    cache = compile_cache_dir(os.environ)
+    if cache:
+        import jaxho  # noqa: F401  (its XLA flags first)
+        import jax
+
+        jax.config.update("jax_compilation_cache_dir", cache)
     module = importlib.import_module(COMMANDS[cmd][0])
     return int(module.main(argv) or 0)
 

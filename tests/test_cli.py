@@ -1,0 +1,31 @@
+"""The ``jaxho`` command line: dispatch, usage, and where it keeps the compilation cache."""
+
+from __future__ import annotations
+
+import os
+
+from jaxho import cli
+
+
+def test_usage_and_unknown_command(capsys):
+    assert cli.main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert all(name in out for name in cli.COMMANDS)
+    assert cli.main(["no-such-command"]) == 2
+    assert "unknown command 'no-such-command'" in capsys.readouterr().err
+
+
+def test_every_command_module_has_main():
+    import importlib
+
+    for name, (module, _) in cli.COMMANDS.items():
+        assert callable(getattr(importlib.import_module(module), "main", None)), name
+
+
+def test_compile_cache_dir():
+    home = os.path.expanduser("~")
+    assert cli.compile_cache_dir({}) == os.path.join(home, ".cache", "jaxho", "xla")
+    assert cli.compile_cache_dir({"XDG_CACHE_HOME": "/c"}) == os.path.join("/c", "jaxho", "xla")
+    assert cli.compile_cache_dir({"JAX_COMPILATION_CACHE_DIR": "/j", "XDG_CACHE_HOME": "/c"}) == "/j"
+    assert cli.compile_cache_dir({"JAXHO_NO_COMPILE_CACHE": "1", "JAX_COMPILATION_CACHE_DIR": "/j"}) is None
+    assert cli.compile_cache_dir({"JAXHO_NO_COMPILE_CACHE": "0"}) is not None
