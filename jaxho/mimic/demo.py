@@ -45,6 +45,8 @@ def stream(m, x) -> tuple[np.ndarray, np.ndarray]:
     x = np.asarray(x)
     if x.ndim != 2 or x.shape[1] != 28 or len(x) < 2:
         raise ValueError(f"x must be (T, 28) with T >= 2, got {x.shape}")
+    if not np.all(np.isfinite(x)):  # the networks have no dropout gate: a NaN sample would reach the joints
+        raise ValueError(f"x must be finite: samples {np.flatnonzero(~np.isfinite(x).all(1))[:5].tolist()} are not")
     step = jax.jit(networks.stream_step)
     state, th0 = jax.jit(networks.stream_init)(m, jnp.asarray(x[0]))
     thetas, lat = [np.asarray(th0)], []
