@@ -62,9 +62,12 @@ def stream(m, x) -> tuple[np.ndarray, np.ndarray]:
 
 def score(robot: Robot, theta, hand_pos, hand_quat) -> dict:
     """Eqs. 12-14 of Baxter's end effector at the clipped joints θ (T, 7) against the hand pose (T, 3), (T, 4)."""
+    return _errors(np.asarray(end_effector(robot, jnp.asarray(theta))), hand_pos, hand_quat)
+
+
+def _errors(ee, hand_pos, hand_quat) -> dict:
     from jaxho.mimic import metrics
 
-    ee = np.asarray(end_effector(robot, jnp.asarray(theta)))
     return metrics.summary(hand_pos, hand_quat, ee[:, :3], ee[:, 3:])
 
 
@@ -92,13 +95,14 @@ def run(mapping_path: str | Path = DEFAULT_MAPPING, seed: int = 11, seconds: flo
     theta, lat = stream(m, rally.x[0])
     hand_p, hand_q = rally.hand_pos[0], rally.hand_quat[0]
     home = np.broadcast_to(robot.q_home, theta.shape)
+    ee, ee_ik, ee_home = (np.asarray(end_effector(robot, jnp.asarray(th))) for th in (theta, rally.theta[0], home))
     lat_ms = 1e3 * (lat[5:] if len(lat) > 10 else lat)  # the first calls warm caches
     res = {
         "mapping": str(mapping_path), "seed": seed, "samples": n, "rate_hz": 1.0 / dt,
         "stature_m": float(rally.stature[0]),
-        "mapping_error": score(robot, theta, hand_p, hand_q),
-        "ik_retargeting_error": score(robot, rally.theta[0], hand_p, hand_q),
-        "robot_at_home_error": score(robot, home, hand_p, hand_q),
+        "mapping_error": _errors(ee, hand_p, hand_q),
+        "ik_retargeting_error": _errors(ee_ik, hand_p, hand_q),
+        "robot_at_home_error": _errors(ee_home, hand_p, hand_q),
         "latency_ms": {"median": float(np.median(lat_ms)), "p90": float(np.percentile(lat_ms, 90)),
                        "period": 1e3 * dt},
         "outside_limits_fraction": float(np.mean((theta < robot.q_low) | (theta > robot.q_high))),
@@ -106,8 +110,6 @@ def run(mapping_path: str | Path = DEFAULT_MAPPING, seed: int = 11, seconds: flo
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if plot:
-        ee = np.asarray(end_effector(robot, jnp.asarray(theta)))
-        ee_ik = np.asarray(end_effector(robot, jnp.asarray(rally.theta[0])))
         res["figure"] = _plot(out_dir / "mimic_demo.png", dt, hand_p, hand_q, ee, ee_ik)
     res["wall_s"] = time.perf_counter() - t_start
     (out_dir / "mimic_demo.json").write_text(json.dumps(res, indent=1))
