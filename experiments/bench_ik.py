@@ -42,28 +42,6 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # ------------------------------------------------------------------------------------------ targets / checks
 
 
-def sample_configs(robot, rng, n):
-    q = np.tile(robot.q_home, (n, 1))
-    idx = list(robot.arm_qpos_flat)
-    lo, hi = robot.q_low[idx], robot.q_high[idx]
-    pad = MARGIN * (hi - lo)
-    q[:, idx] = rng.uniform(lo + pad, hi - pad, size=(n, len(idx)))
-    return q
-
-
-def c_poses(robot, q):
-    m = robot.mj_model
-    d = mujoco.MjData(m)
-    out = np.zeros((len(q), robot.n_arms, 7))
-    for k, qk in enumerate(q):
-        d.qpos[:] = qk
-        mujoco.mj_kinematics(m, d)
-        for a, s in enumerate(robot.ee_sites):
-            out[k, a, :3] = d.site_xpos[s]
-            mujoco.mju_mat2Quat(out[k, a, 3:], d.site_xmat[s])
-    return out
-
-
 def angle(qa, qb):
     return 2 * np.arccos(np.clip(np.abs(np.sum(qa * qb, axis=-1)), 0.0, 1.0))
 
@@ -76,7 +54,7 @@ def abs_rel(p):
 
 
 def success_abs_rel(robot, q, targets):
-    ap, aq, rp, rq = abs_rel(c_poses(robot, q))
+    ap, aq, rp, rq = abs_rel(kinematics.mujoco_ee_poses(robot, q))
     tap, taq, trp, trq = targets
     pos = np.maximum(np.linalg.norm(ap - tap, axis=-1), np.linalg.norm(rp - trp, axis=-1))
     rot = np.maximum(angle(aq, taq), angle(rq, trq))
@@ -84,7 +62,7 @@ def success_abs_rel(robot, q, targets):
 
 
 def success_per_arm(robot, q, arm_poses):
-    p = c_poses(robot, q)
+    p = kinematics.mujoco_ee_poses(robot, q)
     pos = np.linalg.norm(p[..., :3] - arm_poses[..., :3], axis=-1).max(-1)
     rot = angle(p[..., 3:], arm_poses[..., 3:]).max(-1)
     return (pos <= POS_OK) & (rot <= ROT_OK)
@@ -327,8 +305,8 @@ def main(argv=None):
     robot = robots.load("nextage")
     rng = np.random.default_rng(args.seed)
     n = max(max(args.batch), args.n_single, args.n_mink)
-    q_true = sample_configs(robot, rng, n)
-    arm_poses = c_poses(robot, q_true)
+    q_true = kinematics.random_configs(robot, rng, n, MARGIN)
+    arm_poses = kinematics.mujoco_ee_poses(robot, q_true)
     targets = abs_rel(arm_poses)
     q_home = np.asarray(robot.q_home, np.float32)
 

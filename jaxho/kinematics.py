@@ -206,4 +206,45 @@ def arm_jacobians(robot: Robot, q: Array, method: str = "mjx") -> Array:
     return ee_poses_and_jacobians(robot, q, method)[1]
 
 
-__all__ = ["METHODS", "forward", "ee_poses", "ee_poses_and_jacobians", "arm_jacobians", "hinge_jacobian"]
+# ------------------------------------------------------------------------------ host-side (NumPy) helpers
+
+
+def mujoco_ee_poses(robot: Robot, q) -> np.ndarray:
+    """The same poses as :func:`ee_poses`, ``(*batch, n_arms, 7)`` float64, from C MuJoCo's ``mj_kinematics``.
+
+    The reference the two JAX evaluators are checked against; NumPy on the host, one configuration at a time (not
+    jittable). q: ``(*batch, nq)``.
+    """
+    import mujoco
+
+    q = np.asarray(q, np.float64)
+    if q.ndim < 1 or q.shape[-1] != robot.nq:
+        raise ValueError(f"q: expected shape (..., {robot.nq}) for {robot.name}, got {q.shape}")
+    m = robot.mj_model
+    d = mujoco.MjData(m)
+    flat = q.reshape(-1, robot.nq)
+    out = np.zeros((len(flat), robot.n_arms, 7))
+    for k, qk in enumerate(flat):
+        d.qpos[:] = qk
+        mujoco.mj_kinematics(m, d)
+        for a, s in enumerate(robot.ee_sites):
+            out[k, a, :3] = d.site_xpos[s]
+            mujoco.mju_mat2Quat(out[k, a, 3:], d.site_xmat[s])
+    return out.reshape(q.shape[:-1] + (robot.n_arms, 7))
+
+
+def random_configs(robot: Robot, rng: np.random.Generator, n: int, margin: float = 0.05) -> np.ndarray:
+    """``(n, nq)`` float64 configurations: arm joints uniform within their limits less ``margin`` of each range at
+    both ends (``0 <= margin < 0.5``), every other joint at ``robot.q_home``. For tests and benchmarks."""
+    if not 0.0 <= margin < 0.5:
+        raise ValueError(f"margin: expected 0 <= margin < 0.5, got {margin}")
+    q = np.tile(robot.q_home, (n, 1))
+    idx = list(robot.arm_qpos_flat)
+    lo, hi = robot.q_low[idx], robot.q_high[idx]
+    pad = margin * (hi - lo)
+    q[:, idx] = rng.uniform(lo + pad, hi - pad, size=(n, len(idx)))
+    return q
+
+
+__all__ = ["METHODS", "forward", "ee_poses", "ee_poses_and_jacobians", "arm_jacobians", "hinge_jacobian",
+           "mujoco_ee_poses", "random_configs"]

@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 import pytest
 from hypothesis import given, strategies as st
 
-from jaxho import bimanual, ik, robots
+from jaxho import bimanual, ik, kinematics, robots
 
 NEXTAGE = robots.load("nextage")
 BAXTER = robots.load("baxter")
@@ -27,30 +26,6 @@ ABS_REL = jax.jit(bimanual.absolute_relative)
 QMUL = jax.jit(bimanual.quat.mul)
 
 
-def sample_configs(robot, rng, n, margin=0.05):
-    """Arm joints uniform in the limits less ``margin`` of each range at both ends; other joints at q_home."""
-    q = np.tile(robot.q_home, (n, 1))
-    idx = list(robot.arm_qpos_flat)
-    lo, hi = robot.q_low[idx], robot.q_high[idx]
-    pad = margin * (hi - lo)
-    q[:, idx] = rng.uniform(lo + pad, hi - pad, size=(n, len(idx)))
-    return q
-
-
-def c_poses(robot, q):
-    """End-effector poses (n, n_arms, 7) from MuJoCo's C forward kinematics (float64)."""
-    m = robot.mj_model
-    d = mujoco.MjData(m)
-    out = np.zeros((len(q), robot.n_arms, 7))
-    for k, qk in enumerate(q):
-        d.qpos[:] = qk
-        mujoco.mj_kinematics(m, d)
-        for a, s in enumerate(robot.ee_sites):
-            out[k, a, :3] = d.site_xpos[s]
-            mujoco.mju_mat2Quat(out[k, a, 3:], d.site_xmat[s])
-    return out
-
-
 def angle(qa, qb):
     """Rotation angle between unit quaternions, float64, from the vector part of qa q̄b (precise near 0)."""
     qa, qb = np.asarray(qa, np.float64), np.asarray(qb, np.float64)
@@ -63,7 +38,7 @@ def angle(qa, qb):
 
 def abs_rel_errors(q, targets):
     """(pos errors (n, 2), rot errors (n, 2)) of configurations q against (abs/rel) targets, C kinematics."""
-    p = c_poses(NEXTAGE, q)
+    p = kinematics.mujoco_ee_poses(NEXTAGE, q)
     ap, aq, rp, rq = map(np.asarray, ABS_REL(p[:, 0], p[:, 1]))
     tap, taq, trp, trq = targets
     pos = np.stack([np.linalg.norm(ap - tap, axis=-1), np.linalg.norm(rp - trp, axis=-1)], -1)
@@ -76,8 +51,8 @@ def batch():
     """One compiled solve over: reachable targets from q_home, reachable targets from random starts, unreachable
     targets (far outside the workspace)."""
     rng = np.random.default_rng(2024)
-    q_true = sample_configs(NEXTAGE, rng, N_REACH + N_START)
-    p = c_poses(NEXTAGE, q_true)
+    q_true = kinematics.random_configs(NEXTAGE, rng, N_REACH + N_START)
+    p = kinematics.mujoco_ee_poses(NEXTAGE, q_true)
     targets = [np.asarray(t, np.float64) for t in ABS_REL(p[:, 0], p[:, 1])]
     far_pos = rng.normal(size=(N_FAR, 3))
     far_pos = 3.0 * far_pos / np.linalg.norm(far_pos, axis=-1, keepdims=True) + np.array([0, 0, 1.0])
@@ -85,7 +60,7 @@ def batch():
            np.tile([0.0, 1.0, 0, 0], (N_FAR, 1))]
     targets = [np.concatenate([t, f]) for t, f in zip(targets, far)]
     q0 = np.tile(NEXTAGE.q_home, (N_REACH + N_START + N_FAR, 1))
-    q0[N_REACH:N_REACH + N_START] = sample_configs(NEXTAGE, rng, N_START, margin=0.0)
+    q0[N_REACH:N_REACH + N_START] = kinematics.random_configs(NEXTAGE, rng, N_START, margin=0.0)
     q, info = SOLVE(q0, *targets)
     return dict(q0=q0, targets=targets, q=np.asarray(q), info=jax.tree_util.tree_map(np.asarray, info))
 
@@ -156,7 +131,7 @@ def test_track_follows_a_moving_target():
     q = np.tile(NEXTAGE.q_home, (n, 1))
     idx = list(NEXTAGE.arm_qpos_flat)
     q[:, idx] = np.clip(q[:, idx] + rng.uniform(-0.4, 0.4, size=(n, len(idx))), NEXTAGE.q_low[idx], NEXTAGE.q_high[idx])
-    p = c_poses(NEXTAGE, q)
+    p = kinematics.mujoco_ee_poses(NEXTAGE, q)
     ap, aq, rp, rq = (np.asarray(t, np.float64) for t in ABS_REL(p[:, 0], p[:, 1]))
     ap = ap + rng.uniform(-0.004, 0.004, size=ap.shape)
     rp = rp + rng.uniform(-0.004, 0.004, size=rp.shape)
@@ -184,8 +159,8 @@ def test_solve_arm_baxter(x64):
     """Single-arm IK under an explicit jax.vmap (over q0 and targets), in float32 and with x64 enabled."""
     rng = np.random.default_rng(7)
     n = 24
-    q_true = sample_configs(BAXTER, rng, n)
-    p = c_poses(BAXTER, q_true)[:, 0]
+    q_true = kinematics.random_configs(BAXTER, rng, n)
+    p = kinematics.mujoco_ee_poses(BAXTER, q_true)[:, 0]
     q0 = np.tile(BAXTER.q_home, (n, 1))
     with jax.enable_x64(x64):
         robot = robots.load("baxter")
@@ -198,7 +173,7 @@ def test_solve_arm_baxter(x64):
     q = np.asarray(q)
     assert np.all(np.isfinite(q))
     assert np.all(q >= BAXTER.q_low) and np.all(q <= BAXTER.q_high)
-    got = c_poses(BAXTER, q)[:, 0]
+    got = kinematics.mujoco_ee_poses(BAXTER, q)[:, 0]
     pos = np.linalg.norm(got[:, :3] - p[:, :3], axis=-1)
     ok = (pos <= POS_OK) & (angle(got[:, 3:], p[:, 3:]) <= ROT_OK)
     assert ok.mean() >= 0.95

@@ -158,3 +158,22 @@ def test_chain_refuses_unsupported_models_and_bad_methods():
         jax.eval_shape(lambda q: kinematics.ee_poses(slide, q, "chain"), q)
     with pytest.raises(ValueError, match="method"):
         kinematics.ee_poses(NEXTAGE, np.zeros(NEXTAGE.nq), "fast")
+
+
+def test_host_reference_helpers():
+    """kinematics.mujoco_ee_poses is c_reference's poses over any batch shape; random_configs keeps the margin."""
+    rng = np.random.default_rng(7)
+    q = kinematics.random_configs(NEXTAGE, rng, 6, margin=0.1)
+    idx = list(NEXTAGE.arm_qpos_flat)
+    lo, hi = NEXTAGE.q_low[idx], NEXTAGE.q_high[idx]
+    assert np.all(q[:, idx] >= lo + 0.1 * (hi - lo) - 1e-12) and np.all(q[:, idx] <= hi - 0.1 * (hi - lo) + 1e-12)
+    other = [i for i in range(NEXTAGE.nq) if i not in idx]
+    np.testing.assert_array_equal(q[:, other], np.broadcast_to(NEXTAGE.q_home[other], (6, len(other))))
+    got = kinematics.mujoco_ee_poses(NEXTAGE, q.reshape(2, 3, -1))
+    assert got.shape == (2, 3, NEXTAGE.n_arms, 7)
+    for k in range(6):
+        np.testing.assert_array_equal(got.reshape(6, NEXTAGE.n_arms, 7)[k], c_reference(NEXTAGE, q[k])[0])
+    with pytest.raises(ValueError, match="q: expected shape"):
+        kinematics.mujoco_ee_poses(NEXTAGE, np.zeros(BAXTER.nq))
+    with pytest.raises(ValueError, match="margin"):
+        kinematics.random_configs(NEXTAGE, rng, 2, margin=0.5)
