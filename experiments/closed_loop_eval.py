@@ -3,6 +3,7 @@
     python experiments/closed_loop_eval.py --n 1000 --chunk 250        # GPU or patient CPU
     python experiments/closed_loop_eval.py --latency-only               # one control tick on this CPU
     python experiments/closed_loop_eval.py --reseed-ticks 10,0         # IK re-seeding on / off, side by side
+    python experiments/closed_loop_eval.py --settle 1,0                # settling on the resting hands on / off
 
 Every synthetic handover runs three closed loops in one vmapped ``lax.scan`` (ours = the shipped abs/rel LSTM,
 wait-then-move, oracle). Success: both grippers within 3 cm and 10° of their grasp points, staying there, at
@@ -76,8 +77,10 @@ def tick_latency(ctrl, q0, ds, n=600, mjx_ctrl=None, others=None):
     return res
 
 
-def three_policies(ctrl, q0, scfg, duration, lm, L, R, t, y_t, y_w, bw, model_params, final=False):
+def three_policies(ctrl, q0, scfg, duration, lm, L, R, t, y_t, y_w, bw, model_params, final=False, hold=False):
     """One handover run three ways (ours, wait-then-move toward ``y_w``, oracle toward ``y_t``) in one vmap;
+    ``hold``: ours and the oracle keep seeing the giver at rest after the stop (``Controller.run``; wait-then-move
+    needs only the last sample);
     returns the :func:`jaxho.sim.metrics` dict with a leading axis of 3 (in :data:`NAMES` order), with
     ``final``: also each run's final joint command ``final_q`` and its final IK targets ``final_targets``
     (abs_pos, abs_quat, rel_pos, rel_quat)."""
@@ -86,11 +89,14 @@ def three_policies(ctrl, q0, scfg, duration, lm, L, R, t, y_t, y_w, bw, model_pa
     consts = jnp.stack([jnp.zeros_like(y_t), y_w, y_t])
     use = jnp.array([False, True, True])
     gates = jnp.array([ccfg.speed_gate, -1.0, ccfg.speed_gate])
+    settles = jnp.array([True, True, False])  # the oracle keeps the true goal (wait-then-move's gate never closes)
+    holds = jnp.array([hold, False, hold])
     grasp = sim.grasp_poses(ctrl, q0, y_t)
     t_stop = (L - 1) / 15.0
 
-    def run(seq, y, u, g):
-        out = ctrl.run(q0, seq, L, R, t, duration, speed_gate=g, model_params=(model_params, y, u))
+    def run(seq, y, u, g, st, h):
+        out = ctrl.run(q0, seq, L, R, t, duration, speed_gate=g, model_params=(model_params, y, u), settle=st,
+                       hold=h)
         m = sim.metrics(scfg, out, grasp, t_stop, bw, ccfg.control_dt)
         m["n_reseeds"] = out["n_reseeds"][-1]
         if final:
@@ -98,7 +104,7 @@ def three_policies(ctrl, q0, scfg, duration, lm, L, R, t, y_t, y_w, bw, model_pa
             m.update(final_q=s.q, final_targets=ctrl.targets(s, s.rel_quat))
         return m
 
-    return jax.vmap(run)(seqs, consts, use, gates)
+    return jax.vmap(run)(seqs, consts, use, gates, settles, holds)
 
 
 def summarise(m: dict) -> tuple[dict, dict]:
@@ -140,6 +146,11 @@ def main(argv=None):
     ap.add_argument("--reseed-ticks", type=lambda v: [int(x) for x in v.split(",")], default=None,
                     help="ControllerConfig.reseed_ticks values run side by side (closed loops and tick latency); "
                          "the first is the headline")
+    ap.add_argument("--settle", type=lambda v: [bool(int(x)) for x in v.split(",")], default=None,
+                    help="ControllerConfig.settle values (1/0) run side by side, like --reseed-ticks (every pair)")
+    ap.add_argument("--hold", type=lambda v: [bool(int(x)) for x in v.split(",")], default=[True],
+                    help="1: after the stop the giver stands still and the tracker keeps reporting (default); 0: no "
+                         "samples after the stop (the runs before --settle existed); several values run side by side")
     ap.add_argument("--baseline-control", default=None,
                     help="another version of jaxho/control.py (e.g. `git show COMMIT:jaxho/control.py > f.py`): its "
                          "default controller's tick_params is timed interleaved with the others, as 'baseline'")
@@ -151,14 +162,16 @@ def main(argv=None):
     q0 = jnp.asarray(robot.q_home)
     _, model, _ = _models(CKPT / "synthetic_absrel_lstm")
     ccfg = control.ControllerConfig()
-    variants = [dataclasses.replace(ccfg, reseed_ticks=r) for r in (args.reseed_ticks or [ccfg.reseed_ticks])]
-    ccfg = variants[0]
+    variants = [(dataclasses.replace(ccfg, reseed_ticks=r, settle=st), h) for r in (args.reseed_ticks or [ccfg.reseed_ticks])
+                for st in (args.settle or [ccfg.settle]) for h in args.hold]
+    ccfg = variants[0][0]
     scfg = sim.SimConfig()
     ds = synthetic.generate(jax.random.PRNGKey(args.seed), synthetic.SceneConfig(), args.n)
     res = {"machine": info}
     lat_ctrl = control.Controller(robot, model, ccfg)
     mjx_ccfg = dataclasses.replace(ccfg, ik=dataclasses.replace(ccfg.ik, kinematics="mjx"))
-    others = {f"reseed_ticks_{c.reseed_ticks}": control.Controller(robot, model, c) for c in variants[1:]}
+    others = {_name(c).replace("=", "_").replace(",", "_"): control.Controller(robot, model, c)
+              for c, _ in variants[1:] if c != ccfg}
     if args.baseline_control:
         base = load_module(args.baseline_control, "baseline_control")
         others["baseline"] = base.Controller(robot, model, base.ControllerConfig())
@@ -173,17 +186,21 @@ def main(argv=None):
     tau = (ds.lengths - 1) / ds.rate_hz
     y_true = tg.absolute_targets(tcfg, ds.final_hands, tau)
 
-    for i_v, c in enumerate(variants):  # side by side in one run; the first at the top level
-        print(f"ControllerConfig(reseed_ticks={c.reseed_ticks})", flush=True)
+    for i_v, (c, hold) in enumerate(variants):  # side by side in one run; the first at the top level
+        print(f"ControllerConfig({_name(c)}), hold={hold}", flush=True)
         r = closed_loops(control.Controller(robot, sim.with_constant(model), c), q0, scfg, args, ds, y_true, tcfg,
-                         model.params)
+                         model.params, hold)
         print_table(r["table"], r)
         if i_v == 0:
             res.update(r)
         if len(variants) > 1:
-            res.setdefault("by_reseed_ticks", {})[str(c.reseed_ticks)] = r
+            res.setdefault("by_config", {})[f"{_name(c)},hold={hold}"] = r
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(res, indent=1))
+
+
+def _name(c: control.ControllerConfig) -> str:
+    return f"reseed_ticks={c.reseed_ticks},settle={c.settle}"
 
 
 def load_module(path: str, name: str):
@@ -197,13 +214,13 @@ def load_module(path: str, name: str):
     return mod
 
 
-def closed_loops(ctrl, q0, scfg, args, ds, y_true, tcfg, params) -> dict:
+def closed_loops(ctrl, q0, scfg, args, ds, y_true, tcfg, params, hold) -> dict:
     """The three policies on ``args.n`` handovers, ``args.chunk`` per compiled call: the summary and timing."""
     @jax.jit
     def chunk(lm, L, R, t, y_t, bw):
         def one(lm, L, R, t, y_t, bw):
             y_w = sim.wait_inputs(lm, L, R, t, tcfg, scfg.wait_tau)
-            return three_policies(ctrl, q0, scfg, args.duration, lm, L, R, t, y_t, y_w, bw, params)
+            return three_policies(ctrl, q0, scfg, args.duration, lm, L, R, t, y_t, y_w, bw, params, hold=hold)
 
         return jax.vmap(one)(lm, L, R, t, y_t, bw)
 

@@ -11,7 +11,8 @@ One pure step function per control tick::
 3. the streaming predictor turns every sample into D_a parameters (absolute position DMP, β, s);
 4. every published prediction switches the running DMPs (Eqs. 8-9 and the positional formula): absolute
    position, absolute orientation (goal yaw(β) ∗ q_grip), relative position (goal (0, −s, 0) in the object's yaw
-   frame); the relative orientation stays constant;
+   frame); the relative orientation stays constant; once the hands rest (the gate closed after the start), each
+   sample settles the goal on the observed hands instead (``ControllerConfig.settle``);
 5. the DMPs are integrated to the next tick, the absolute/relative poses go through a warm-started dual-arm IK
    (re-seeded from q_home when it stalls in a local minimum), and the joint command respects position, velocity
    and acceleration limits. A non-finite IK result is never sent: the previous command is held.
@@ -57,6 +58,12 @@ class ControllerConfig:
     ticks; once its residual is below ``reseed_dist`` and half the stalled one, the commands follow it (at the
     velocity and acceleration limits) until they are within ``reseed_tol`` (rad) of it, then tracking goes on
     from the command.
+    settle: once the motion has started and the gate has closed (the giver's hands at rest), every sample
+    switches the running plan to the end point of the observed hands (low-passed): the D_a goal, yaw β and
+    distance s of :func:`jaxho.data.targets.handover_goal` ("separate": both arm goals), keeping the last
+    prediction's shape (weights, τ). When the hands stop, where they are is better than any prediction of it;
+    when they move again the gate reopens and predictions take over. False: the last prediction stays the goal
+    (the paper's controller).
     """
 
     control_dt: float = 0.01
@@ -77,6 +84,7 @@ class ControllerConfig:
     reseed_dist: float = 0.01
     reseed_tol: float = 1e-3
     reseed_search: int = 30
+    settle: bool = True
     dmp: dmp.DMPConfig = dmp.DMPConfig(max_dt=0.01)
     ik: ik.IKConfig = ik.IKConfig()
     targets: tg.TargetConfig = tg.TargetConfig()
@@ -96,6 +104,8 @@ class ControllerConfig:
             raise ValueError(f"speed_smoothing must be in [0, 1), got {self.speed_smoothing!r}")
         if self.sensor_dt < self.control_dt:
             raise ValueError("sensor_dt must be >= control_dt")
+        if not isinstance(self.settle, (bool, np.bool_)):
+            raise ValueError(f"settle must be a bool, got {self.settle!r}")
         if self.mode not in ("absrel", "separate"):
             raise ValueError(f"mode must be 'absrel' (84 outputs) or 'separate' (164 outputs), got {self.mode!r}")
 
@@ -140,7 +150,8 @@ class ControllerState:
     t: time (s); q, qd: last joint command and its velocity (nq,); last_good: last finite robot-frame sample (12,);
     have_good: any finite sample yet; hands_ema: low-passed hand points (6,); speed: gate speed (m/s);
     publishing: gate open; started: motion started; carry: predictor state; plan/plan_state: running DMPs;
-    n_switches: published predictions after the first; last_pred: last prediction (84,).
+    n_switches: published predictions after the first; last_pred: last prediction (84,); settle: the
+    ``ControllerConfig.settle`` switch of this run.
     Re-seeding (``ControllerConfig.reseed_ticks``): q_ik: the IK iterate the commands follow while ``reseeded``;
     q_alt: the iterate started from q_home while ``search`` (ticks left) > 0; stall: stalled ticks in a row;
     n_reseeds: re-seeds so far.
@@ -165,6 +176,7 @@ class ControllerState:
     q_grip: Array
     rel_quat: Array
     gate: Array
+    settle: Array
     model_params: Any
     q_ik: Array
     q_alt: Array
@@ -267,11 +279,13 @@ class Controller:
         rot = self._generic_rot.replace(start=q_grip, goal=quat.mul(quat.from_yaw(beta), q_grip), tau=tau.mean())
         return Plan(abs_pos=arm(0, start_0), abs_rot=rot, rel_pos=arm(1, start_1))
 
-    def init(self, q0: Array, R: Array, t: Array, speed_gate=None, model_params=None) -> ControllerState:
+    def init(self, q0: Array, R: Array, t: Array, speed_gate=None, model_params=None, settle=None) -> ControllerState:
         """Controller state at rest at configuration q0 (nq,), camera extrinsics R (3, 3), t (3,) of Eq. 1.
 
         ``speed_gate`` (default ``cfg.speed_gate``; −1 opens the gate at the first good sample) and
-        ``model_params`` (default the model's) live in the state, so runs with different ones vmap together."""
+        ``model_params`` (default the model's) live in the state, so runs with different ones vmap together;
+        so does ``settle`` (default ``cfg.settle``; a False here turns it off for this run, a True cannot turn on
+        what the configuration leaves out)."""
         cfg = self.cfg
         q0 = jnp.asarray(q0)
         if q0.shape != (self.robot.mj_model.nq,):
@@ -300,6 +314,7 @@ class Controller:
             last_pred=jnp.zeros((cfg.n_out,), dtype),
             R=jnp.asarray(R, dtype), tcam=jnp.asarray(t, dtype), q_grip=q_grip, rel_quat=self.reference(q0)[1],
             gate=jnp.asarray(cfg.speed_gate if speed_gate is None else speed_gate, dtype),
+            settle=jnp.asarray(cfg.settle if settle is None else settle, bool),
             model_params=self.model.params if model_params is None else model_params,
             q_ik=q0, q_alt=q0, stall=jnp.zeros((), jnp.int32), search=jnp.zeros((), jnp.int32),
             reseeded=jnp.asarray(False), n_reseeds=jnp.zeros((), jnp.int32),
@@ -326,11 +341,26 @@ class Controller:
             carry=sel(carry, s.carry), last_pred=jnp.where(take, y, s.last_pred),
         ), take
 
-    def _replan(self, s: ControllerState, q_grip: Array) -> ControllerState:
-        """Switch the running DMPs to the last prediction (or start them with it)."""
+    def _settled(self, y: Array, hands: Array) -> Array:
+        """Prediction ``y`` with its end point replaced by that of the (left, right) hands (6,) (see
+        ``ControllerConfig.settle``)."""
+        cfg = self.cfg
+        hands = hands.reshape(2, 3)
+        y = jnp.where(jnp.isfinite(y), y, 0.0)
+        if cfg.mode == "separate":
+            p = tg.decode_separate(y, cfg.dmp.n_basis)
+            return tg.encode_separate(p.replace(goal=tg.arm_goals(cfg.targets, hands)))
+        a = tg.decode_absolute(y, cfg.dmp.n_basis)
+        goal, beta, dist = tg.handover_goal(cfg.targets, hands)
+        return tg.encode_absolute(a.replace(dmp=a.dmp.replace(goal=goal), beta=beta, s=dist))
+
+    def _replan(self, s: ControllerState, q_grip: Array, rest: Array) -> ControllerState:
+        """Switch the running DMPs to the last prediction (or start them with it); with ``rest``, to the
+        observed hands' end point instead (``ControllerConfig.settle``; not counted as a switch)."""
         cfg = self.cfg
         ps = s.plan_state
-        new = self._plan_from(s.last_pred, ps.abs_pos.y, ps.rel_pos.y, q_grip)
+        y = jnp.where(rest, self._settled(s.last_pred, s.hands_ema), s.last_pred) if cfg.settle else s.last_pred
+        new = self._plan_from(y, ps.abs_pos.y, ps.rel_pos.y, q_grip)
         # before the start, the new DMPs begin at rest on the current pose with phase 1
         started = s.started
         fresh = PlanState(
@@ -342,7 +372,7 @@ class Controller:
             rel_pos=dmp.switch_position(cfg.dmp, s.plan.rel_pos, new.rel_pos, ps.rel_pos))
         nps = jax.tree_util.tree_map(lambda a, b: jnp.where(started, a, b), switched, fresh)
         return s.replace(plan=new, plan_state=nps, started=jnp.asarray(True),
-                         n_switches=s.n_switches + started.astype(jnp.int32))
+                         n_switches=s.n_switches + (started & ~rest).astype(jnp.int32))
 
     def targets(self, s: ControllerState, rel_quat: Array):
         """Absolute/relative IK targets of the current plan state: (abs_pos, abs_quat, rel_pos, rel_quat)."""
@@ -380,7 +410,8 @@ class Controller:
         q_grip, rel_quat = s.q_grip, s.rel_quat
         c = (sample.reshape(4, 3) - s.tcam) @ s.R  # Eq. 1: c = Rᵀ l − Rᵀ t, row-vector form
         s, took = self._sense(s, c.reshape(12), has)
-        s = jax.lax.cond(took & s.publishing, lambda s: self._replan(s, q_grip), lambda s: s, s)
+        rest = s.started & ~s.publishing & s.settle if cfg.settle else jnp.asarray(False)
+        s = jax.lax.cond(took & (s.publishing | rest), lambda s: self._replan(s, q_grip, rest), lambda s: s, s)
         # integrate the running DMPs to this tick (only once started)
         ps = s.plan_state
         adv = PlanState(
@@ -472,23 +503,27 @@ class Controller:
 
     # ------------------------------------------------------------------------------------------ closed loop
     def run(self, q0: Array, landmarks: Array, length: Array, R: Array, tcam: Array, duration: float,
-            speed_gate=None, model_params=None):
+            speed_gate=None, model_params=None, settle=None, hold=False):
         """Closed loop over one recorded handover, as one ``lax.scan`` (jit/vmap it yourself).
 
         landmarks: (L, 12) camera-frame samples at ``sensor_dt`` (NaN = dropout; samples at index ≥ length are
-        ignored); duration: simulated time (s, static); speed_gate, model_params: see :meth:`init`. Returns a dict of per-tick arrays: t (n,), q (n, nq),
+        ignored, unless ``hold``); duration: simulated time (s, static); speed_gate, model_params, settle: see :meth:`init`;
+        hold: (bool, may be traced) after the last sample the giver stands still: the last finite sample keeps
+        arriving at ``sensor_dt``, as a tracker watching a person at rest delivers it (default: nothing arrives). Returns a dict of per-tick arrays: t (n,), q (n, nq),
         abs_pos (n, 3), publishing (n,), n_switches (n,), and the final state.
         """
         cfg = self.cfg
         n = int(round(duration / cfg.control_dt))
         L = int(landmarks.shape[0])
-        arrive = sample_schedule(cfg, n, L)
-        s0 = self.init(q0, R, tcam, speed_gate, model_params)
+        arrive = sample_schedule(cfg, n, max(L, int(np.ceil(duration / cfg.sensor_dt)) + 1))
+        s0 = self.init(q0, R, tcam, speed_gate, model_params, settle)
+        idx = jnp.arange(L)
+        last = jnp.max(jnp.where(jnp.all(jnp.isfinite(landmarks), -1) & (idx < length), idx, -1))  # −1: none
 
         def body(s, xs):
             k, i = xs
-            has = (i >= 0) & (i < length)
-            x = landmarks[jnp.clip(i, 0, L - 1)]
+            has = (i >= 0) & ((i < length) | (jnp.asarray(hold) & (last >= 0)))
+            x = landmarks[jnp.clip(jnp.where(i < length, i, last), 0, L - 1)]
             s, qc = self.tick(s, x, has, k * cfg.control_dt)
             return s, {"t": k * cfg.control_dt, "q": qc, "ee": kinematics.ee_poses(self.robot, qc, cfg.ik.kinematics),
                        "abs_pos": s.plan_state.abs_pos.y, "publishing": s.publishing, "n_switches": s.n_switches,

@@ -151,19 +151,24 @@ def run(seed: int = 7, data: str | None = None, motion: int = 0, model_path: Pat
     consts = jnp.stack([jnp.zeros_like(y_true), y_wait, y_true])
     use = jnp.array([False, True, True])
     gates = jnp.array([ccfg.speed_gate, -1.0, ccfg.speed_gate])
+    settles = jnp.array([True, True, False])  # the oracle keeps the true goal (ControllerConfig.settle)
+    # a synthetic giver rests after the stop, still seen by the tracker (Controller.run's hold); a real motion
+    # ends at the handover frame, with the hands still moving
+    holds = jnp.array([data is None, False, data is None])
     print(f"jaxho demo: {source}, {n_samples} samples at 15 Hz, control at {1 / ccfg.control_dt:.0f} Hz; "
           f"ours, wait-then-move and oracle in one vmapped closed loop (compiling ...)", flush=True)
     t0 = time.perf_counter()
 
     @jax.jit
-    def closed_loop(seqs, consts, use, gates):
-        def one(seq, y, u, g):
-            out = ctrl.run(q0, seq, L, R, t, duration, speed_gate=g, model_params=(model.params, y, u))
+    def closed_loop(seqs, consts, use, gates, settles, holds):
+        def one(seq, y, u, g, st, h):
+            out = ctrl.run(q0, seq, L, R, t, duration, speed_gate=g, model_params=(model.params, y, u), settle=st,
+                           hold=h)
             out.pop("final")
             return out
-        return jax.vmap(one)(seqs, consts, use, gates)
+        return jax.vmap(one)(seqs, consts, use, gates, settles, holds)
 
-    outs_b = jax.block_until_ready(closed_loop(seqs, consts, use, gates))
+    outs_b = jax.block_until_ready(closed_loop(seqs, consts, use, gates, settles, holds))
     wall = time.perf_counter() - t0
     grasp = jax.jit(lambda q, y: sim.grasp_poses(ctrl, q, y))(q0, y_true)
     score = jax.jit(lambda out, g, ts, bw: sim.metrics(scfg, out, g, ts, bw, ccfg.control_dt))

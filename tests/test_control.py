@@ -9,6 +9,7 @@ from jaxho import bimanual, control, ik, kinematics, robots, sim
 from jaxho.data import synthetic, targets as tg
 
 DURATION = 4.0
+OFF = 0.08  # m: the goal error of the wrong prediction in the settle runs
 GRASP = jax.jit(sim.grasp_poses, static_argnums=0)  # one compiled call per controller, not op-by-op dispatch
 
 
@@ -24,16 +25,24 @@ def setup():
     # second run: motion 1 with extra dropouts (every 4th sample NaN) and its own oracle
     drop = (jnp.arange(lm.shape[1]) % 4 == 2)[:, None]
     lm = lm.at[1].set(jnp.where(drop, jnp.nan, lm[1]))
+    # runs 2 and 3: motion 0 with a prediction whose goal is 8 cm off, settling on the resting hands on / off
+    a = tg.decode_absolute(y_true[0])
+    y_off = tg.encode_absolute(a.replace(dmp=a.dmp.replace(goal=a.dmp.goal + jnp.array([0.0, OFF, 0.0]))))
+    runs = [0, 1, 0, 0]
+    lm, L, R, t = (x[jnp.array(runs)] for x in (lm, ds.lengths, ds.R, ds.t))
+    ys = jnp.stack([y_true[0], y_true[1], y_off, y_off])
+    settle = jnp.array([True, True, True, False])
+    hold = jnp.array([False, True, True, True])  # after the stop: no samples (run 0), the resting giver (1-3)
 
     @jax.jit
-    def loop(lm, L, R, t, y):
-        def one(lm, L, R, t, y):
-            out = ctrl.run(q0, lm, L, R, t, DURATION, model_params=y)
-            out.pop("final")
+    def loop(lm, L, R, t, y, st, h):
+        def one(lm, L, R, t, y, st, h):
+            out = ctrl.run(q0, lm, L, R, t, DURATION, model_params=y, settle=st, hold=h)
+            out["goal"] = out.pop("final").plan.abs_pos.goal
             return out
-        return jax.vmap(one)(lm, L, R, t, y)
+        return jax.vmap(one)(lm, L, R, t, y, st, h)
 
-    out = jax.block_until_ready(loop(lm, ds.lengths, ds.R, ds.t, y_true))
+    out = jax.block_until_ready(loop(lm, L, R, t, ys, settle, hold))
     s0 = ctrl.init(q0, ds.R[0], ds.t[0])  # one (eager, ~5 s) init shared by the tests that tick by hand
     return dict(robot=robot, ds=ds, y=y_true, ctrl=ctrl, q0=q0, out=out, s0=s0)
 
@@ -230,17 +239,22 @@ def test_metrics_on_a_perfect_and_a_late_run():
 
 
 def test_separate_arm_mode_with_oracle_reaches_grasp(setup):
-    """Mode 'separate' (Eqs. 12-13, 164 outputs): two arm DMPs; same grasp poses as the abs/rel oracle."""
+    """Mode 'separate' (Eqs. 12-13, 164 outputs): two arm DMPs; same grasp poses as the abs/rel oracle, without
+    settling and, from arm goals 8 cm off, with it (both runs in one vmap)."""
     ds, robot, q0 = setup["ds"], setup["robot"], setup["q0"]
     tau = (ds.lengths - 1) / ds.rate_hz
     y164 = tg.separate_targets(tg.TargetConfig(), ds.final_hands, tau)
+    p = tg.decode_separate(y164[0])
+    y_off = tg.encode_separate(p.replace(goal=p.goal + jnp.array([0.0, OFF, 0.0])))
     cfg = control.ControllerConfig(mode="separate")
     ctrl = control.Controller(robot, sim.constant_model(y164[0]), cfg)
-    out = jax.jit(lambda: ctrl.run(q0, ds.landmarks[0], ds.lengths[0], ds.R[0], ds.t[0], DURATION))()
+    run = lambda y, st: ctrl.run(q0, ds.landmarks[0], ds.lengths[0], ds.R[0], ds.t[0], DURATION,  # noqa: E731
+                                 model_params=y, settle=st, hold=True)
+    out = jax.jit(jax.vmap(run))(jnp.stack([y164[0], y_off]), jnp.array([False, True]))
     grasp = np.asarray(GRASP(setup["ctrl"], q0, setup["y"][0]))
-    ee = np.asarray(out["ee"][-1])
+    ee = np.asarray(out["ee"][:, -1])
     assert np.all(np.isfinite(np.asarray(out["q"])))
-    assert np.all(np.linalg.norm(ee[:, :3] - grasp[:, :3], axis=-1) < 0.03)
+    assert np.all(np.linalg.norm(ee[..., :3] - grasp[:, :3], axis=-1) < 0.03)
     with pytest.raises(ValueError, match="mode"):
         control.ControllerConfig(mode="both")
 
@@ -254,3 +268,23 @@ def test_sample_schedule_delivers_each_sample_once_at_its_first_tick():
     assert got == expect and len(got) == int(np.sum(arrive >= 0))  # each sample once, none lost before the end
     for i, k in got.items():  # the first tick at or after the sample's time (15 Hz into 100 Hz: 0, 7, 14, 20, ...)
         assert k * cfg.control_dt >= i * cfg.sensor_dt - 1e-9 > (k - 1) * cfg.control_dt
+
+
+def test_settle_on_resting_hands_corrects_a_wrong_final_prediction(setup):
+    """ControllerConfig.settle: with a prediction 8 cm off, the grippers still end at the grasp once the giver's
+    hands rest (the goal becomes theirs); with settling off they stop where the prediction says. Without samples
+    after the stop (run 0) the gate stays open and nothing settles."""
+    grasp = np.asarray(GRASP(setup["ctrl"], setup["q0"], setup["y"][0]))
+    on, off = _run(setup["out"], 2), _run(setup["out"], 3)
+    err = lambda o: np.linalg.norm(o["ee"][-1][:, :3] - grasp[:, :3], axis=-1)  # noqa: E731
+    assert np.all(err(on) < 0.03), err(on)
+    assert np.all(err(off) > 0.5 * OFF), err(off)
+    true_goal = np.asarray(tg.decode_absolute(setup["y"][0]).dmp.goal)
+    assert np.linalg.norm(on["goal"] - true_goal) < 0.02 < OFF - 0.02 < np.linalg.norm(off["goal"] - true_goal)
+    assert on["n_switches"][-1] == off["n_switches"][-1]  # settling is not a published prediction
+    acc = np.diff(on["abs_pos"].astype(np.float64), 2, axis=0) / setup["ctrl"].cfg.control_dt ** 2
+    assert np.linalg.norm(np.diff(acc, axis=0), axis=-1).max() < 0.5  # the settling switches do not jolt the plan
+    _assert_rate_limits(np.asarray(setup["q0"]), on["q"], setup["ctrl"].cfg)
+    assert not on["publishing"][-1] and _run(setup["out"], 0)["publishing"][-1]
+    with pytest.raises(ValueError, match="settle"):
+        control.ControllerConfig(settle=1)

@@ -99,6 +99,12 @@ def test_absolute_targets_round_trip_hits_goal():
     np.testing.assert_allclose(np.asarray(d.dmp.tau), tau, rtol=1e-5)
     np.testing.assert_allclose(np.asarray(d.beta), beta, atol=1e-5)
     np.testing.assert_allclose(np.asarray(d.s), width + CFG.distance_offset, atol=1e-5)
+    # the end point alone (what the controller settles on): the same goal, β and s, batched or one pair
+    g, b, s = T.handover_goal(CFG, jnp.asarray(hands))
+    np.testing.assert_allclose(np.asarray(g), goal, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(b), beta, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(s), width + CFG.distance_offset, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(T.handover_goal(CFG, jnp.asarray(hands[0]))[0]), goal[0], atol=1e-5)
     # roll out the decoded DMP: it follows the minimum-jerk path and ends on the goal
     y = np.asarray(_rollout(d.dmp))
     ref = np.asarray(_min_jerk(d.dmp.start, d.dmp.goal, d.dmp.tau))
@@ -119,6 +125,7 @@ def test_separate_targets_consistent_with_absolute():
     # arm 0 goes to the giver's right hand, arm 1 to the left
     gl = np.asarray(p.goal)
     assert np.all(np.linalg.norm(gl[:, 0] - hands[:, 1], axis=-1) < np.linalg.norm(gl[:, 0] - hands[:, 0], axis=-1))
+    np.testing.assert_allclose(np.asarray(jax.vmap(lambda h: T.arm_goals(CFG, h))(jnp.asarray(hands))), gl, atol=1e-5)
     for arm in (0, 1):
         arm_p = jax.tree_util.tree_map(lambda a: a[:, arm], p)
         y = np.asarray(_rollout(arm_p))

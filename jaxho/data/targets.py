@@ -45,7 +45,7 @@ __all__ = [
     "RobotInit", "ROBOT_INIT", "TargetConfig", "Layout", "absolute_layout", "separate_layout",
     "AbsoluteTarget", "Targets", "absolute_targets", "separate_targets", "make_targets", "from_dataset",
     "encode_absolute", "decode_absolute", "encode_separate", "decode_separate", "separate_to_absolute",
-    "final_yaw_distance", "loss_weights", "standardize", "unstandardize", "statistics",
+    "final_yaw_distance", "handover_goal", "arm_goals", "loss_weights", "standardize", "unstandardize", "statistics",
     "absolute_goal_quat", "absolute_orientation_dmp", "relative_position_dmp", "relative_position_world",
     "relative_orientation", "minimum_jerk_dmp",
 ]
@@ -285,21 +285,36 @@ def minimum_jerk_dmp(cfg: TargetConfig, y0: jax.Array, y1: jax.Array, tau: jax.A
     return dmp.fit_position(cfg.dmp, y, dt)
 
 
-def _absolute_one(cfg: TargetConfig, final_hands, tau):
+def handover_goal(cfg: TargetConfig, final_hands: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The D_a end point of final (left, right) giver hands (*batch, 2, 3): (goal (*batch, 3), β (*batch,),
+    s (*batch,)) — the hands' midpoint moved ``approach_offset`` toward the robot and ``height_offset`` up, the
+    yaw of d = right − left, and |d| + ``distance_offset``. Pure; what :func:`absolute_targets` fits its DMP to."""
     beta, dist = final_yaw_distance(final_hands)
-    goal = final_hands.mean(0) + cfg.approach_offset * _facing(beta) + jnp.array([0.0, 0.0, cfg.height_offset])
-    start = jnp.asarray(cfg.robot.abs_pos, goal.dtype)
-    p = minimum_jerk_dmp(cfg, start, goal, tau)
-    return encode_absolute(AbsoluteTarget(dmp=p, beta=beta, s=dist + cfg.distance_offset))
+    up = jnp.array([0.0, 0.0, cfg.height_offset], final_hands.dtype)
+    goal = final_hands.mean(-2) + cfg.approach_offset * _facing(beta) + up
+    return goal, beta, dist + cfg.distance_offset
 
 
-def _separate_one(cfg: TargetConfig, final_hands, tau):
+def arm_goals(cfg: TargetConfig, final_hands: jax.Array) -> jax.Array:
+    """The D_s end points of final (left, right) giver hands (2, 3): (2, 3) goals of arm 0 (at the giver's right
+    hand) and arm 1, each moved like :func:`handover_goal`'s and ``distance_offset / 2`` outward along d."""
     beta, _ = final_yaw_distance(final_hands)
     d = final_hands[1] - final_hands[0]
     d = d / jnp.linalg.norm(d)
-    shift = cfg.approach_offset * _facing(beta) + jnp.array([0.0, 0.0, cfg.height_offset])
+    shift = cfg.approach_offset * _facing(beta) + jnp.array([0.0, 0.0, cfg.height_offset], final_hands.dtype)
     half = 0.5 * cfg.distance_offset
-    goals = jnp.stack([final_hands[1] + shift + half * d, final_hands[0] + shift - half * d])  # arm 0, arm 1
+    return jnp.stack([final_hands[1] + shift + half * d, final_hands[0] + shift - half * d])  # arm 0, arm 1
+
+
+def _absolute_one(cfg: TargetConfig, final_hands, tau):
+    goal, beta, s = handover_goal(cfg, final_hands)
+    start = jnp.asarray(cfg.robot.abs_pos, goal.dtype)
+    p = minimum_jerk_dmp(cfg, start, goal, tau)
+    return encode_absolute(AbsoluteTarget(dmp=p, beta=beta, s=s))
+
+
+def _separate_one(cfg: TargetConfig, final_hands, tau):
+    goals = arm_goals(cfg, final_hands)
     starts = jnp.asarray(cfg.robot.arm_positions, goals.dtype)
     p = jax.vmap(lambda a, b: minimum_jerk_dmp(cfg, a, b, tau))(starts, goals)
     return encode_separate(p)
