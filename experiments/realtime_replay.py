@@ -35,10 +35,14 @@ from jaxho.demo import CKPT, _models  # noqa: E402
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
-def replay(ctrl, q0, lm, R, tcam, duration: float) -> dict:
-    """Run ``duration`` s of ticks on the host: returns commands (n, nq), compute times and wake-up delays (s)."""
+def replay(ctrl, q0, lm, R, tcam, duration: float, hold: bool = True) -> dict:
+    """Run ``duration`` s of ticks on the host: returns commands (n, nq), compute times and wake-up delays (s).
+    ``hold``: after the last sample the giver rests and the last finite sample keeps arriving (``Controller.run``)."""
     cfg = ctrl.cfg
     n = int(round(duration / cfg.control_dt))
+    finite = np.flatnonzero(np.all(np.isfinite(lm), -1))
+    if hold and len(finite):
+        lm = np.concatenate([lm, np.repeat(lm[finite[-1]][None], int(np.ceil(duration / cfg.sensor_dt)) + 1, 0)])
     arrive = control.sample_schedule(cfg, n, lm.shape[0])
     params, state = ctrl.pack(ctrl.init(q0, R, tcam))
     tick = jax.jit(ctrl.tick_packed)
@@ -68,6 +72,8 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seed", type=int, default=1234, help="data seed of the synthetic handover")
     ap.add_argument("--duration", type=float, default=4.0, help="seconds of control ticks")
+    ap.add_argument("--no-hold", action="store_true", help="no samples after the giver stops (default: the giver "
+                    "rests and the tracker keeps reporting, Controller.run's hold)")
     ap.add_argument("--out", default=str(RESULTS / "realtime_replay.json"))
     args = ap.parse_args(argv)
     if args.duration <= 0:
@@ -82,13 +88,14 @@ def main(argv=None) -> None:
     L = int(ds.lengths[0])
     lm = np.asarray(ds.landmarks[0, :L], np.float64)
     print(f"handover: {L} samples ({L / ds.rate_hz:.2f} s); compiling the tick and the scanned loop ...", flush=True)
-    ref = jax.jit(lambda: ctrl.run(q0, ds.landmarks[0], ds.lengths[0], ds.R[0], ds.t[0], args.duration))()
+    hold = not args.no_hold
+    ref = jax.jit(lambda: ctrl.run(q0, ds.landmarks[0], ds.lengths[0], ds.R[0], ds.t[0], args.duration, hold=hold))()
     q_ref = np.asarray(ref["q"])
-    out = replay(ctrl, q0, lm, ds.R[0], ds.t[0], args.duration)
+    out = replay(ctrl, q0, lm, ds.R[0], ds.t[0], args.duration, hold)
     dt = ctrl.cfg.control_dt
     c, late = out["compute"] * 1e3, out["late"] * 1e3
     res = {
-        "machine": info, "seed": args.seed, "duration_s": args.duration, "control_dt_s": dt, "n_ticks": len(c),
+        "machine": info, "seed": args.seed, "duration_s": args.duration, "hold": hold, "control_dt_s": dt, "n_ticks": len(c),
         "compute_ms": {"median": float(np.median(c)), "p99": float(np.percentile(c, 99)), "max": float(c.max())},
         "deadline_misses": int(np.sum(c > dt * 1e3)),
         "wake_late_ms": {"median": float(np.median(late)), "p99": float(np.percentile(late, 99)), "max": float(late.max())},
