@@ -239,8 +239,8 @@ def test_metrics_on_a_perfect_and_a_late_run():
 
 
 def test_separate_arm_mode_with_oracle_reaches_grasp(setup):
-    """Mode 'separate' (Eqs. 12-13, 164 outputs): two arm DMPs; same grasp poses as the abs/rel oracle, without
-    settling and, from arm goals 8 cm off, with it (both runs in one vmap)."""
+    """Mode 'separate' (Eqs. 12-13, 164 outputs): two arm DMPs end on the abs/rel oracle's grasp poses, here from
+    arm goals 8 cm off that settling corrects (the settled goals go through the same decoding as predictions)."""
     ds, robot, q0 = setup["ds"], setup["robot"], setup["q0"]
     tau = (ds.lengths - 1) / ds.rate_hz
     y164 = tg.separate_targets(tg.TargetConfig(), ds.final_hands, tau)
@@ -248,11 +248,10 @@ def test_separate_arm_mode_with_oracle_reaches_grasp(setup):
     y_off = tg.encode_separate(p.replace(goal=p.goal + jnp.array([0.0, OFF, 0.0])))
     cfg = control.ControllerConfig(mode="separate")
     ctrl = control.Controller(robot, sim.constant_model(y164[0]), cfg)
-    run = lambda y, st: ctrl.run(q0, ds.landmarks[0], ds.lengths[0], ds.R[0], ds.t[0], DURATION,  # noqa: E731
-                                 model_params=y, settle=st, hold=True)
-    out = jax.jit(jax.vmap(run))(jnp.stack([y164[0], y_off]), jnp.array([False, True]))
+    out = jax.jit(lambda y: ctrl.run(q0, ds.landmarks[0], ds.lengths[0], ds.R[0], ds.t[0], DURATION,
+                                     model_params=y, hold=True))(y_off)
     grasp = np.asarray(GRASP(setup["ctrl"], q0, setup["y"][0]))
-    ee = np.asarray(out["ee"][:, -1])
+    ee = np.asarray(out["ee"][-1])
     assert np.all(np.isfinite(np.asarray(out["q"])))
     assert np.all(np.linalg.norm(ee[..., :3] - grasp[:, :3], axis=-1) < 0.03)
     with pytest.raises(ValueError, match="mode"):
