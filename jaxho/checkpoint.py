@@ -47,6 +47,33 @@ def _atomic_write(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
+def write_params(f: Path, params: Any) -> str:
+    """Write a parameter pytree to file ``f`` as one flax msgpack blob (atomically); returns its SHA-256 (hex)."""
+    host = jax.tree.map(lambda a: np.asarray(jax.device_get(a)), params)
+    blob = flax.serialization.to_bytes(host)
+    _atomic_write(f, blob)
+    return hashlib.sha256(blob).hexdigest()
+
+
+def read_params(f: Path, expected: Any, sha256: str | None, described_by: Path) -> Any:
+    """The parameter pytree in msgpack file ``f``, checked against ``sha256`` (skipped when None) and against the
+    tree structure and shapes of ``expected`` (ShapeDtypeStructs), cast to its dtypes (NumPy arrays). Raises
+    CheckpointError naming ``f`` (and ``described_by``, the JSON holding the checksum) and what is wrong."""
+    blob = f.read_bytes()
+    if sha256 is not None and hashlib.sha256(blob).hexdigest() != sha256:
+        raise CheckpointError(f"corrupt {f}: SHA-256 does not match the checksum in {described_by}")
+    try:
+        state = flax.serialization.msgpack_restore(blob)
+    except Exception as e:  # msgpack raises several types
+        raise CheckpointError(f"corrupt {f}: cannot decode msgpack ({type(e).__name__}: {e})") from e
+    try:
+        params = flax.serialization.from_state_dict(expected, state)
+    except (ValueError, KeyError, TypeError) as e:
+        raise CheckpointError(f"{f}: parameter tree does not match the model config ({e})") from e
+    check_params_match(params, expected, str(f))
+    return jax.tree.map(lambda a, e: np.asarray(a, e.dtype), params, expected)
+
+
 def save_model(path: str | os.PathLike, params: Any, config: dict, extra: dict | None = None) -> Path:
     """Write ``params`` and the model ``config`` (see ``jaxho.models.normalize_config``) to directory ``path``.
 
@@ -56,16 +83,14 @@ def save_model(path: str | os.PathLike, params: Any, config: dict, extra: dict |
     cfg = models.normalize_config(config)
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
-    host = jax.tree.map(lambda a: np.asarray(jax.device_get(a)), params)
-    blob = flax.serialization.to_bytes(host)
+    sha = write_params(path / _PARAMS, params)  # params first: a config.json always describes complete params
     meta = {
         "format": FORMAT,
         "model": cfg,
-        "params_sha256": hashlib.sha256(blob).hexdigest(),
-        "n_params": int(sum(np.size(a) for a in jax.tree.leaves(host))),
+        "params_sha256": sha,
+        "n_params": int(sum(np.size(a) for a in jax.tree.leaves(params))),
         "extra": extra or {},
     }
-    _atomic_write(path / _PARAMS, blob)  # params first: a config.json always describes complete params
     _atomic_write(path / _CONFIG, (json.dumps(meta, indent=2, sort_keys=True) + "\n").encode())
     return path
 
@@ -125,20 +150,7 @@ def load_model(path: str | os.PathLike) -> tuple[Any, Any, dict]:
     f = path / _PARAMS
     if not f.is_file():
         raise CheckpointError(f"no {_PARAMS} in model directory {str(path)!r}")
-    blob = f.read_bytes()
-    if meta.get("params_sha256") and hashlib.sha256(blob).hexdigest() != meta["params_sha256"]:
-        raise CheckpointError(f"corrupt {f}: SHA-256 does not match config.json")
-    try:
-        state = flax.serialization.msgpack_restore(blob)
-    except Exception as e:  # msgpack raises several types
-        raise CheckpointError(f"corrupt {f}: cannot decode msgpack ({type(e).__name__}: {e})") from e
-    expected = abstract_params(cfg)
-    try:
-        params = flax.serialization.from_state_dict(expected, state)
-    except (ValueError, KeyError, TypeError) as e:
-        raise CheckpointError(f"{f}: parameter tree does not match the model config ({e})") from e
-    check_params_match(params, expected, str(f))
-    params = jax.tree.map(lambda a, e: np.asarray(a, e.dtype), params, expected)
+    params = read_params(f, abstract_params(cfg), meta.get("params_sha256") or None, path / _CONFIG)
     return models.build(cfg), params, meta
 
 

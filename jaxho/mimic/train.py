@@ -29,19 +29,18 @@ JSON next to the parameters.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import time
 from pathlib import Path
 
-import flax.serialization
 import flax.struct
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
+from jaxho import checkpoint
 from jaxho.mimic import networks, retarget
 from jaxho.mimic.demos import Pairs
 from jaxho.robots import Robot
@@ -303,14 +302,12 @@ def save_mapping(path: str | os.PathLike, m: networks.Mapping, extra: dict | Non
     path.mkdir(parents=True, exist_ok=True)
     meta = {"format": "jaxho-mimic-v1", "arch": m.arch, "cfgs": {n: c.to_dict() for n, c in m.cfgs},
             "extra": extra or {}}
-    host = jax.tree_util.tree_map(lambda a: np.asarray(a), m.nets)
     if portable:
-        blob = flax.serialization.to_bytes(host)
-        (path / _MSGPACK).write_bytes(blob)
-        meta["params_sha256"] = hashlib.sha256(blob).hexdigest()
+        meta["params_sha256"] = checkpoint.write_params(path / _MSGPACK, m.nets)
     else:
         import orbax.checkpoint as ocp
 
+        host = jax.tree_util.tree_map(lambda a: np.asarray(a), m.nets)
         ckpt = ocp.StandardCheckpointer()
         ckpt.save(path / "params", host, force=True)
         ckpt.wait_until_finished()
@@ -337,18 +334,8 @@ def load_mapping(path: str | os.PathLike) -> networks.Mapping:
     cfgs = tuple((n, networks.NetConfig(**c).validate()) for n, c in meta["cfgs"].items())
     abstract = {n: jax.eval_shape(lambda c=c: networks.init(jax.random.PRNGKey(0), c)) for n, c in cfgs}
     if (path / _MSGPACK).exists():
-        blob = (path / _MSGPACK).read_bytes()
-        if hashlib.sha256(blob).hexdigest() != meta.get("params_sha256"):
-            raise ValueError(f"path: {path / _MSGPACK} does not match the checksum in {mfile} (corrupt?)")
-        target = jax.tree_util.tree_map(lambda a: np.zeros(a.shape, a.dtype), abstract)
-        try:
-            nets = flax.serialization.from_bytes(target, blob)
-        except Exception as err:  # msgpack errors, or a tree that is not the configs' one
-            raise ValueError(f"path: {path / _MSGPACK} does not hold this mapping's parameters ({err})") from None
-        for (kp, a), b in zip(jax.tree_util.tree_leaves_with_path(abstract), jax.tree_util.tree_leaves(nets)):
-            if np.shape(b) != a.shape:
-                raise ValueError(f"path: {path / _MSGPACK} has shape {np.shape(b)} at "
-                                 f"{jax.tree_util.keystr(kp)}, its config wants {a.shape}")
+        # the checksum is required here (every portable mapping has one): a missing one fails like a wrong one
+        nets = checkpoint.read_params(path / _MSGPACK, abstract, meta.get("params_sha256", ""), mfile)
     else:
         import orbax.checkpoint as ocp
 
