@@ -27,10 +27,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxho import robots
-from jaxho.mimic import metrics, networks, train
+from jaxho.mimic import networks, train
+from jaxho.mimic.demo import score
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mimic_tables import ROOT, RESULTS, cached_pairs, ee_of, predict_all  # noqa: E402
+from mimic_tables import ROOT, RESULTS, cached_pairs, predict_all  # noqa: E402
 
 
 def run_component(m: networks.Mapping, name: str, feats: jax.Array, chunk: int = 16) -> jax.Array:
@@ -84,8 +85,7 @@ def main(argv=None) -> int:
                          "wrist1": [float(v) for v in wrist_info["train_mae"][0]]},
            "table2": {}}
     for name, m in (("A", base), ("A_chain", chain)):
-        ee = ee_of(robot, predict_all(m, test.x))
-        res["table2"][name] = metrics.summary(test.hand_pos, test.hand_quat, ee[..., :3], ee[..., 3:])
+        res["table2"][name] = score(robot, predict_all(m, test.x), test.hand_pos, test.hand_quat)
     for name in ("single_rnn", "single_ann", "B"):
         res["table2"][name] = {k: tables["table2"][name][k] for k in ("pos", "quat", "angle_mean")}
     RESULTS.mkdir(parents=True, exist_ok=True)

@@ -34,7 +34,7 @@ import numpy as np
 
 from jaxho import robots
 from jaxho.mimic import demos, metrics, motions, networks, train
-from jaxho.mimic.demo import end_effector
+from jaxho.mimic.demo import end_effector, score
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "experiments" / "results"
@@ -63,11 +63,6 @@ def build_mapping(arch: str, params: dict, cfgs: dict, prefix: str) -> networks.
 def predict_all(m: networks.Mapping, x: jax.Array) -> jax.Array:
     """x (n, T, 28) → θ (n, T, 7)."""
     return jax.jit(lambda m, x: jax.vmap(networks.predict, (None, 0))(m, x))(m, x)
-
-
-def ee_of(robot, theta):
-    """θ (..., 7) clipped to the joint limits → end-effector poses (..., 7)."""
-    return end_effector(robot, jnp.asarray(theta))
 
 
 def servo(theta: np.ndarray, dt: float, delay_ticks: int, tau: float) -> np.ndarray:
@@ -177,8 +172,7 @@ def main(argv=None) -> int:
           f"{timings}", flush=True)
 
     def label_quality(p: demos.Pairs) -> dict:
-        ee = ee_of(robot, p.theta)
-        s = metrics.summary(p.hand_pos, p.hand_quat, ee[..., :3], ee[..., 3:])
+        s = score(robot, p.theta, p.hand_pos, p.hand_quat)
         s["hidden_fraction"] = float(jnp.mean(p.hidden))
         s["ik_fail_fraction_1cm"] = float(jnp.mean(p.ik_pos_err > 0.01))
         # label continuity: trajectories whose recorded joints jump > 0.5 rad in one tick (IK branch changes)
@@ -214,12 +208,11 @@ def main(argv=None) -> int:
     preds, ees, table2 = {}, {}, {}
     for name, m in mappings.items():
         th = predict_all(m, test.x)
-        ee = ee_of(robot, th)
+        ee = end_effector(robot, th)
         preds[name], ees[name] = th, ee
         table2[name] = metrics.summary(test.hand_pos, test.hand_quat, ee[..., :3], ee[..., 3:])
         table2[name]["joint_mae_vs_ik"] = float(jnp.mean(jnp.abs(th - test.theta)))
-    ee_ref = ee_of(robot, test.theta)
-    table2["ik_reference"] = metrics.summary(test.hand_pos, test.hand_quat, ee_ref[..., :3], ee_ref[..., 3:])
+    table2["ik_reference"] = score(robot, test.theta, test.hand_pos, test.hand_quat)
     print("Table 2/4:", json.dumps(table2, indent=1), flush=True)
 
     # ---------------------------------------------------------------- Table 3 (one slow stroke, streaming)
@@ -233,7 +226,7 @@ def main(argv=None) -> int:
         latency[name] = stream_latency(m, np.asarray(stroke["x"]), n=50 if quick else 200)
         th = np.asarray(networks.predict(m, stroke["x"]))
         q = servo(th, dt, delay_ticks=int(np.ceil(latency[name] / dt)), tau=0.05)
-        p = np.asarray(ee_of(robot, jnp.asarray(q, jnp.float32))[:, :3])
+        p = np.asarray(end_effector(robot, jnp.asarray(q, jnp.float32))[:, :3])
         stroke_ee[name] = p
         table3[ARCH_LABELS[name]] = metrics.task_metrics(p, dt)
     for row in table3.values():  # times relative to the human's start

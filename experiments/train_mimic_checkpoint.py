@@ -22,8 +22,8 @@ import jaxho  # noqa: F401  (XLA flags before JAX initialises)
 import jax
 
 from jaxho import robots
-from jaxho.mimic import demos, metrics, networks, train
-from jaxho.mimic.demo import end_effector
+from jaxho.mimic import demos, networks, train
+from jaxho.mimic.demo import score
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -64,10 +64,8 @@ def main(argv=None) -> int:
     m = networks.Mapping(nets={n: params[n] for n in jobs}, arch="A", cfgs=tuple((n, cfgs[n]) for n in jobs))
 
     th = jax.jit(jax.vmap(networks.predict, (None, 0)))(m, test.x)
-    ee = end_effector(robot, th)
-    held_out = metrics.summary(test.hand_pos, test.hand_quat, ee[..., :3], ee[..., 3:])
-    ee_ik = end_effector(robot, test.theta)
-    floor = metrics.summary(test.hand_pos, test.hand_quat, ee_ik[..., :3], ee_ik[..., 3:])
+    held_out = score(robot, th, test.hand_pos, test.hand_quat)
+    floor = score(robot, test.theta, test.hand_pos, test.hand_quat)
     extra = {"data": "hybrid", "n_vectors_per_set": args.n_vectors, "steps": args.steps, "batch": args.batch,
              "seed": args.seed, "train_seconds": round(t_train, 1), "data_seconds": round(t_data, 1),
              "held_out": {"n_rallies": args.n_test, "mapping": held_out, "ik_labels": floor},

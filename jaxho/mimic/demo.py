@@ -61,14 +61,15 @@ def stream(m, x) -> tuple[np.ndarray, np.ndarray]:
 
 
 def score(robot: Robot, theta, hand_pos, hand_quat) -> dict:
-    """Eqs. 12-14 of Baxter's end effector at the clipped joints θ (T, 7) against the hand pose (T, 3), (T, 4)."""
+    """Eqs. 12-14 of Baxter's end effector at the clipped joints θ (..., T, 7) against the hand pose (..., T, 3),
+    (..., T, 4), over all trajectories and samples."""
     return _errors(np.asarray(end_effector(robot, jnp.asarray(theta))), hand_pos, hand_quat)
 
 
 def _errors(ee, hand_pos, hand_quat) -> dict:
     from jaxho.mimic import metrics
 
-    return metrics.summary(hand_pos, hand_quat, ee[:, :3], ee[:, 3:])
+    return metrics.summary(hand_pos, hand_quat, ee[..., :3], ee[..., 3:])
 
 
 def run(mapping_path: str | Path = DEFAULT_MAPPING, seed: int = 11, seconds: float = 8.0,
