@@ -32,7 +32,7 @@ from jaxho.data import synthetic, targets as tg  # noqa: E402
 from jaxho.demo import CKPT, _models  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
-NAMES = ("ours", "wait-then-move", "oracle")
+NAMES = sim.POLICIES
 
 
 def tick_latency(ctrl, q0, ds, n=600, mjx_ctrl=None, others=None):
@@ -84,27 +84,18 @@ def three_policies(ctrl, q0, scfg, duration, lm, L, R, t, y_t, y_w, bw, model_pa
     returns the :func:`jaxho.sim.metrics` dict with a leading axis of 3 (in :data:`NAMES` order), with
     ``final``: also each run's final joint command ``final_q`` and its final IK targets ``final_targets``
     (abs_pos, abs_quat, rel_pos, rel_quat)."""
-    ccfg = ctrl.cfg
-    seqs = jnp.stack([lm, sim.wait_landmarks(lm, L), lm])
-    consts = jnp.stack([jnp.zeros_like(y_t), y_w, y_t])
-    use = jnp.array([False, True, True])
-    gates = jnp.array([ccfg.speed_gate, -1.0, ccfg.speed_gate])
-    settles = jnp.array([True, True, False])  # the oracle keeps the true goal (wait-then-move's gate never closes)
-    holds = jnp.array([hold, False, hold])
     grasp = sim.grasp_poses(ctrl, q0, y_t)
     t_stop = (L - 1) / 15.0
 
-    def run(seq, y, u, g, st, h):
-        out = ctrl.run(q0, seq, L, R, t, duration, speed_gate=g, model_params=(model_params, y, u), settle=st,
-                       hold=h)
-        m = sim.metrics(scfg, out, grasp, t_stop, bw, ccfg.control_dt)
+    def score(out):
+        m = sim.metrics(scfg, out, grasp, t_stop, bw, ctrl.cfg.control_dt)
         m["n_reseeds"] = out["n_reseeds"][-1]
         if final:
             s = out["final"]
             m.update(final_q=s.q, final_targets=ctrl.targets(s, s.rel_quat))
         return m
 
-    return jax.vmap(run)(seqs, consts, use, gates, settles, holds)
+    return jax.vmap(score)(sim.run_policies(ctrl, q0, lm, L, R, t, duration, model_params, y_w, y_t, hold))
 
 
 def summarise(m: dict) -> tuple[dict, dict]:

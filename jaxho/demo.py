@@ -144,31 +144,22 @@ def run(seed: int = 7, data: str | None = None, motion: int = 0, model_path: Pat
     duration = t_stop + scfg.tail
     ccfg = control.ControllerConfig()
     tcfg = tg.TargetConfig()
-    names = ("ours", "wait-then-move", "oracle")
+    names = sim.POLICIES
     ctrl = control.Controller(robot, sim.with_constant(model), ccfg)
     y_wait = jax.jit(sim.wait_inputs, static_argnums=(4, 5))(lm, L, R, t, tcfg, scfg.wait_tau)
-    seqs = jnp.stack([lm, sim.wait_landmarks(lm, L), lm])
-    consts = jnp.stack([jnp.zeros_like(y_true), y_wait, y_true])
-    use = jnp.array([False, True, True])
-    gates = jnp.array([ccfg.speed_gate, -1.0, ccfg.speed_gate])
-    settles = jnp.array([True, True, False])  # the oracle keeps the true goal (ControllerConfig.settle)
-    # a synthetic giver rests after the stop, still seen by the tracker (Controller.run's hold); a real motion
-    # ends at the handover frame, with the hands still moving
-    holds = jnp.array([data is None, False, data is None])
     print(f"jaxho demo: {source}, {n_samples} samples at 15 Hz, control at {1 / ccfg.control_dt:.0f} Hz; "
           f"ours, wait-then-move and oracle in one vmapped closed loop (compiling ...)", flush=True)
     t0 = time.perf_counter()
 
     @jax.jit
-    def closed_loop(seqs, consts, use, gates, settles, holds):
-        def one(seq, y, u, g, st, h):
-            out = ctrl.run(q0, seq, L, R, t, duration, speed_gate=g, model_params=(model.params, y, u), settle=st,
-                           hold=h)
-            out.pop("final")
-            return out
-        return jax.vmap(one)(seqs, consts, use, gates, settles, holds)
+    def closed_loop(lm, L, R, t, y_wait, y_true):
+        # a synthetic giver rests after the stop, still seen by the tracker (Controller.run's hold); a real motion
+        # ends at the handover frame, with the hands still moving
+        out = sim.run_policies(ctrl, q0, lm, L, R, t, duration, model.params, y_wait, y_true, hold=data is None)
+        out.pop("final")
+        return out
 
-    outs_b = jax.block_until_ready(closed_loop(seqs, consts, use, gates, settles, holds))
+    outs_b = jax.block_until_ready(closed_loop(lm, L, R, t, y_wait, y_true))
     wall = time.perf_counter() - t0
     grasp = jax.jit(lambda q, y: sim.grasp_poses(ctrl, q, y))(q0, y_true)
     score = jax.jit(lambda out, g, ts, bw: sim.metrics(scfg, out, g, ts, bw, ccfg.control_dt))

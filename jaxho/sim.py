@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Optional
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -126,6 +127,32 @@ def wait_landmarks(landmarks: Array, length: Array) -> Array:
     return jnp.where(i < length - 1, jnp.nan, last)
 
 
+POLICIES = ("ours", "wait-then-move", "oracle")
+
+
+def run_policies(ctrl: control.Controller, q0: Array, landmarks: Array, length: Array, R: Array, t: Array,
+                 duration: float, model_params, y_wait: Array, y_true: Array, hold=False) -> dict:
+    """One handover run the three ways of :data:`POLICIES` in one vmap: :meth:`Controller.run`'s outputs with a
+    leading axis of 3. ``ctrl``'s model must be wrapped by :func:`with_constant` (``model_params``: its base
+    model's). Ours: the predictor, gated; wait-then-move: starts at the giver's last sample toward ``y_wait``
+    (gate open from its first sample); oracle: ``y_true`` from the start, gated, never settling (it keeps the true
+    goal). ``hold`` (bool, may be traced): ours and the oracle keep seeing the giver at rest after the stop
+    (wait-then-move needs only its one sample)."""
+    cfg = ctrl.cfg
+    seqs = jnp.stack([landmarks, wait_landmarks(landmarks, length), landmarks])
+    consts = jnp.stack([jnp.zeros_like(y_true), y_wait, y_true])
+    use = jnp.array([False, True, True])
+    gates = jnp.array([cfg.speed_gate, -1.0, cfg.speed_gate])
+    settles = jnp.array([True, True, False])
+    holds = jnp.stack([jnp.asarray(hold), jnp.asarray(False), jnp.asarray(hold)])
+
+    def one(seq, y, u, g, st, h):
+        return ctrl.run(q0, seq, length, R, t, duration, speed_gate=g, model_params=(model_params, y, u), settle=st,
+                        hold=h)
+
+    return jax.vmap(one)(seqs, consts, use, gates, settles, holds)
+
+
 # ------------------------------------------------------------------------------------------------ MuJoCo scene
 def scene(box_size=(0.3, 0.2, 0.15)):
     """Nextage + table + a free-floating box welded to nothing (moved kinematically) + two mocap hands.
@@ -196,5 +223,5 @@ def replay(q: np.ndarray, hands: np.ndarray, hand_times: np.ndarray, ticks: np.n
     return contact, frames
 
 
-__all__ = ["SimConfig", "constant_model", "grasp_poses", "simulate", "metrics", "wait_inputs", "wait_landmarks",
-           "scene", "replay", "with_constant"]
+__all__ = ["SimConfig", "POLICIES", "constant_model", "grasp_poses", "simulate", "metrics", "wait_inputs",
+           "wait_landmarks", "run_policies", "scene", "replay", "with_constant"]
