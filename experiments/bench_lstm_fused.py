@@ -31,6 +31,7 @@ def parse(argv=None):
     p.add_argument("--dtypes", nargs="+", default=["bf16"], choices=["bf16", "f32"])
     p.add_argument("--rounds", type=int, default=15)
     p.add_argument("--no-torch", action="store_true")
+    p.add_argument("--no-check", action="store_true", help="skip the correctness check on the device")
     p.add_argument("--interpret", action="store_true", help="Pallas interpreter (CPU smoke test; slow)")
     p.add_argument("--out", default=str(ROOT / "experiments" / "results" / "bench_lstm_fused.json"))
     return p.parse_args(argv)
@@ -63,10 +64,10 @@ def main(argv=None):
 
     # --- correctness on the device ---
     a, ct = inputs(200, seed=1)
-    for mm_name, mm in (("f32", None), ("bf16", "bfloat16")):
+    for mm_name, mm in () if args.no_check else (("f32", None), ("bf16", "bfloat16")):
         ref = grad_fn(lambda *x: lstm_layer(*x, 1, mm, True))(a, ct)
         try:
-            got = grad_fn(lambda *x: lstm_layer_fused(*x, mm, 16, 64, None, args.interpret))(a, ct)
+            got = grad_fn(lambda *x: lstm_layer_fused(*x, mm, interpret=args.interpret))(a, ct)  # default tiles
             rel = [float(jnp.max(jnp.abs(g - r)) / (jnp.max(jnp.abs(r)) + 1e-30))
                    for g, r in zip(jax.tree.leaves(got[1]), jax.tree.leaves(ref[1]))]
             out["check"][mm_name] = {"loss_ref": float(ref[0]), "loss_fused": float(got[0]), "grad_rel_err": rel}
@@ -91,6 +92,7 @@ def main(argv=None):
                     jax.block_until_ready(f(a, ct))
                     out["timings"].setdefault(key, {})["compile_s"] = time.perf_counter() - t0
                     fns[key] = f
+                    print(f"compiled {key} in {out['timings'][key]['compile_s']:.1f} s", flush=True)
                 except Exception as e:  # noqa: BLE001
                     out["errors"][key] = traceback.format_exc()[-3000:]
                     print("FAILED", key, type(e).__name__, str(e)[:300], flush=True)
@@ -100,7 +102,7 @@ def main(argv=None):
             for _ in range(args.rounds):
                 for k, f in fns.items():
                     t0 = time.perf_counter()
-                    if k.startswith("torch"):
+                    if k.endswith("_torch_cudnn"):
                         f()
                     else:
                         jax.block_until_ready(f(a, ct))
@@ -108,9 +110,14 @@ def main(argv=None):
             for k, v in times.items():
                 out["timings"].setdefault(k, {})["median_ms"] = 1e3 * float(np.median(v))
                 print(f"{k:40s} {1e3 * np.median(v):8.2f} ms", flush=True)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=1))
+            write(args.out, out)  # after every batch and dtype: a run cut short keeps what it measured
+    write(args.out, out)
     print("wrote", args.out)
+
+
+def write(path, out: dict) -> None:
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(out, indent=1))
 
 
 def torch_fns(B, T, H, dname):

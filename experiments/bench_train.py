@@ -155,7 +155,7 @@ def jax_train_step(variant: str, batch: dict, unroll: int):
         wavefront = {"wave": True, "layers": False, "hoist": False, "perstep": False, "fused": False}.get(sched, "auto")
         cfg = {"kind": "lstm", "n_in": D_IN, "n_out": N_OUT, "hidden": HIDDEN, "n_layers": N_LAYERS,
                "unroll": unroll, "matmul_dtype": "bfloat16" if parts[1] == "bf16" else None, "hoist": hoist,
-               "wavefront": wavefront, "fused": sched == "fused"}
+               "wavefront": wavefront, "fused": {"fused": True, "auto": "auto"}.get(sched, False)}
         model = models.build(cfg)
         step = train.make_train_step(model, opt)
         state = train.init_state(model, opt, jax.random.key(0), D_IN)
@@ -290,7 +290,7 @@ def torch_net(torch):
 
 def torch_train_step(torch, variant: str, batch: dict, device: str):
     net = torch_net(torch)().to(device)
-    opt = torch.optim.Adam(net.parameters(), 1e-3)
+    opt = torch.optim.Adam(net.parameters(), 1e-3, fused=device == "cuda")  # the fastest Adam torch has on a GPU
     b = {k: torch.from_numpy(np.asarray(v, np.float32)).to(device) for k, v in batch.items()}
     autocast = variant == "torch_bf16"
     sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)

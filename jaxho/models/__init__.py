@@ -35,7 +35,7 @@ KINDS = {"lstm": LSTMNet, "transformer": TransformerNet}
 DEFAULTS: dict[str, dict[str, Any]] = {
     "lstm": dict(hidden=256, n_layers=3, mlp=[256], activation="relu", dropout=0.0, unroll="auto",
                  dtype="float32", matmul_dtype=None, hoist="auto", wavefront="auto",
-                 fused=False),
+                 fused="auto"),
     "transformer": dict(
         d_model=256, n_layers=4, n_heads=4, ff_dim=512, mlp=[256], activation="relu", dropout=0.0, dtype="float32"
     ),

@@ -147,12 +147,13 @@ def _per_backend(flag: bool | str) -> bool:
 WAVEFRONT_MAX_BATCH = 1024
 
 
-def _use_fused(flag: bool | str, batch: int, backend: str | None = None) -> bool:
+def _use_fused(flag: bool | str, batch: int, backend: str | None = None, matmul_dtype: str | None = "bfloat16") -> bool:
     """``fused`` switch: ``"auto"`` → the Pallas LSTM kernel on GPUs for batches above
-    :data:`WAVEFRONT_MAX_BATCH` (where the wavefront stack is not taken)."""
+    :data:`WAVEFRONT_MAX_BATCH` (where the wavefront stack is not taken) with bf16 matmuls (in float32 the
+    kernel is 6× slower than the XLA scan on an H200: 118 vs 20 ms per train step at B 4096)."""
     if flag == "auto":
         backend = jax.default_backend() if backend is None else backend
-        return backend == "gpu" and batch > WAVEFRONT_MAX_BATCH
+        return backend == "gpu" and batch > WAVEFRONT_MAX_BATCH and matmul_dtype == "bfloat16"
     return bool(flag)
 
 
@@ -460,9 +461,11 @@ class LSTMNet(nn.Module):
         layers' inputs are known only one step ahead).
       fused: run each layer's recurrence as one Pallas kernel per direction
         (:func:`jaxho.models.lstm_fused.lstm_layer_fused`; the layers' input projections and weight gradients
-        stay XLA matmuls); False (default) or True — on GPUs it compiles through Triton, elsewhere it runs in the
-        Pallas interpreter (slow: for tests). "auto" takes it on GPUs above :data:`WAVEFRONT_MAX_BATCH`. Not
-        yet timed on a GPU (BENCHMARKS.md), hence off by default; same values either way (tested).
+        stay XLA matmuls); "auto" (default) takes it on GPUs above :data:`WAVEFRONT_MAX_BATCH` with bf16
+        ``matmul_dtype`` (1.18× the
+        XLA scan's train step at B 4096 on an H200, BENCHMARKS.md), True always — on GPUs it compiles through
+        Triton, elsewhere it runs in the Pallas interpreter (slow: for tests) — False never; same values
+        either way (tested).
       dtype / param_dtype: compute and parameter dtypes (float32 by default, also with jax_enable_x64).
 
     ``__call__(x, mask=None, deterministic=True)``: x (B, T, n_in) → (B, T, n_out); row t depends on samples
@@ -480,7 +483,7 @@ class LSTMNet(nn.Module):
     matmul_dtype: str | None = None
     hoist: bool | str = "auto"
     wavefront: bool | str = "auto"
-    fused: bool | str = False
+    fused: bool | str = "auto"
     dtype: Any = jnp.float32
     param_dtype: Any = jnp.float32
 
@@ -512,7 +515,7 @@ class LSTMNet(nn.Module):
         act = _activation(self.activation)
         u = act(self.embed(x))  # (B, T, H)
         hs = jnp.swapaxes(u, 0, 1)  # (T, B, H) time-major for the scans
-        fused = _use_fused(self.fused, B)
+        fused = _use_fused(self.fused, B, matmul_dtype=self.matmul_dtype)
         if not fused and _use_wavefront(self.wavefront, B) and self.layers:
             wxs, whs, bs = zip(*(layer.weights() for layer in self.layers))
             w = jnp.stack([jnp.concatenate([wx, wh], axis=0) for wx, wh in zip(wxs, whs)])  # (L, 2H, 4H)
