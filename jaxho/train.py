@@ -316,6 +316,28 @@ def _forward(model, params, batch, rng, train: bool):
     return model.apply(params, batch["x"], rngs=rngs, **kw)
 
 
+def _mapped_forward(model, mesh: Mesh, train: bool):
+    """``forward(params, batch, rng) -> pred (B, T, m)`` (``forward(params, batch)`` for ``train=False``): the
+    model's forward pass, per device under ``shard_map`` when ``mesh`` has several devices. Each device runs its own shard of the batch (sequences are independent),
+    so the model sees its local batch (and picks its LSTM schedule for that size), and kernels that have no SPMD
+    partitioning rule — the fused Pallas LSTM — are never replicated onto the whole batch by the partitioner.
+    Dropout keys are folded with the device's index (different masks per device). The loss stays a global mean
+    outside."""
+    several = mesh.devices.size > 1
+    if train:
+        def fwd(params, batch, rng):
+            rng = jax.random.fold_in(rng, jax.lax.axis_index("data")) if several else rng
+            return _forward(model, params, batch, rng, True)
+    else:
+        def fwd(params, batch):
+            return _forward(model, params, batch, None, False)
+    if not several:
+        return fwd
+    specs = (P(), P("data"), P()) if train else (P(), P("data"))
+    # check_vma off: the models start their scans from constant (unvarying) states
+    return jax.shard_map(fwd, mesh=mesh, in_specs=specs, out_specs=P("data"), check_vma=False)
+
+
 def _split_loss(out):
     if isinstance(out, tuple):
         loss, aux = out
@@ -329,7 +351,8 @@ def make_train_step(model, optimizer: optax.GradientTransformation, loss_fn: Los
 
     loss_fn(pred (B, T, m), batch) → scalar or (scalar, dict of scalars); default ``make_loss()`` (Eq. 14 with
     α = 1, γ and mask from the batch). The batch is sharded over the "data" axis of ``mesh`` (default: all
-    devices), parameters and optimiser state are replicated; gradients are averaged by XLA's collectives since
+    devices) and each device runs the model on its shard (``shard_map``); parameters and optimiser state are
+    replicated; gradients are averaged by XLA's collectives since
     the loss is a global mean. ``state`` is donated (do not reuse the argument). metrics: loss, grad_norm, lr
     and whatever loss_fn returns, as replicated scalars.
     """
@@ -337,12 +360,13 @@ def make_train_step(model, optimizer: optax.GradientTransformation, loss_fn: Los
     mesh = mesh or data_mesh()
     repl, data = _shardings(mesh)
     n_dev = mesh.devices.size
+    forward = _mapped_forward(model, mesh, train=True)
 
     def step(state: TrainState, batch: Batch):
         rng = jax.random.fold_in(jax.random.wrap_key_data(state.rng), state.step)
 
         def objective(params):
-            pred = _forward(model, params, batch, rng, train=True)
+            pred = forward(params, batch, rng)
             return _split_loss(loss_fn(pred, batch))
 
         (loss, aux), grads = jax.value_and_grad(objective, has_aux=True)(state.params)
@@ -368,9 +392,10 @@ def make_eval_step(model, loss_fn: LossFn | None = None, *, mesh: Mesh | None = 
     loss_fn = loss_fn or make_loss()
     mesh = mesh or data_mesh()
     repl, data = _shardings(mesh)
+    forward = _mapped_forward(model, mesh, train=False)
 
     def ev(params, batch):
-        pred = _forward(model, params, batch, None, train=False)
+        pred = forward(params, batch)
         loss, aux = _split_loss(loss_fn(pred, batch))
         return pred, {"loss": loss, **aux}
 

@@ -153,16 +153,23 @@ _SHARDED = textwrap.dedent(
     opt = train.make_optimizer(train.TrainConfig(lr=1e-2, warmup_steps=0, schedule="constant"))
     data = _data(n=8)
     out = {{}}
-    for name, devs in (("one", jax.devices()[:1]), ("four", jax.devices())):
+    runs = (("one", model, jax.devices()[:1]), ("four", model, jax.devices()),
+            ("h16", models.build(dict(MCFG, hidden=16, fused=False)), jax.devices()[:1]),
+            ("fused", models.build(dict(MCFG, hidden=16, fused=True)), jax.devices()),  # the Pallas kernel per device
+            ("dropout", models.build(dict(MCFG, dropout=0.5)), jax.devices()))
+    for name, net, devs in runs:
         mesh = train.data_mesh(devs)
-        state = train.init_state(model, opt, jax.random.key(0), D_IN, mesh)
-        step = train.make_train_step(model, opt, mesh=mesh)
-        losses = []
-        for _ in range(3):
+        state = train.init_state(net, opt, jax.random.key(0), D_IN, mesh)
+        step = train.make_train_step(net, opt, mesh=mesh)
+        losses, norms = [], []
+        for _ in range(3 if name in ("one", "four") else 1):
             state, m = step(state, data)
             losses.append(float(m["loss"]))
+            norms.append(float(m["grad_norm"]))
+        pred, _ = train.make_eval_step(net, mesh=mesh)(state.params, data)
         leaf = jax.tree.leaves(state.params)[0]
-        out[name] = {{"loss": losses, "param": np.asarray(leaf).ravel()[:8].tolist(),
+        out[name] = {{"loss": losses, "grad_norm": norms, "param": np.asarray(leaf).ravel()[:8].tolist(),
+                      "pred": np.asarray(pred)[:, -1].ravel()[:8].tolist(),
                       "n_shards": len(leaf.sharding.device_set), "x64": bool(jax.config.jax_enable_x64)}}
     try:
         train.make_train_step(model, opt, mesh=train.data_mesh())(state, _data(n=6))
@@ -174,6 +181,9 @@ _SHARDED = textwrap.dedent(
 
 
 def test_data_parallel_on_4_cpu_devices_matches_single_device():
+    """Data parallelism (each device's forward under shard_map, global loss): the same losses, gradient norms
+    (Adam would hide a gradient scaled by the device count), parameters and predictions as one device; the fused
+    Pallas LSTM (interpreted) runs per device; dropout (keys folded per device) trains."""
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_ENABLE_X64="1",
                JAX_PLATFORMS="cpu")
     code = _SHARDED.format(tests=str(REPO / "tests"))
@@ -183,6 +193,11 @@ def test_data_parallel_on_4_cpu_devices_matches_single_device():
     assert out["four"]["n_shards"] == 4 and out["one"]["n_shards"] == 1 and out["four"]["x64"]
     np.testing.assert_allclose(out["four"]["loss"], out["one"]["loss"], rtol=1e-5)
     np.testing.assert_allclose(out["four"]["param"], out["one"]["param"], rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(out["four"]["grad_norm"], out["one"]["grad_norm"], rtol=1e-5)
+    np.testing.assert_allclose(out["four"]["pred"], out["one"]["pred"], rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(out["fused"]["loss"] + out["fused"]["grad_norm"] + out["fused"]["pred"],
+                               out["h16"]["loss"] + out["h16"]["grad_norm"] + out["h16"]["pred"], rtol=1e-5, atol=1e-7)
+    assert np.isfinite(out["dropout"]["loss"]).all() and out["dropout"]["loss"] != out["one"]["loss"][:1]
     assert out["four"]["loss"][-1] < out["four"]["loss"][0]
     assert "divisible" in out["error"]
 
