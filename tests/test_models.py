@@ -185,6 +185,8 @@ def test_wavefront_auto_picks_by_backend_and_batch():
     assert _use_fused("auto", WAVEFRONT_MAX_BATCH + 1, "gpu") and not _use_fused("auto", WAVEFRONT_MAX_BATCH, "gpu")
     assert not _use_fused("auto", 10**6, "cpu") and not _use_fused("auto", 10**6, "tpu")
     assert not _use_fused("auto", 10**6, "gpu", matmul_dtype=None)  # float32 matmuls: the XLA scan is faster
+    assert not any(_use_fused("auto", 10**6, "gpu", hidden=h) for h in (8, 96, 192))  # widths the tiles don't take
+    assert all(_use_fused("auto", 10**6, "gpu", hidden=h) for h in (16, 64, 128, 512))
     assert _use_fused(True, 1, "cpu") and not _use_fused(False, 10**6, "gpu")
 
 

@@ -147,13 +147,18 @@ def _per_backend(flag: bool | str) -> bool:
 WAVEFRONT_MAX_BATCH = 1024
 
 
-def _use_fused(flag: bool | str, batch: int, backend: str | None = None, matmul_dtype: str | None = "bfloat16") -> bool:
+def _use_fused(flag: bool | str, batch: int, backend: str | None = None, matmul_dtype: str | None = "bfloat16",
+               hidden: int = 256) -> bool:
     """``fused`` switch: ``"auto"`` → the Pallas LSTM kernel on GPUs for batches above
     :data:`WAVEFRONT_MAX_BATCH` (where the wavefront stack is not taken) with bf16 matmuls (in float32 the
-    kernel is 6× slower than the XLA scan on an H200: 118 vs 20 ms per train step at B 4096)."""
+    kernel is 6× slower than the XLA scan on an H200: 118 vs 20 ms per train step at B 4096) and a hidden width
+    its tiles take (:func:`jaxho.models.lstm_fused.supports`)."""
     if flag == "auto":
+        from jaxho.models.lstm_fused import supports  # it builds on this module's helpers
+
         backend = jax.default_backend() if backend is None else backend
-        return backend == "gpu" and batch > WAVEFRONT_MAX_BATCH and matmul_dtype == "bfloat16"
+        return (backend == "gpu" and batch > WAVEFRONT_MAX_BATCH and matmul_dtype == "bfloat16"
+                and supports(hidden))
     return bool(flag)
 
 
@@ -515,7 +520,7 @@ class LSTMNet(nn.Module):
         act = _activation(self.activation)
         u = act(self.embed(x))  # (B, T, H)
         hs = jnp.swapaxes(u, 0, 1)  # (T, B, H) time-major for the scans
-        fused = _use_fused(self.fused, B, matmul_dtype=self.matmul_dtype)
+        fused = _use_fused(self.fused, B, matmul_dtype=self.matmul_dtype, hidden=self.hidden)
         if not fused and _use_wavefront(self.wavefront, B) and self.layers:
             wxs, whs, bs = zip(*(layer.weights() for layer in self.layers))
             w = jnp.stack([jnp.concatenate([wx, wh], axis=0) for wx, wh in zip(wxs, whs)])  # (L, 2H, 4H)

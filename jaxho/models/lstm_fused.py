@@ -44,10 +44,16 @@ def _pow2(n: int) -> bool:
     return n >= 16 and n & (n - 1) == 0
 
 
+def supports(H: int, block_h: int = 128) -> bool:
+    """Whether the kernel takes hidden width ``H`` with the hidden chunk ``block_h`` (default tiles)."""
+    block_h = min(block_h, H)
+    return _pow2(block_h) and H % block_h == 0
+
+
 def _check(H: int, block_b: int, block_h: int) -> None:
     if not _pow2(block_b):
         raise ValueError(f"block_b must be a power of two >= 16, got {block_b}")
-    if not _pow2(block_h) or H % block_h:
+    if not supports(H, block_h):
         raise ValueError(f"block_h must be a power of two >= 16 that divides the hidden width {H}, got {block_h}")
 
 
