@@ -123,6 +123,22 @@ def test_compaction_resumes_the_slow_lanes_exactly(batch):
     assert np.all(same | cut)
     assert cut.sum() <= n - int(np.ceil(cfg.compact_fraction * n))
     assert np.sum(~cut & (it_n > k)) > 0  # some resumed lane needed more than the first phase
+    # too few slots for the slow lanes: exactly ceil(f·n) of them resume, the rest stop at k, unconverged, with
+    # their true residuals; the resumed ones still follow the uncompacted solve
+    few = ik.IKConfig(compact_fraction=0.05)
+    qf, inf = jax.jit(lambda *a: ik.solve_bimanual(NEXTAGE, *a, cfg=few))(batch["q0"], *batch["targets"])
+    qf, it_f, conv_f = np.asarray(qf), np.asarray(inf.iterations), np.asarray(inf.converged)
+    slow = it_c > k  # lanes the default run resumed past the first phase (its first phase is the same)
+    cut_f = (it_f == k) & ~conv_f
+    n_keep = int(np.ceil(few.compact_fraction * n))
+    assert np.sum(slow) > n_keep and np.sum(slow & ~cut_f) <= n_keep  # some slow lanes were cut
+    pos, _ = abs_rel_errors(qf[cut_f], [t[cut_f] for t in batch["targets"]])
+    np.testing.assert_allclose(np.asarray(inf.pos_err)[cut_f], pos, atol=2e-5)
+    assert np.all(np.isfinite(qf)) and np.all(qf >= NEXTAGE.q_low) and np.all(qf <= NEXTAGE.q_high)
+    resumed = ~cut_f & (it_f > k)
+    assert resumed.any()
+    close = np.all(np.abs(qf - np.asarray(qn)) <= 1e-4, axis=-1) & (it_f == it_n) & (conv_f == conv_n)
+    assert np.all((close | (conv_f & conv_n))[resumed])
 
 
 def test_track_follows_a_moving_target():
