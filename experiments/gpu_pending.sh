@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The GPU measurements the open issues still wait for, each short enough for one ≤ 10-minute device call.
 #
-#   bash experiments/gpu_pending.sh OUT_DIR ik|dmp|dmp-unroll|train|train-wave[-unroll|-batches]|train-auto|fig3 [SEED]
+#   bash experiments/gpu_pending.sh OUT_DIR ik|dmp|dmp-unroll|train|train-wave[-unroll|-batches]|train-auto|train-fused|fig3 [SEED]
 #
 #   ik          IK solves/s at batch 1024 and 65,536 (issue 3; target ≥ 100,000/s), MJX and chain kinematics
 #   dmp         Cartesian DMP rollouts at 1 … 262,144, RK4 and Heun, this code against an earlier one (issue 2;
@@ -15,13 +15,15 @@
 #   train-wave-unroll  the wavefront stack at B = 4096 with scan unroll 1 / 10 / 47 (full), each beside cuDNN bf16
 #   train-wave-batches the wavefront against layer after layer at B = 256 / 1024 / 2048 (bf16 and f32, no torch)
 #   train-auto  the default schedule (wavefront="auto") against layer after layer and cuDNN at B = 256 / 4096
-#   train-fused the fused Pallas LSTM kernel: one layer's forward + backward at B = 4096 / 256 over tile sizes
-#               against the XLA scan and cuDNN, then the train step with it against the default and cuDNN (issue 5);
-#               FUSED_CONFIGS="16x64x4 …" (block_b x block_h x warps) and FUSED_BATCH="4096 256" narrow it
+#   train-fused the fused Pallas LSTM kernel: the device check and one layer's forward + backward at B = 4096
+#               with the default tiles against the XLA scan and cuDNN, then other tiles one process each (60 s
+#               cap: some tiles compile for minutes), then the train step — the default (fused at 4096 in bf16)
+#               against layer after layer and cuDNN (issue 5); FUSED_CONFIGS="16x64x4 …" (block_b x block_h x
+#               warps) and FUSED_BATCH="4096 256" narrow it
 #   fig3  Fig. 3 at the paper's sizes, one seed per call (issue 5); afterwards, here:
 #         python experiments/fig3_prediction_errors.py --merge OUT/fig3_prediction_errors_gpu_s*.json --tag gpu
 set -euo pipefail
-usage="usage: gpu_pending.sh OUT_DIR ik|dmp|dmp-unroll|train|train-wave[-unroll|-batches]|train-auto|fig3 [SEED]"
+usage="usage: gpu_pending.sh OUT_DIR ik|dmp|dmp-unroll|train|train-wave[-unroll|-batches]|train-auto|train-fused|fig3 [SEED]"
 out=${1:?$usage}
 job=${2:?$usage}
 mkdir -p "$out"
@@ -55,10 +57,13 @@ case "$job" in
     python experiments/bench_train.py --device-batch 256 4096 --rounds 8 --threads 16 --stream-samples 10 \
       --variants jaxho_bf16,jaxho_bf16_layers,jaxho_f32,torch_f32,torch_bf16 --out "$out/bench_train_gpu_auto.json" ;;
   train-fused)
-    python experiments/bench_lstm_fused.py --batch ${FUSED_BATCH:-4096 256} --rounds 10 --out "$out/bench_lstm_fused.json" \
-      --configs ${FUSED_CONFIGS:-16x64x4 32x64x4 32x64x8 64x64x8 16x128x8}
-    python experiments/bench_train.py --device-batch ${FUSED_BATCH:-4096 256} --rounds 6 --threads 16 --stream-samples 10 \
-      --variants jaxho_bf16_fused,jaxho_bf16,torch_bf16,torch_f32 --out "$out/bench_train_gpu_fused.json" ;;
+    python experiments/bench_lstm_fused.py --batch 4096 --rounds 10 --configs 16x128x4 --out "$out/bench_lstm_fused.json"
+    for c in ${FUSED_CONFIGS:-16x64x4 16x128x8 16x256x4}; do
+      timeout 60 python experiments/bench_lstm_fused.py --batch 4096 --rounds 10 --no-check --no-torch --configs "$c" \
+        --out "$out/bench_lstm_fused_$c.json" || echo "tiles $c: no result within 60 s"
+    done
+    python experiments/bench_train.py --device-batch ${FUSED_BATCH:-4096 256} --rounds 8 --threads 16 --stream-samples 10 \
+      --variants jaxho_bf16,jaxho_bf16_layers,torch_bf16,torch_f32 --out "$out/bench_train_gpu_fused.json" ;;
   fig3)
     seed=${3:-0}
     python experiments/fig3_prediction_errors.py --hidden 256 --tf-layers 4 --steps 3000 --seeds "$seed" \
