@@ -318,11 +318,11 @@ def _forward(model, params, batch, rng, train: bool):
 
 def _mapped_forward(model, mesh: Mesh, train: bool):
     """``forward(params, batch, rng) -> pred (B, T, m)`` (``forward(params, batch)`` for ``train=False``): the
-    model's forward pass, per device under ``shard_map`` when ``mesh`` has several devices. Each device runs its own shard of the batch (sequences are independent),
-    so the model sees its local batch (and picks its LSTM schedule for that size), and kernels that have no SPMD
-    partitioning rule — the fused Pallas LSTM — are never replicated onto the whole batch by the partitioner.
-    Dropout keys are folded with the device's index (different masks per device). The loss stays a global mean
-    outside."""
+    model's forward pass, per device under ``shard_map`` when ``mesh`` has several devices. Each device runs its
+    own shard of the batch (sequences are independent), so the model sees its local batch (and picks its LSTM
+    schedule for that size), and kernels that have no SPMD partitioning rule — the fused Pallas LSTM — are never
+    replicated onto the whole batch by the partitioner. Dropout keys are folded with the device's index
+    (different masks per device). The loss stays a global mean outside."""
     several = mesh.devices.size > 1
     if train:
         def fwd(params, batch, rng):
