@@ -44,7 +44,13 @@ def _pow2(n: int) -> bool:
     return n >= 16 and n & (n - 1) == 0
 
 
-def supports(H: int, block_h: int = 128) -> bool:
+#: Default tiles (block_b, block_h, num_warps): the fastest of a sweep on an H200 at B 4096, T 45, H 256 in bf16
+#: (one layer forward + backward 5.2 ms against the XLA scan's 6.3; 16x64x4 7.3, 16x64x2 10.7, 64x64x4 14.4,
+#: 32x128x8 18.0 ms; BENCHMARKS.md).
+BLOCK_B, BLOCK_H, NUM_WARPS = 16, 128, 4
+
+
+def supports(H: int, block_h: int = BLOCK_H) -> bool:
     """Whether the kernel takes hidden width ``H`` with the hidden chunk ``block_h`` (default tiles)."""
     block_h = min(block_h, H)
     return _pow2(block_h) and H % block_h == 0
@@ -199,16 +205,16 @@ def _bwd_call(dhs, acts, cs, c0, w_h, mm, block_b, block_h, num_warps, interpret
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(6, 7, 8, 9, 10))
-def lstm_layer_fused(w_x, w_h, b, xs, h0, c0, mm=None, block_b=16, block_h=128, num_warps=4, interpret=False):
+def lstm_layer_fused(w_x, w_h, b, xs, h0, c0, mm=None, block_b=BLOCK_B, block_h=BLOCK_H, num_warps=NUM_WARPS,
+                     interpret=False):
     """One LSTM layer over a time-major sequence, recurrence fused into one kernel per direction.
 
     w_x: (d, 4H), w_h: (H, 4H), b: (4H,), xs: (T, B, d), h0, c0: (B, H) → hs: (T, B, H).
     mm: None or "bfloat16" (matmul operands; float32 accumulation, gates and cell state in the compute dtype).
     block_b: sequences per program; block_h: hidden-unit chunk of the in-kernel matmuls (min(block_h, H) is used);
     num_warps: Triton warps per program (None: Pallas' Triton default); interpret: run the kernels in the Pallas
-    interpreter (any backend). Same values as :func:`jaxho.models.lstm.lstm_layer` to rounding. The defaults
-    (16, 128, 4) are the fastest of a sweep on an H200 at B 4096, T 45, H 256 in bf16 (one layer forward +
-    backward 5.2 ms against the XLA scan's 6.4; 16x64x4 7.3, 16x64x2 10.7, 64x64x4 14.4, 32x128x8 18.0 ms).
+    interpreter (any backend). Same values as :func:`jaxho.models.lstm.lstm_layer` to rounding. Default tiles:
+    :data:`BLOCK_B`, :data:`BLOCK_H`, :data:`NUM_WARPS`.
     """
     return _fwd(w_x, w_h, b, xs, h0, c0, mm, block_b, block_h, num_warps, interpret)[0]
 
