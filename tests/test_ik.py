@@ -116,11 +116,14 @@ def test_compaction_resumes_the_slow_lanes_exactly(batch):
     it_c, it_n = ic.iterations, np.asarray(inn.iterations)
     conv_c, conv_n = ic.converged, np.asarray(inn.converged)
     cut = (it_c == k) & ~conv_c
-    # a resumed lane follows the uncompacted solve (to rounding: the vmapped batch differs, so a lane that lands
-    # right at the tolerance may converge one iteration earlier or later; both converging is agreement)
-    close = np.all(np.abs(qc - np.asarray(qn)) <= 1e-4, axis=-1) & (it_c == it_n) & (conv_c == conv_n)
-    same = close | (conv_c & conv_n)
-    assert np.all(same | cut)
+
+    def agrees(q, it, conv):
+        """Lanes that follow the uncompacted solve (to rounding: the vmapped batch differs, so a lane that lands
+        right at the tolerance may converge one iteration earlier or later; both converging is agreement)."""
+        close = np.all(np.abs(q - np.asarray(qn)) <= 1e-4, axis=-1) & (it == it_n) & (conv == conv_n)
+        return close | (conv & conv_n)
+
+    assert np.all(agrees(qc, it_c, conv_c) | cut)
     assert cut.sum() <= n - int(np.ceil(cfg.compact_fraction * n))
     assert np.sum(~cut & (it_n > k)) > 0  # some resumed lane needed more than the first phase
     # too few slots for the slow lanes: exactly ceil(f·n) of them resume, the rest stop at k, unconverged, with
@@ -137,8 +140,7 @@ def test_compaction_resumes_the_slow_lanes_exactly(batch):
     assert np.all(np.isfinite(qf)) and np.all(qf >= NEXTAGE.q_low) and np.all(qf <= NEXTAGE.q_high)
     resumed = ~cut_f & (it_f > k)
     assert resumed.any()
-    close = np.all(np.abs(qf - np.asarray(qn)) <= 1e-4, axis=-1) & (it_f == it_n) & (conv_f == conv_n)
-    assert np.all((close | (conv_f & conv_n))[resumed])
+    assert np.all(agrees(qf, it_f, conv_f)[resumed])
 
 
 def test_track_follows_a_moving_target():
