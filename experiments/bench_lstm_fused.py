@@ -111,7 +111,6 @@ def main(argv=None):
                 out["timings"].setdefault(k, {})["median_ms"] = 1e3 * float(np.median(v))
                 print(f"{k:40s} {1e3 * np.median(v):8.2f} ms", flush=True)
             write(args.out, out)  # after every batch and dtype: a run cut short keeps what it measured
-    write(args.out, out)
     print("wrote", args.out)
 
 
