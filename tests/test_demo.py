@@ -1,0 +1,51 @@
+"""README command 1 end to end: `jaxho demo` on its built-in default (a synthetic handover, the shipped LSTM).
+
+The default run is what a new user sees first; CI runs only the test command, so this keeps the demo's whole
+path (shipped checkpoint, the three policies of `sim.run_policies` in one closed loop, scoring, plot, JSON)
+under test. No frame strip: that path needs a GL backend (see test_demo_scene.py for it with a stand-in).
+"""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from jaxho import control, demo, sim
+
+
+@pytest.fixture(scope="module")
+def result(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    assert demo.main(["--out", str(out), "--no-render"]) == 0
+    return out, json.loads((out / "handover_demo.json").read_text())
+
+
+def test_writes_the_plot_and_the_results(result):
+    out, res = result
+    png = out / "handover_demo.png"
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert set(sim.POLICIES) <= set(res)
+    assert res["png"] == str(png) and res["total_wall_s"] > 0
+
+
+@pytest.mark.parametrize("name", sim.POLICIES)
+def test_every_policy_moves_finitely_within_the_joint_speed_limit(result, name):
+    m = result[1][name]
+    for key in ("pos_err_stop", "rot_err_stop", "peak_joint_velocity", "peak_jerk", "rms_jerk"):
+        assert np.all(np.isfinite(m[key])), (name, key, m[key])
+    assert m["peak_joint_velocity"] <= control.ControllerConfig().v_max * (1 + 1e-4)
+    assert m["clear"], f"{name}: the grippers closed in on the box narrower than the box"
+
+
+def test_oracle_and_ours_succeed_and_ours_is_not_later_than_waiting(result):
+    res = result[1]
+    cfg = sim.SimConfig()
+    # the oracle knows the goal from the start: at the stop it is already there
+    assert res["oracle"]["success"] and max(res["oracle"]["pos_err_stop"]) < cfg.pos_tol
+    assert res["ours"]["success"], res["ours"]
+    assert res["ours"]["time_to_ready"] <= cfg.success_window
+    # the point of the predictor: ready no later than the robot that waits for the giver to stop
+    saved = res["time_saved_vs_wait_s"]
+    assert saved is not None and math.isfinite(saved) and saved >= 0.0
+    assert saved == pytest.approx(res["wait-then-move"]["time_to_ready"] - res["ours"]["time_to_ready"])
