@@ -287,3 +287,20 @@ def test_settle_on_resting_hands_corrects_a_wrong_final_prediction(setup):
     assert not on["publishing"][-1] and _run(setup["out"], 0)["publishing"][-1]
     with pytest.raises(ValueError, match="settle"):
         control.ControllerConfig(settle=1)
+
+
+def test_wait_baseline_sees_only_the_last_sample(setup):
+    """sim.wait_landmarks / wait_inputs (the wait-then-move policy of sim.run_policies): the giver appears only at
+    its last sample, held afterwards, and the target follows the hands of that sample alone."""
+    ds = setup["ds"]
+    lm, L, R, t = ds.landmarks[0], ds.lengths[0], ds.R[0], ds.t[0]
+    n = int(L)
+    w = np.asarray(sim.wait_landmarks(lm, L))
+    assert w.shape == lm.shape and np.all(np.isnan(w[:n - 1]))
+    np.testing.assert_array_equal(w[n - 1:], np.broadcast_to(np.asarray(lm[n - 1]), w[n - 1:].shape))
+    goal = lambda x: np.asarray(tg.decode_absolute(sim.wait_inputs(x, L, R, t, tg.TargetConfig(), 1.0)).dmp.goal)  # noqa: E731
+    g = goal(lm)
+    # earlier samples do not matter; moving the last one by d (camera frame) moves the goal by Rᵀd (robot frame)
+    np.testing.assert_allclose(goal(lm.at[: n - 1].add(0.3)), g, atol=1e-6)
+    d = jnp.array([0.05, -0.02, 0.03], lm.dtype)
+    np.testing.assert_allclose(goal(lm.at[n - 1].add(jnp.tile(d, 4))), g + np.asarray(R.T @ d), atol=1e-5)
