@@ -110,6 +110,18 @@ def plot_real(path: str, out: Path, n: int) -> None:
     fig.savefig(out, dpi=110)
     plt.close(fig)
     print("wrote", out)
+    print_real_geometry(task)
+
+
+def print_real_geometry(task) -> None:
+    """Which way the scene's motions go (world frame), over every motion: the spread of the handover point per
+    axis, where the two hands start and how the handing hand (keypoint 15) gets from its start to the point."""
+    first = np.stack([np.asarray(x[0]) for x in task.inputs]).reshape(-1, 4, 3)
+    y = np.asarray(task.targets)
+    right, left = first[:, 3], first[:, 1]
+    for name, v in (("handover point", y), ("right hand (15) at the start", right),
+                    ("right - left hand at the start", right - left), ("handover point - right hand start", y - right)):
+        print(f"  {name:34s} mean {np.round(v.mean(0), 3)} m, std {np.round(v.std(0), 3)} m (x, y, z)")
 
 
 def main() -> None:

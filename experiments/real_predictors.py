@@ -171,15 +171,17 @@ def rotz(theta):
     return jnp.stack([jnp.stack([c, -s, z], -1), jnp.stack([s, c, z], -1), jnp.stack([z, z, o], -1)], -2)
 
 
-def augment(key, X, Y, center, rot_deg, trans_m, jitter_m):
-    """Whole-scene rotation about z through ``center`` + translation; smooth jitter per keypoint.
+def augment(key, X, Y, center, rot_deg, trans_m, jitter_m, mirror_x=0.0):
+    """Whole-scene rotation about z through ``center`` + translation; smooth jitter per keypoint; with
+    probability ``mirror_x`` a reflection of world x through ``center`` first (the keypoints keep their labels).
 
     X: (B, T, 12), Y: (B, 3) → same shapes.
     """
     B, T, _ = X.shape
-    k1, k2, k3 = jax.random.split(key, 3)
+    k1, k2, k3, k4 = jax.random.split(key, 4)
     th = jax.random.uniform(k1, (B,), minval=-1.0, maxval=1.0) * jnp.deg2rad(rot_deg)
-    R = rotz(th)  # (B, 3, 3)
+    flip = jax.random.bernoulli(k4, mirror_x, (B,))
+    R = rotz(th) * jnp.where(flip, -1.0, 1.0)[:, None, None] ** jnp.array([1.0, 0.0, 0.0])  # (B, 3, 3): x column
     d = jax.random.normal(k2, (B, 1, 3)) * trans_m * jnp.array([1.0, 1.0, 0.3])
     kp = X.reshape(B, T, 4, 3) - center
     kp = jnp.einsum("bij,btkj->btki", R, kp) + center + d[:, :, None]
@@ -242,7 +244,7 @@ def train_member(module, init_params, fc, data, args, seed, log):
     def step(params, ema, opt_state, key):
         kb, ka, kd = jax.random.split(key, 3)
         idx = jax.random.choice(kb, Xtr.shape[0], (args.batch,), replace=False)
-        X, Y = augment(ka, Xtr[idx], Ytr[idx], center, args.rot, args.trans, args.jitter)
+        X, Y = augment(ka, Xtr[idx], Ytr[idx], center, args.rot, args.trans, args.jitter, args.mirror_x)
         loss, g = jax.value_and_grad(loss_fn)(params, X, Y, Wtr[idx], Ltr[idx], kd)
         upd, opt_state = opt.update(g, opt_state, params)
         params = optax.apply_updates(params, upd)
@@ -339,6 +341,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--feature-set", type=int, default=1, choices=(1, 2), help="see jaxho.predict.n_features")
     ap.add_argument("--center", default="mean", choices=("mean", "geomedian"), help="prior point of the gated heads")
     ap.add_argument("--left-arm", action="store_true", help="keep the left-arm features (off by default)")
+    ap.add_argument("--mirror-x", type=float, default=0.0,
+                    help="probability of reflecting a training copy's world x (the giver's lateral axis) through the prior point")
     ap.add_argument("--warp", type=float, default=0.15, help="time-warp copies at speed 1 ± warp (0: none)")
     ap.add_argument("--eval-share", type=float, default=0.7)
     ap.add_argument("--share-weights", default=None, help="loss weights of the 20..100 %% prefixes, e.g. 1,1,1,1,2")
