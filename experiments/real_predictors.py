@@ -178,10 +178,10 @@ def augment(key, X, Y, center, rot_deg, trans_m, jitter_m, mirror_x=0.0):
     X: (B, T, 12), Y: (B, 3) → same shapes.
     """
     B, T, _ = X.shape
-    k1, k2, k3, k4 = jax.random.split(key, 4)
+    k1, k2, k3 = jax.random.split(key, 3)  # the mirror's key apart: without it the draws are those of before
     th = jax.random.uniform(k1, (B,), minval=-1.0, maxval=1.0) * jnp.deg2rad(rot_deg)
-    flip = jax.random.bernoulli(k4, mirror_x, (B,))
-    R = rotz(th) * jnp.where(flip, -1.0, 1.0)[:, None, None] ** jnp.array([1.0, 0.0, 0.0])  # (B, 3, 3): x column
+    sx = jnp.where(jax.random.bernoulli(jax.random.fold_in(key, 1), mirror_x, (B,)), -1.0, 1.0)
+    R = rotz(th) * jnp.stack([sx, jnp.ones_like(sx), jnp.ones_like(sx)], -1)[:, None, :]  # (B, 3, 3) = Rz · diag(sx, 1, 1)
     d = jax.random.normal(k2, (B, 1, 3)) * trans_m * jnp.array([1.0, 1.0, 0.3])
     kp = X.reshape(B, T, 4, 3) - center
     kp = jnp.einsum("bij,btkj->btki", R, kp) + center + d[:, :, None]
@@ -342,7 +342,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--center", default="mean", choices=("mean", "geomedian"), help="prior point of the gated heads")
     ap.add_argument("--left-arm", action="store_true", help="keep the left-arm features (off by default)")
     ap.add_argument("--mirror-x", type=float, default=0.0,
-                    help="probability of reflecting a training copy's world x (the giver's lateral axis) through the prior point")
+                    help="probability of reflecting a training copy's world x (the handover point's widest axis) through the prior point")
     ap.add_argument("--warp", type=float, default=0.15, help="time-warp copies at speed 1 ± warp (0: none)")
     ap.add_argument("--eval-share", type=float, default=0.7)
     ap.add_argument("--share-weights", default=None, help="loss weights of the 20..100 %% prefixes, e.g. 1,1,1,1,2")
