@@ -118,7 +118,7 @@ def print_real_geometry(task) -> None:
     axis, where the two hands start and how the handing hand (keypoint 15) gets from its start to the point."""
     first = np.stack([np.asarray(x[0]) for x in task.inputs]).reshape(-1, 4, 3)
     y = np.asarray(task.targets)
-    right, left = first[:, 3], first[:, 1]
+    left, right = (first[:, h] for h in HANDS)
     for name, v in (("handover point", y), ("right hand (15) at the start", right),
                     ("right - left hand at the start", right - left), ("handover point - right hand start", y - right)):
         print(f"  {name:34s} mean {np.round(v.mean(0), 3)} m, std {np.round(v.std(0), 3)} m (x, y, z)")
