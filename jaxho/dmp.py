@@ -15,7 +15,8 @@ y, ẏ and ÿ (q, ω, ω̇) continuously. ``log`` is always taken on the shortes
 Integration: the phase and the filtered goal have closed forms and are propagated exactly; (y, z) and
 (q, η) use an explicit Runge-Kutta scheme (``cfg.integrator``: classical RK4 by default, or Heun's second-order
 method; on the quaternion group as a Runge-Kutta-Munthe-Kaas step) with ``ceil(dt / cfg.max_dt)`` sub-steps,
-so accuracy does not depend on the output step.
+so accuracy does not depend on the output step. The count needs ``dt``'s value: keep ``dt`` a Python float under
+``jit`` (close over it or mark it static); a traced ``dt`` integrates with one sub-step per step and warns.
 
 Every function here is pure and un-jitted; the caller owns ``jit``/``vmap``. Public entry points validate
 concrete inputs and raise ``ValueError`` naming the argument; traced inputs (under ``jit``/``vmap``) are only
@@ -27,6 +28,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
+import operator
+import warnings
 from typing import Callable, NamedTuple, Optional
 
 import jax
@@ -265,6 +268,9 @@ def _check_params(cfg: DMPConfig, p, name: str, quaternion: bool) -> None:
     _check_shape(f"{name}.start", p.start, (n,))
     _check_shape(f"{name}.goal", p.goal, (n,))
     _check_shape(f"{name}.weights", p.weights, (cfg.n_basis, 3))
+    batch = jnp.shape(p.start)[:-1]
+    if jnp.ndim(p.tau) > len(batch):
+        raise ValueError(f"{name}.tau must be one scalar per DMP (shape {batch}), got shape {jnp.shape(p.tau)}")
     for f in ("start", "goal", "tau", "weights"):
         _check_finite(f"{name}.{f}", getattr(p, f))
     if _concrete(p.tau) and not np.all(np.asarray(p.tau) > 0):
@@ -274,10 +280,27 @@ def _check_params(cfg: DMPConfig, p, name: str, quaternion: bool) -> None:
         _check_unit(f"{name}.goal", p.goal)
 
 
+def _caller_level() -> int:
+    """``warnings.warn`` stacklevel of the first frame outside this module (so a warning names the user's line)."""
+    import sys
+
+    frame, level = sys._getframe(1), 1
+    while frame is not None and frame.f_code.co_filename == __file__:
+        frame, level = frame.f_back, level + 1
+    return level
+
+
 def _n_sub(cfg: DMPConfig, dt) -> int:
+    """Sub-steps per step of ``dt``: ``ceil(dt / cfg.max_dt)``. A traced ``dt`` (a jit argument) has no value to
+    count with, so it gets one sub-step (exact only for dt ≤ ``cfg.max_dt``) and a warning at trace time."""
     try:
         return max(1, int(math.ceil(float(dt) / cfg.max_dt - 1e-9)))
     except (TypeError, jax.errors.ConcretizationTypeError):
+        warnings.warn(
+            f"dt is traced (a jit or vmap argument), so its number of integration sub-steps ceil(dt / max_dt) "
+            f"cannot be counted: integrating with one sub-step of dt, which differs from the eager result when "
+            f"dt > cfg.max_dt = {cfg.max_dt} (and diverges at a few tenths of a second). Pass dt as a Python "
+            f"float (close over it or mark it static) to sub-step.", stacklevel=_caller_level())
         return 1
 
 
@@ -477,15 +500,26 @@ def _integrate(substep, cfg, p, state, dt):
     return jax.lax.fori_loop(0, n, lambda _, s: substep(cfg, p, s, h), state)
 
 
+def _check_state(name: str, state, n: int) -> None:
+    for f in ("q", "eta", "o") if n == 4 else ("y", "z", "o"):
+        _check_shape(f"{name}.{f}", getattr(state, f), (3 if f == "eta" else n,))
+        _check_finite(f"{name}.{f}", getattr(state, f))
+    _check_finite(f"{name}.x", state.x)
+
+
 def step_position(cfg: DMPConfig, p: PositionDMP, state: PositionState, dt) -> PositionState:
     """Advance a position DMP by ``dt`` seconds (``ceil(dt / cfg.max_dt)`` sub-steps of ``cfg.integrator``)."""
     _check_dt(dt)
+    _check_params(cfg, p, "p", quaternion=False)
+    _check_state("state", state, 3)
     return _integrate(_pos_substep, cfg, p, state, dt)
 
 
 def step_quaternion(cfg: DMPConfig, p: QuaternionDMP, state: QuaternionState, dt) -> QuaternionState:
     """Advance a quaternion DMP by ``dt`` seconds (RKMK sub-steps of ``cfg.integrator``); q stays unit-norm."""
     _check_dt(dt)
+    _check_params(cfg, p, "p", quaternion=True)
+    _check_state("state", state, 4)
     return _integrate(_quat_substep, cfg, p, state, dt)
 
 
@@ -513,7 +547,10 @@ def switch_position(cfg: DMPConfig, p_old: PositionDMP, p_new: PositionDMP, stat
 
     y_n = y, z_n = r z_p, o_n = y + r² (o_p − y + f_p) + (1 − r) r (D/K) z_p − f_n, r = τ_n/τ_p.
     """
-    r = (p_new.tau / p_old.tau)[..., None]
+    _check_params(cfg, p_old, "p_old", quaternion=False)
+    _check_params(cfg, p_new, "p_new", quaternion=False)
+    _check_state("state", state, 3)
+    r = (jnp.asarray(p_new.tau) / jnp.asarray(p_old.tau))[..., None]
     f_p = forcing(cfg, p_old.weights, state.x)
     f_n = forcing(cfg, p_new.weights, state.x)
     y, z, o = _pos_switch(cfg, (state.y, state.z, state.o), r, f_p, f_n)
@@ -523,7 +560,10 @@ def switch_position(cfg: DMPConfig, p_old: PositionDMP, p_new: PositionDMP, stat
 def switch_quaternion(cfg: DMPConfig, p_old: QuaternionDMP, p_new: QuaternionDMP, state: QuaternionState) -> QuaternionState:
     """Eqs. 8-9: q_n = q_p, η_n = r η_p,
     o_n = exp((1 − r) r D η_p / (2K) + r² (log(o_p ∗ q̄_p) + f_p/2) − f_n/2) ∗ q_n, r = τ_n/τ_p."""
-    r = p_new.tau / p_old.tau
+    _check_params(cfg, p_old, "p_old", quaternion=True)
+    _check_params(cfg, p_new, "p_new", quaternion=True)
+    _check_state("state", state, 4)
+    r = jnp.asarray(p_new.tau) / jnp.asarray(p_old.tau)
     f_p = forcing(cfg, p_old.weights, state.x)
     f_n = forcing(cfg, p_new.weights, state.x)
     _, eta, o = _quat_switch(cfg, (qs.unpack(state.q), qs.unpack(state.eta), qs.unpack(state.o)), r, f_p, f_n)
@@ -599,7 +639,10 @@ class _Part(NamedTuple):
 
 def _rollout_parts(cfg: DMPConfig, parts: list, x0, dt, n_steps: int, schedule) -> list:
     """Rollout of DMP parts sharing one phase (set by the first part's τ): per part (n_steps + 1, …) outputs."""
-    n_steps = int(n_steps)
+    try:
+        n_steps = operator.index(n_steps)
+    except TypeError:
+        raise ValueError(f"n_steps must be an integer, got {n_steps!r}") from None
     if n_steps < 0:
         raise ValueError(f"n_steps must be >= 0, got {n_steps}")
     _check_dt(dt)

@@ -39,9 +39,14 @@ METHODS = ("mjx", "chain")
 _HINGE = 3  # mujoco.mjtJoint.mjJNT_HINGE
 
 
-def _batched(fn, q: Array):
-    """Apply ``fn`` (defined for ``(nq,)``) over the leading dims of ``q``."""
+def _batched(robot: Robot, fn, q: Array):
+    """Apply ``fn`` (defined for ``(nq,)``) over the leading dims of ``q``, after checking ``q`` at the boundary:
+    shape ``(*batch, nq)`` and, when concrete, finite."""
     q = jnp.asarray(q)
+    if q.ndim == 0 or q.shape[-1] != robot.nq:
+        raise ValueError(f"q: expected shape (..., {robot.nq}) for {robot.name}, got {q.shape}")
+    if not isinstance(q, jax.core.Tracer) and not bool(np.all(np.isfinite(np.asarray(q)))):
+        raise ValueError("q contains NaN or inf")
     if q.ndim == 1:
         return fn(q)
     batch = q.shape[:-1]
@@ -179,8 +184,8 @@ def ee_poses(robot: Robot, q: Array, method: str = "mjx") -> Array:
     """
     _check_method(method)
     if method == "chain":
-        return _batched(lambda qi: _chain_one(robot, qi, jacobians=False), q)
-    return _batched(lambda qi: _site_poses(robot, forward(robot, qi)), q)
+        return _batched(robot, lambda qi: _chain_one(robot, qi, jacobians=False), q)
+    return _batched(robot, lambda qi: _site_poses(robot, forward(robot, qi)), q)
 
 
 def ee_poses_and_jacobians(robot: Robot, q: Array, method: str = "mjx") -> tuple[Array, Array]:
@@ -191,14 +196,14 @@ def ee_poses_and_jacobians(robot: Robot, q: Array, method: str = "mjx") -> tuple
     """
     _check_method(method)
     if method == "chain":
-        return _batched(lambda qi: _chain_one(robot, qi, jacobians=True), q)
+        return _batched(robot, lambda qi: _chain_one(robot, qi, jacobians=True), q)
 
     def one(qi):
         d = forward(robot, qi)
         poses = _site_poses(robot, d)
         return poses, _site_jacobians(robot, d, poses[:, :3])
 
-    return _batched(one, q)
+    return _batched(robot, one, q)
 
 
 def arm_jacobians(robot: Robot, q: Array, method: str = "mjx") -> Array:

@@ -167,3 +167,15 @@ def test_float64():
         with jax.enable_x64(False):
             ana32 = np.asarray(ar_jacobian(p1.astype(np.float32), p2.astype(np.float32)))
         np.testing.assert_allclose(np.asarray(ana), ana32, atol=1e-5)
+
+
+def test_lists_accepted_and_bad_widths_named():
+    p1, p2 = [0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0], [0.2, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    got = bimanual.absolute_relative(p1, p2)
+    want = bimanual.absolute_relative(jnp.asarray(p1), jnp.asarray(p2))
+    for g, w in zip(got, want):
+        np.testing.assert_allclose(g, w)
+    with pytest.raises(ValueError, match="pose_1 must have shape"):
+        bimanual.absolute_relative(np.zeros(6), p2)
+    with pytest.raises(ValueError, match="pose_2 must have shape"):
+        bimanual.absolute_relative(p1, np.zeros((2, 5)))

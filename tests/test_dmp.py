@@ -390,6 +390,49 @@ def test_bad_input_raises_naming_the_argument():
         dmp.DMPConfig(K=-1.0)
 
 
+def test_step_and_switch_validate_at_the_boundary():
+    p = dmp.fit_position(CFG, np.asarray(tr.minimum_jerk(Y0, Y1, 1.0, DT)), DT)
+    pq = dmp.fit_quaternion(CFG, np.asarray(tr.slerp_minimum_jerk(Q0, Q1, 1.0, DT)), DT)
+    s, sq = dmp.init_position(CFG, p), dmp.init_quaternion(CFG, pq)
+    for bad, match in [(p.replace(tau=jnp.asarray(0.0)), "p.tau"), (p.replace(tau=jnp.asarray(-1.0)), "p.tau"),
+                       (p.replace(goal=jnp.array([np.nan, 0, 0])), "p.goal"),
+                       (p.replace(weights=p.weights[:10]), "p.weights")]:
+        with pytest.raises(ValueError, match=match):
+            dmp.step_position(CFG, bad, s, DT)
+    with pytest.raises(ValueError, match="p_new.tau"):
+        dmp.switch_position(CFG, p, p.replace(tau=jnp.asarray(0.0)), s)
+    with pytest.raises(ValueError, match="p_old.goal"):
+        dmp.switch_position(CFG, p.replace(goal=jnp.array([0, np.inf, 0])), p, s)
+    with pytest.raises(ValueError, match="state.y"):
+        dmp.step_position(CFG, p, s.replace(y=jnp.array([np.nan, 0, 0])), DT)
+    with pytest.raises(ValueError, match="p.goal"):
+        dmp.step_quaternion(CFG, pq.replace(goal=2 * pq.goal), sq, DT)
+    with pytest.raises(ValueError, match="p_new.tau"):
+        dmp.switch_quaternion(CFG, pq, pq.replace(tau=jnp.asarray(-2.0)), sq)
+    with pytest.raises(ValueError, match="state.eta"):
+        dmp.step_quaternion(CFG, pq, sq.replace(eta=jnp.full(3, np.nan)), DT)
+    with pytest.raises(ValueError, match="p.tau must be one scalar"):
+        dmp.rollout_position(CFG, p.replace(tau=jnp.ones(3)), DT, 5)
+    with pytest.raises(ValueError, match="n_steps"):
+        dmp.rollout_position(CFG, p, DT, 2.7)
+    # plain Python floats are parameters too (rollout and step took them; switch indexed the ratio)
+    pf = p.replace(tau=1.0)
+    np.testing.assert_allclose(dmp.switch_position(CFG, pf, pf.replace(tau=1.3), s).z,
+                               dmp.switch_position(CFG, p, p.replace(tau=jnp.asarray(1.3)), s).z, rtol=1e-6)
+
+
+def test_traced_dt_warns_and_is_exact_up_to_max_dt():
+    """A traced dt cannot be counted into sub-steps: one sub-step, a warning; equal to eager for dt ≤ max_dt."""
+    p = dmp.fit_position(CFG, np.asarray(tr.minimum_jerk(Y0, Y1, 1.0, DT)), DT)
+    roll = jax.jit(lambda p, dt: dmp.rollout_position(CFG, p, dt, 20))
+    with pytest.warns(UserWarning, match="dt is traced") as rec:
+        got = roll(p, CFG.max_dt)
+    assert rec[0].filename == __file__  # the warning points at the caller's line, not into jaxho
+    np.testing.assert_allclose(got, dmp.rollout_position(CFG, p, CFG.max_dt, 20), atol=1e-6)
+    with pytest.warns(UserWarning, match="dt is traced"):
+        jax.jit(lambda p, s, dt: dmp.step_position(CFG, p, s, dt))(p, dmp.init_position(CFG, p), DT)
+
+
 def test_float64_mode_in_subprocess():
     code = textwrap.dedent(
         """

@@ -175,5 +175,11 @@ def test_host_reference_helpers():
         np.testing.assert_array_equal(got.reshape(6, NEXTAGE.n_arms, 7)[k], c_reference(NEXTAGE, q[k])[0])
     with pytest.raises(ValueError, match="q: expected shape"):
         kinematics.mujoco_ee_poses(NEXTAGE, np.zeros(BAXTER.nq))
+    for method in ("mjx", "chain"):  # the chain evaluator used to read a short q silently
+        for bad in (NEXTAGE.q_home[:-1], np.append(NEXTAGE.q_home, 0.0)):
+            with pytest.raises(ValueError, match="q: expected shape"):
+                kinematics.ee_poses(NEXTAGE, bad, method=method)
+        with pytest.raises(ValueError, match="q contains NaN"):
+            kinematics.ee_poses(NEXTAGE, np.full(NEXTAGE.nq, np.nan), method=method)
     with pytest.raises(ValueError, match="margin"):
         kinematics.random_configs(NEXTAGE, rng, 2, margin=0.5)

@@ -102,3 +102,18 @@ def test_xyzw_reorder():
     q = jnp.array([0.1, 0.2, 0.3, 0.9])
     np.testing.assert_allclose(quat.from_xyzw(quat.to_xyzw(q)), q)
     np.testing.assert_allclose(quat.from_xyzw(jnp.array([0.2, 0.3, 0.9, 0.1])), [0.1, 0.2, 0.3, 0.9])
+
+
+def test_lists_accepted_and_wrong_widths_named():
+    import pytest
+
+    a, b = [0.5, 0.5, 0.5, 0.5], [0.0, 1.0, 0.0, 0.0]
+    np.testing.assert_allclose(quat.mul(a, b), quat.mul(jnp.asarray(a), jnp.asarray(b)))
+    np.testing.assert_allclose(quat.conj(a), [0.5, -0.5, -0.5, -0.5])
+    np.testing.assert_allclose(quat.exp(quat.log(a)), a, atol=1e-6)
+    np.testing.assert_allclose(quat.slerp(a, b, 0.0), a, atol=1e-6)
+    for fn, args, name in [(quat.mul, ([1.0, 0, 0], b), "a"), (quat.mul, (a, np.zeros(5)), "b"),
+                           (quat.conj, (np.zeros(3),), "q"), (quat.log, (np.zeros((2, 3)),), "q"),
+                           (quat.exp, (np.zeros(4),), "v"), (quat.slerp, (a, [1.0], 0.5), "q1")]:
+        with pytest.raises(ValueError, match=rf"^{name} must have shape"):
+            fn(*args)

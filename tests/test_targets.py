@@ -1,6 +1,7 @@
 """Training targets (Section III-E): layouts, encode/decode, DMP round trips, generic constructed motions."""
 
 import dataclasses
+import warnings
 import flax.struct
 import jax
 import jax.numpy as jnp
@@ -36,7 +37,9 @@ _sep = T.separate_targets
 @jax.jit
 def _rollout(p):
     """Roll out batched position DMPs over [0, τ] in N_ROLL steps: (n, N_ROLL + 1, 3)."""
-    return jax.vmap(lambda q: dmp.rollout_position(CFG.dmp, q, q.tau / N_ROLL, N_ROLL))(p)
+    with warnings.catch_warnings():  # a per-lane dt (τ / N_ROLL) is traced: one RK4 sub-step per output step
+        warnings.filterwarnings("ignore", "dt is traced")
+        return jax.vmap(lambda q: dmp.rollout_position(CFG.dmp, q, q.tau / N_ROLL, N_ROLL))(p)
 
 
 @jax.jit
@@ -188,7 +191,9 @@ def test_loss_weights_follow_alphas():
 @jax.jit
 def _orientation(beta, tau):
     p = jax.vmap(lambda b, t: T.absolute_orientation_dmp(CFG, b, t))(beta, tau)
-    q = jax.vmap(lambda r: dmp.rollout_quaternion(CFG.dmp, r, r.tau / N_ROLL, N_ROLL))(p)
+    with warnings.catch_warnings():  # as in _rollout
+        warnings.filterwarnings("ignore", "dt is traced")
+        q = jax.vmap(lambda r: dmp.rollout_quaternion(CFG.dmp, r, r.tau / N_ROLL, N_ROLL))(p)
     return p, q
 
 
