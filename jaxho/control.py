@@ -38,6 +38,18 @@ from jaxho.data import targets as tg
 Array = jnp.ndarray
 
 
+def braking_speed(d: Array, a: float, dt: float) -> Array:
+    """Largest speed toward a limit ``d`` ≥ 0 away from which ticks of ``dt`` can still stop exactly at it,
+    the speed falling by at most ``a dt`` a tick (and to 0 at the limit): speeds v, v − a dt, …, r with
+    0 < r ≤ a dt over m ticks cover dt (m r + a dt m (m − 1) / 2) = d, so m = ⌈(√(1 + 8 d / (a dt²)) − 1) / 2⌉
+    and v = (m − 1) a dt + r. After a tick at this speed the next one's is exactly a dt lower; continuous in
+    d; ≈ √(2 a d) far from the limit. d < 0 (beyond it) → 0."""
+    d = jnp.maximum(d, 0.0)
+    m = jnp.maximum(jnp.ceil(0.5 * (jnp.sqrt(1.0 + 8.0 * d / (a * dt * dt)) - 1.0)), 1.0)
+    r = (d / dt - 0.5 * a * dt * m * (m - 1.0)) / m
+    return (m - 1.0) * a * dt + r
+
+
 @dataclasses.dataclass(frozen=True)
 class ControllerConfig:
     """Static controller settings.
@@ -106,6 +118,22 @@ class ControllerConfig:
             raise ValueError("sensor_dt must be >= control_dt")
         if not isinstance(self.settle, (bool, np.bool_)):
             raise ValueError(f"settle must be a bool, got {self.settle!r}")
+        if not isinstance(self.ik_iters, (int, np.integer)) or self.ik_iters < 1:
+            raise ValueError(f"ik_iters must be an int >= 1, got {self.ik_iters!r}")
+        if not np.isfinite(self.speed_gate):
+            raise ValueError(f"speed_gate must be a finite number (m/s; < 0 opens at once), got {self.speed_gate!r}")
+        if not (np.isfinite(self.beta_max) and self.beta_max >= 0):
+            raise ValueError(f"beta_max must be a finite number >= 0, got {self.beta_max!r}")
+        for name, n in (("tau_range", 2), ("s_range", 2), ("goal_low", 3), ("goal_high", 3)):
+            v = np.asarray(getattr(self, name), np.float64)
+            if v.shape != (n,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"{name} must be {n} finite numbers, got {getattr(self, name)!r}")
+        for name in ("tau_range", "s_range"):
+            lo_, hi_ = getattr(self, name)
+            if not 0 < lo_ <= hi_:
+                raise ValueError(f"{name} must be (low, high) with 0 < low <= high, got {getattr(self, name)!r}")
+        if not np.all(np.asarray(self.goal_low) <= np.asarray(self.goal_high)):
+            raise ValueError(f"goal_low must be <= goal_high in every axis, got {self.goal_low} and {self.goal_high}")
         if self.mode not in ("absrel", "separate"):
             raise ValueError(f"mode must be 'absrel' (84 outputs) or 'separate' (164 outputs), got {self.mode!r}")
 
@@ -290,6 +318,13 @@ class Controller:
         q0 = jnp.asarray(q0)
         if q0.shape != (self.robot.mj_model.nq,):
             raise ValueError(f"q0 must have shape ({self.robot.mj_model.nq},), got {q0.shape}")
+        for name, v, shape in (("R", R, (3, 3)), ("t", t, (3,)), ("speed_gate", speed_gate, ())):
+            if v is None:
+                continue
+            if jnp.shape(v) != shape:
+                raise ValueError(f"{name} must have shape {shape}, got {jnp.shape(v)}")
+            if not isinstance(v, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(v))):
+                raise ValueError(f"{name} contains NaN or inf")
         q_grip, _, ap, rp = self.reference(q0)
         dtype = q0.dtype
         d0 = jnp.linalg.norm(rp)
@@ -407,6 +442,8 @@ class Controller:
     def tick(self, s: ControllerState, sample: Array, has: Array, t: Array) -> tuple[ControllerState, Array]:
         """:meth:`step` with the sample's presence as a traced flag ``has`` (for ``lax.scan``)."""
         cfg = self.cfg
+        if jnp.shape(sample) not in ((12,), (4, 3)):  # static, so checked under jit too
+            raise ValueError(f"sample must have shape (12,) or (4, 3), got {jnp.shape(sample)}")
         q_grip, rel_quat = s.q_grip, s.rel_quat
         c = (sample.reshape(4, 3) - s.tcam) @ s.R  # Eq. 1: c = Rᵀ l − Rᵀ t, row-vector form
         s, took = self._sense(s, c.reshape(12), has)
@@ -489,16 +526,20 @@ class Controller:
 
     def limit(self, q: Array, qd: Array, q_des: Array) -> tuple[Array, Array]:
         """Joint position (less ``cfg.limit_margin``), velocity and acceleration limits; a non-finite target holds
-        the last command."""
+        the last command.
+
+        Toward a position limit the speed is capped so that the joint can still stop exactly there at
+        ``a_max`` (:func:`braking_speed`). A joint outside the limits (a start there) moves inwards within the
+        speed and acceleration limits, never further out.
+        """
         cfg = self.cfg
-        dt = cfg.control_dt
+        dt, a = cfg.control_dt, cfg.a_max
         q_des = jnp.where(jnp.all(jnp.isfinite(q_des)), q_des, q)
         v = jnp.clip((q_des - q) / dt, -cfg.v_max, cfg.v_max)
-        v = jnp.clip(v, qd - cfg.a_max * dt, qd + cfg.a_max * dt)
-        lo, hi = (jnp.asarray(a, q.dtype) for a in self.command_limits())
-        # a joint already inside the margin (a start there) may move inwards, never further out
-        q_new = jnp.clip(q + v * dt, jnp.minimum(lo, q), jnp.maximum(hi, q))
-        q_new = jnp.clip(q_new, jnp.asarray(self.robot.q_low, q.dtype), jnp.asarray(self.robot.q_high, q.dtype))
+        v = jnp.clip(v, qd - a * dt, qd + a * dt)
+        lo, hi = (jnp.asarray(x, q.dtype) for x in self.command_limits())
+        v = jnp.clip(v, -braking_speed(q - lo, a, dt), braking_speed(hi - q, a, dt))
+        q_new = jnp.clip(q + v * dt, jnp.minimum(lo, q), jnp.maximum(hi, q))  # rounding only
         return q_new, (q_new - q) / dt
 
     # ------------------------------------------------------------------------------------------ closed loop

@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from jaxho import bimanual, control, ik, kinematics, robots, sim
 from jaxho.data import synthetic, targets as tg
@@ -116,7 +117,21 @@ def test_python_step_with_none_and_bad_sample(setup):
     assert control.Controller.check_sample(np.full((4, 3), np.nan)).shape == (12,)
     with pytest.raises(ValueError, match="q0"):
         ctrl.init(q0[:3], ds.R[0], ds.t[0])
+    for R, t, match in ((ds.R[0][:2], ds.t[0], "R must have shape"), (ds.R[0], ds.t[0][:2], "t must have shape"),
+                        (ds.R[0].at[0, 0].set(jnp.nan), ds.t[0], "R contains NaN")):
+        with pytest.raises(ValueError, match=match):  # rejected before the (eager, slow) rest of init
+            ctrl.init(q0, R, t)
+    with pytest.raises(ValueError, match="speed_gate"):
+        ctrl.init(q0, ds.R[0], ds.t[0], speed_gate=jnp.asarray(np.nan))
     s0 = setup["s0"]
+    for bad in (np.zeros(13), np.zeros((2, 6)), np.zeros((12, 1))):  # static: caught under jit as well
+        with pytest.raises(ValueError, match="sample must have shape"):
+            ctrl.step(s0, bad, 0.01)
+    for kw, match in ((dict(ik_iters=0), "ik_iters"), (dict(tau_range=(4.0, 0.4)), "tau_range"),
+                      (dict(s_range=(0.8, 0.15)), "s_range"), (dict(goal_low=(1.0, 0.0, 2.0)), "goal_low"),
+                      (dict(beta_max=-1.0), "beta_max"), (dict(speed_gate=float("nan")), "speed_gate")):
+        with pytest.raises(ValueError, match=match):
+            control.ControllerConfig(**kw)
 
     # step() is tick() with the sample's presence made static: a None becomes an all-NaN sample, has=False
     seen = []
@@ -181,6 +196,52 @@ def test_limit_margin_keeps_commands_inside_the_limits(setup):
             assert np.all(np.asarray(q2) < np.asarray(q0)) and np.all(np.asarray(q0 - q2) <= 20.0 * 0.01**2 + 1e-6)
     with pytest.raises(ValueError, match="limit_margin"):
         control.ControllerConfig(limit_margin=-0.1)
+
+
+def test_braking_speed_stops_exactly_at_the_limit():
+    a, dt = 20.0, 0.01
+    d = jnp.concatenate([jnp.linspace(0.0, 0.05, 501), jnp.geomspace(0.05, 3.0, 200)])
+    v = control.braking_speed(d, a, dt)
+    assert float(control.braking_speed(jnp.asarray(-0.1), a, dt)) == 0.0
+    assert np.all(np.diff(np.asarray(v)) >= -1e-6)  # monotone in d (and continuous: no step above a dt / 10)
+    assert np.max(np.diff(np.asarray(v)[:501])) < 0.1 * a * dt  # d steps of 0.1 mm: dv ≤ 1e-4 / dt
+    assert np.all(np.asarray(v) * dt <= np.asarray(d) + 1e-7)  # never past the limit in one tick
+    nxt = control.braking_speed(d - v * dt, a, dt)  # the next tick's cap: exactly a dt lower, or 0 at the limit
+    np.testing.assert_allclose(np.asarray(nxt), np.maximum(np.asarray(v) - a * dt, 0.0), atol=2e-4)
+    np.testing.assert_allclose(np.asarray(v)[-1], np.sqrt(2 * a * 3.0), rtol=0.02)
+
+
+@pytest.fixture(scope="module")
+def limit_rollout(setup):
+    ctrl = setup["ctrl"]
+
+    @jax.jit
+    def roll(q0, targets):
+        def body(c, q_des):
+            q, qd = ctrl.limit(*c, q_des)
+            return (q, qd), q
+        return jax.lax.scan(body, (q0, jnp.zeros_like(q0)), targets)[1]
+    return roll
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), outside=st.floats(0.0, 0.4), far=st.booleans())
+def test_limit_keeps_rate_limits_from_any_start(setup, limit_rollout, seed, outside, far):
+    """Property: from rest anywhere (inside the limits or up to 0.4 rad beyond them), against any targets (jumps of
+    metres of joint angle, NaN ticks), commands keep |v| ≤ v_max and |a| ≤ a_max, never move further outside,
+    and stay inside once inside (the braking speed caps the approach to a limit, so no stop there is abrupt)."""
+    robot, cfg = setup["robot"], setup["ctrl"].cfg
+    lo, hi = np.asarray(robot.q_low), np.asarray(robot.q_high)
+    rng = np.random.default_rng(seed)
+    q0 = rng.uniform(lo, hi) + rng.choice([-1.0, 0.0, 1.0], robot.nq) * outside
+    span = 3.0 if far else 0.5
+    targets = rng.uniform(lo - span, hi + span, (120, robot.nq))
+    targets[rng.random(120) < 0.1] = np.nan
+    q = np.asarray(limit_rollout(jnp.asarray(q0, jnp.float32), jnp.asarray(targets, jnp.float32)), np.float64)
+    _assert_rate_limits(q0, q, cfg)
+    beyond = np.maximum(np.maximum(lo - q, q - hi), 0.0)  # (n, nq) distance outside the limits
+    start = np.maximum(np.maximum(lo - q0, q0 - hi), 0.0)
+    assert np.all(np.diff(np.concatenate([start[None], beyond]), axis=0) <= 1e-5)
 
 
 def test_reseed_frees_an_arm_stuck_at_the_straight_elbow(setup):
