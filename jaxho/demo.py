@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -57,7 +58,7 @@ def real_motion(data_path: str, motion: int, predictor_path: Path):
 
     task = real.load_task(data_path)
     if not 0 <= motion < len(task.targets):
-        raise ValueError(f"motion must be in [0, {len(task.targets)}), got {motion}")
+        raise ValueError(f"motion (--motion) must be in [0, {len(task.targets)}), got {motion}")
     return real_scene(task, motion, predict.load_predictor(predictor_path))
 
 
@@ -264,6 +265,14 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.data is not None and not Path(args.data).exists():
         ap.error(f"--data: no such file or folder: {args.data}")
-    res = run(args.seed, args.data, args.motion, Path(args.model), Path(args.out), render=not args.no_render)
+    if not (Path(args.model) / "config.json").is_file():
+        ap.error(f"--model: {args.model} is not a model folder (config.json + parameters, see jaxho.checkpoint)")
+    if args.data is None and args.motion != 0:
+        ap.error("--motion picks a motion of --data: pass --data too (without it the giver is synthetic, see --seed)")
+    try:
+        res = run(args.seed, args.data, args.motion, Path(args.model), Path(args.out), render=not args.no_render)
+    except ValueError as e:  # bad --data / --motion / --model content (CheckpointError is one)
+        print(f"jaxho demo: error: {e}", file=sys.stderr)
+        return 2
     print(f"done in {res['total_wall_s']:.1f} s")
     return 0

@@ -32,6 +32,8 @@ ensemble parameters under its '/'-joined path). Parameters are small float32 arr
 from __future__ import annotations
 
 import json
+import math
+import zipfile
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -100,7 +102,23 @@ class FeatureConfig:
 
     @staticmethod
     def from_json(d: dict) -> "FeatureConfig":
-        arr = lambda k, n=None: np.asarray(d[k], np.float32).reshape(-1 if n is None else n)  # noqa: E731
+        if not isinstance(d, dict):
+            raise ValueError(f"config features: expected a JSON object, got {type(d).__name__}")
+        missing = [k for k in ("center", "fill", "feat_mean", "feat_std", "target_scale", "vel_lag") if k not in d]
+        if missing:
+            raise ValueError(f"config features: missing keys {missing}")
+
+        def arr(k, n=None):
+            try:
+                a = np.asarray(d[k], np.float32).reshape(-1)
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"config features: {k} must be a list of numbers ({e})") from e
+            if n is not None and a.shape != (n,):
+                raise ValueError(f"config features: {k} must hold {n} numbers, got {a.shape[0]}")
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"config features: {k} contains NaN or inf")
+            return a
+
         fc = FeatureConfig(
             center=arr("center", 3),
             fill=arr("fill", INPUT_DIM),
@@ -127,6 +145,12 @@ class FeatureConfig:
             raise ValueError(f"config features: feat_mask must be ({nf},)")
         if not np.all(np.asarray(fc.feat_std) > 0):
             raise ValueError("config features: feat_std must be positive")
+        if not (math.isfinite(fc.target_scale) and fc.target_scale > 0):
+            raise ValueError(f"config features: target_scale must be a finite number > 0, got {fc.target_scale}")
+        if fc.vel_lag < 1:
+            raise ValueError(f"config features: vel_lag must be an integer >= 1, got {fc.vel_lag}")
+        if not (math.isfinite(fc.time_scale) and fc.time_scale > 0):
+            raise ValueError(f"config features: time_scale must be a finite number > 0, got {fc.time_scale}")
         return fc
 
 
@@ -320,6 +344,16 @@ def _flatten(tree, prefix=""):
         else:
             out[key] = np.asarray(v, np.float32)
     return out
+
+
+def _flatten_shapes(tree, prefix=""):
+    """(path, shape) pairs of a nested dict whose leaves are shape tuples."""
+    for k, v in tree.items():
+        key = f"{prefix}/{k}" if prefix else str(k)
+        if isinstance(v, dict):
+            yield from _flatten_shapes(v, key)
+        else:
+            yield key, v
 
 
 def _unflatten(flat: dict) -> dict:
@@ -545,27 +579,54 @@ def load_predictor(path: str | Path) -> HandoverPredictor:
     path = Path(path)
     cfg_path, par_path = path / "config.json", path / "params.npz"
     if not cfg_path.is_file() or not par_path.is_file():
-        raise ValueError(f"path: {path} must be a folder with config.json and params.npz")
-    cfg = json.loads(cfg_path.read_text())
-    if cfg.get("format") != FORMAT:
-        raise ValueError(f"path: {cfg_path} is not a {FORMAT} checkpoint (format={cfg.get('format')!r})")
+        hint = ""
+        if (path / "params.msgpack").is_file():
+            hint = (" (this is a jaxho.checkpoint model, as `jaxho train` writes: a network with its own outputs, "
+                    "loaded with jaxho.checkpoint.load_model; a handover-point predictor is written by "
+                    "jaxho.predict.save_predictor, e.g. by experiments/real_predictors.py)")
+        raise ValueError(f"path: {path} must be a folder with config.json and params.npz{hint}")
+    try:
+        cfg = json.loads(cfg_path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"path: {cfg_path} is not valid JSON ({e})") from e
+    if not isinstance(cfg, dict) or cfg.get("format") != FORMAT:
+        got = cfg.get("format") if isinstance(cfg, dict) else type(cfg).__name__
+        raise ValueError(f"path: {cfg_path} is not a {FORMAT} checkpoint (format={got!r})")
+    missing = [k for k in ("model", "features", "n_members") if k not in cfg]
+    if missing:
+        raise ValueError(f"path: {cfg_path} lacks keys {missing}")
     model_config = _models.normalize_config(_portable(cfg["model"]))
-    features = FeatureConfig.from_json(cfg["features"])
+    try:
+        features = FeatureConfig.from_json(cfg["features"])
+    except ValueError as e:
+        raise ValueError(f"path: {cfg_path}: {e}") from e
     nf = features.n_features
     if model_config["n_in"] != nf or model_config["n_out"] < HEADS[features.head]:
         raise ValueError(f"path: model config must have n_in={nf} and n_out >= {HEADS[features.head]} "
                          f"(head {features.head!r}), got n_in={model_config['n_in']}, n_out={model_config['n_out']}")
-    with np.load(par_path, allow_pickle=False) as d:
-        flat = {k: np.asarray(d[k], np.float32) for k in d.files}
+    try:
+        with np.load(par_path, allow_pickle=False) as d:
+            flat = {k: np.asarray(d[k], np.float32) for k in d.files}
+    except (OSError, EOFError, zipfile.BadZipFile, ValueError, TypeError, AttributeError) as e:
+        raise ValueError(f"path: cannot read {par_path} ({type(e).__name__}: {e})") from e
+    bad = [k for k, v in flat.items() if not np.all(np.isfinite(v))]
+    if bad:
+        raise ValueError(f"path: {par_path} holds NaN or inf parameters: {bad[:5]}")
     params = jax.tree_util.tree_map(jnp.asarray, _unflatten(flat))
-    k = int(cfg["n_members"])
+    k = cfg["n_members"]
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise ValueError(f"path: {cfg_path}: n_members must be an integer >= 1, got {k!r}")
     # check the tree against a freshly initialised member
     module = _models.build(model_config)
     ref = jax.eval_shape(module.init, jax.random.PRNGKey(0), jnp.zeros((1, 2, nf), jnp.float32))
     ref_shapes = jax.tree_util.tree_map(lambda a: (k,) + tuple(a.shape), flax.core.unfreeze(ref))
     got_shapes = jax.tree_util.tree_map(lambda a: tuple(a.shape), params)
     if ref_shapes != got_shapes:
-        raise ValueError(f"path: {par_path} parameters do not match the model config")
+        want, got = (dict(_flatten_shapes(t)) for t in (ref_shapes, got_shapes))
+        diff = [f"{n}: {got.get(n, 'missing')} (config wants {want.get(n, 'none')})"
+                for n in sorted(set(want) | set(got)) if want.get(n) != got.get(n)]
+        raise ValueError(f"path: {par_path} parameters do not match the model config; first differences: "
+                         + "; ".join(diff[:3]))
     return HandoverPredictor(
         model_config=model_config,
         params=params,

@@ -85,6 +85,10 @@ def main(argv: list[str] | None = None) -> int:
     if not Path(args.data).exists():
         print(f"jaxho score: --data {args.data} does not exist", file=sys.stderr)
         return 2
+    for flag, out in (("--json", args.json), ("--plot", args.plot)):  # before minutes of scoring, not after
+        if out is not None and not Path(out).resolve().parent.is_dir():
+            print(f"jaxho score: {flag} {out}: folder {Path(out).resolve().parent} does not exist", file=sys.stderr)
+            return 2
     from jaxho import predict as P  # jax only once the arguments are good
 
     try:

@@ -444,6 +444,9 @@ def _validate_data(data: Mapping[str, Any], n_in: int, n_out: int) -> dict:
             raise ValueError(f"data[{k!r}] must lead with N = {N}, got shape {v.shape}")
     if not np.all(np.isfinite(data["y"])):
         raise ValueError("data['y'] contains non-finite targets")
+    if not np.all(np.isfinite(data["x"])):
+        raise ValueError("data['x'] contains NaN or inf: fill tracker dropouts first (jaxho.data.batching holds "
+                         "the last good sample) and pad with finite values under the mask")
     return data
 
 
@@ -491,6 +494,16 @@ def _truncate_log(path: Path, after_step: int) -> None:
         except json.JSONDecodeError:  # a line cut by the kill
             continue
     path.write_text("".join(l + "\n" for l in keep))
+
+
+def _last_loss(path: Path) -> float | None:
+    """The loss of the last metric line (a resumed run that had nothing left to train keeps its final loss)."""
+    for line in reversed(path.read_text().splitlines() if path.exists() else []):
+        try:
+            return json.loads(line).get("loss")
+        except json.JSONDecodeError:
+            continue
+    return None
 
 
 _STEP_CACHE: dict = {}  # the last compiled step, reused by a fit with identical model/optimiser (resume, tests)
@@ -554,6 +567,9 @@ def fit(
         if restored_step is not None:
             start = int(state.step)
             print(f"jaxho.train: resuming {run_dir} from step {start}", file=sys.stderr)
+            if start >= cfg.steps:
+                print(f"jaxho.train: {run_dir} is already at step {start} (steps={cfg.steps}): nothing to train; "
+                      "raise steps to go on", file=sys.stderr)
             _truncate_log(log_path, start)
     elif manager.latest_step() is not None:
         raise CheckpointError(f"{run_dir / 'checkpoints'} already holds checkpoints; pass resume=True or clear it")
@@ -578,33 +594,45 @@ def fit(
             log.write(json.dumps(rec) + "\n")
             log.flush()
 
-        for step in range(start, cfg.steps):
-            state, metrics = train_step(state, batch_fn(step))
-            done = step + 1
-            last = done == cfg.steps
-            if done % cfg.log_every == 0 or last or done == start + 1:
-                m = {k: float(v) for k, v in jax.device_get(metrics).items()}
-                now = time.perf_counter()
-                rec = {"step": done, **m, "lr": float(schedule(step)), "time": time.time(),
-                       "sec_per_step": (now - t_last) / (done - (history[-1]["step"] if history else start))}
-                t_last = now
-                if not math.isfinite(m["loss"]):
-                    record(rec)
-                    raise FloatingPointError(f"loss became {m['loss']} at step {done}; see {log_path}")
-                if eval_fn is not None and ((cfg.eval_every and done % cfg.eval_every == 0) or last):
-                    rec.update({f"val_{k}": float(v) for k, v in eval_fn(state.params).items()})
-                record(rec)
-                bar.update(done, rec)
-            if (cfg.checkpoint_every and done % cfg.checkpoint_every == 0) or last:
-                import orbax.checkpoint as ocp
+        import orbax.checkpoint as ocp
 
-                manager.save(done, args=ocp.args.StandardSave(state), force=True)
+        saved = start
+        try:
+            for step in range(start, cfg.steps):
+                state, metrics = train_step(state, batch_fn(step))
+                done = step + 1
+                last = done == cfg.steps
+                if done % cfg.log_every == 0 or last or done == start + 1:
+                    m = {k: float(v) for k, v in jax.device_get(metrics).items()}
+                    now = time.perf_counter()
+                    rec = {"step": done, **m, "lr": float(schedule(step)), "time": time.time(),
+                           "sec_per_step": (now - t_last) / (done - (history[-1]["step"] if history else start))}
+                    t_last = now
+                    if not math.isfinite(m["loss"]):
+                        record(rec)
+                        raise FloatingPointError(f"loss became {m['loss']} at step {done}; see {log_path}")
+                    if eval_fn is not None and ((cfg.eval_every and done % cfg.eval_every == 0) or last):
+                        rec.update({f"val_{k}": float(v) for k, v in eval_fn(state.params).items()})
+                    record(rec)
+                    bar.update(done, rec)
+                if (cfg.checkpoint_every and done % cfg.checkpoint_every == 0) or last:
+                    manager.save(done, args=ocp.args.StandardSave(state), force=True)
+                    saved = done
+        except KeyboardInterrupt:  # Ctrl-C: keep what was trained since the last periodic checkpoint
+            bar.close()
+            if int(state.step) > saved:
+                manager.save(int(state.step), args=ocp.args.StandardSave(state), force=True)
+            manager.wait_until_finished()
+            manager.close()
+            print(f"\njaxho.train: interrupted at step {int(state.step)}; checkpoint saved in {run_dir / 'checkpoints'}, "
+                  "run the same command again to resume", file=sys.stderr)
+            raise
     bar.close()
     manager.wait_until_finished()
     manager.close()
     save_model(run_dir / "model", state.params, mcfg,
                extra={"train": cfg.to_dict(), "steps": int(state.step),
-                      "final_loss": history[-1]["loss"] if history else None})
+                      "final_loss": history[-1]["loss"] if history else _last_loss(log_path)})
     return state, history
 
 
@@ -636,6 +664,20 @@ def _json_arg(text: str | None) -> dict:
     return out
 
 
+def _load_npz(path: str) -> dict:
+    """The arrays of an npz file; a missing, unreadable or non-npz file → ValueError naming it."""
+    import zipfile
+
+    try:
+        z = np.load(path, allow_pickle=False)
+        if not hasattr(z, "files"):
+            raise ValueError("a single .npy array, not an .npz archive")
+        with z:
+            return {k: z[k] for k in z.files}
+    except (OSError, EOFError, zipfile.BadZipFile, ValueError) as e:
+        raise ValueError(f"--data: cannot read {path} as an .npz file ({type(e).__name__}: {e})") from e
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="jaxho train", description="Train a handover prediction network (Eq. 14).")
     p.add_argument("--data", required=True,
@@ -661,8 +703,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        with np.load(args.data) as z:
-            arrays = {k: z[k] for k in z.files}
+        arrays = _load_npz(args.data)
+        for k in ("x", "y"):
+            if k not in arrays:
+                raise ValueError(f"--data: {args.data} has no array {k!r} (it has {sorted(arrays)})")
         alpha = arrays.pop("alpha", None)
         tcfg = _json_arg(args.train_config)
         for f in dataclasses.fields(TrainConfig):
@@ -678,6 +722,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, KeyError) as e:
         print(f"jaxho train: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        return 130
     print(json.dumps({"run_dir": str(args.out), "step": int(state.step),
                       "loss": hist[-1]["loss"] if hist else None}))
     return 0

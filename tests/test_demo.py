@@ -49,3 +49,12 @@ def test_oracle_and_ours_succeed_and_ours_is_not_later_than_waiting(result):
     saved = res["time_saved_vs_wait_s"]
     assert saved is not None and math.isfinite(saved) and saved >= 0.0
     assert saved == pytest.approx(res["wait-then-move"]["time_to_ready"] - res["ours"]["time_to_ready"])
+
+
+def test_bad_arguments_are_refused_before_any_work(tmp_path, capsys):
+    for argv, match in ((["--motion", "3"], "--motion picks a motion of --data"),
+                        (["--model", str(tmp_path)], "--model: "),
+                        (["--data", str(tmp_path / "missing.npz")], "--data: no such file")):
+        with pytest.raises(SystemExit) as e:
+            demo.main(argv + ["--out", str(tmp_path), "--no-render"])
+        assert e.value.code == 2 and match in capsys.readouterr().err

@@ -175,6 +175,58 @@ def test_round_trip_and_bad_checkpoints(tmp_path):
         P.load_predictor(tmp_path / "missing")
 
 
+def test_inconsistent_checkpoints_are_refused_by_name(tmp_path):
+    """Edited or damaged checkpoint folders: a ValueError that names the key or file, never a NaN predictor."""
+    import shutil
+
+    src = tiny_predictor(tmp_path, "lstm")
+    base = json.loads((src / "config.json").read_text())
+
+    def variant(name, edit=None, params=None, raw=None):
+        path = tmp_path / name
+        shutil.copytree(src, path)
+        if raw is not None:
+            (path / "config.json").write_text(raw)
+        elif edit is not None:
+            cfg = json.loads(json.dumps(base))
+            edit(cfg)
+            (path / "config.json").write_text(json.dumps(cfg))
+        if params is not None:
+            params(path / "params.npz")
+        return path
+
+    def nan_params(f):
+        with np.load(f) as d:
+            flat = {k: d[k] for k in d.files}
+        first = sorted(flat)[0]
+        flat[first] = np.full_like(flat[first], np.nan)
+        np.savez(f, **flat)
+
+    cases = [
+        (variant("no_model", lambda c: c.pop("model")), r"lacks keys \['model'\]"),
+        (variant("list", raw="[1, 2]"), "not a jaxho-handover-predictor"),
+        (variant("badjson", raw="{"), "not valid JSON"),
+        (variant("members", lambda c: c.update(n_members="five")), "n_members"),
+        (variant("no_center", lambda c: c["features"].pop("center")), r"missing keys \['center'\]"),
+        (variant("center2", lambda c: c["features"].update(center=[0.0, 1.0])), "center must hold 3"),
+        (variant("nan_center", lambda c: c["features"].update(center=[0.0, float("nan"), 1.0])), "center contains NaN"),
+        (variant("lag0", lambda c: c["features"].update(vel_lag=0)), "vel_lag"),
+        (variant("scale0", lambda c: c["features"].update(target_scale=0.0)), "target_scale"),
+        (variant("nan_params", params=nan_params), "NaN or inf parameters"),
+        (variant("trunc", params=lambda f: f.write_bytes(f.read_bytes()[:200])), "cannot read"),
+        (variant("hidden", lambda c: c["model"].update(hidden=16)), r"do not match the model config; first differences: .*\("),
+    ]
+    for path, match in cases:
+        with pytest.raises(ValueError, match=match):
+            P.load_predictor(path)
+    model_dir = tmp_path / "train_model"
+    model_dir.mkdir()
+    (model_dir / "config.json").write_text("{}")
+    (model_dir / "params.msgpack").write_bytes(b"")
+    with pytest.raises(ValueError, match="jaxho train"):  # what `jaxho train` writes is another kind of model
+        P.load_predictor(model_dir)
+
+
 def test_auxiliary_outputs_are_ignored(tmp_path):
     """Outputs beyond the head's (training-only auxiliary heads) never reach the point; too few are refused."""
     fc = P.FeatureConfig(center=np.array([0.2, -0.6, 1.1], np.float32), fill=np.zeros(12, np.float32),
@@ -309,3 +361,6 @@ def test_score_command(tmp_path, capsys):
     (tmp_path / "junk.npz").write_bytes(b"not an npz")
     assert score.main(["--data", str(tmp_path / "junk.npz")]) == 2
     assert "--data" in capsys.readouterr().err
+    for flag in ("--json", "--plot"):  # refused before the scoring, not after it
+        assert score.main(["--data", str(folder), "--checkpoint", str(ckpt), flag, str(tmp_path / "no" / "x")]) == 2
+        assert f"{flag} " in capsys.readouterr().err

@@ -156,6 +156,52 @@ def test_bad_pickle_content(tmp_path):
         real.load_motions(tmp_path / "nope.npz")
 
 
+def test_damaged_files_name_the_file(tmp_path):
+    """Truncated, empty, foreign or hostile inputs: a ValueError naming the file, never a raw unpickling or zip
+    error (the CLIs turn ValueErrors into exit code 2 with the message)."""
+    n = 6
+    g = np.zeros((n, 34, 3), np.float32)
+    good = {"pose_giver": g, "pose_receiver": g + 0.5, "pose_object": g[:, 0], "quat_object": np.zeros((n, 4))}
+    blob = pickle.dumps(good)
+    for name, data, match in (("trunc", blob[: len(blob) // 2], "not a readable motion pickle"),
+                              ("empty", b"", "not a readable motion pickle"),
+                              ("text", b"hello, not a pickle", "not a readable motion pickle"),
+                              ("strings", pickle.dumps(dict(good, pose_object=[["a", "b", "c"]] * n)), "numeric")):
+        folder = tmp_path / name
+        folder.mkdir()
+        (folder / "m_0.pkl").write_bytes(data)
+        with pytest.raises(ValueError, match=match) as e:
+            real.load_motions(folder)
+        assert "m_0.pkl" in str(e.value)
+
+    class Evil:
+        def __reduce__(self):
+            return (print, ("pwned",))
+
+    folder = tmp_path / "evil"
+    folder.mkdir()
+    (folder / "m_0.pkl").write_bytes(pickle.dumps({"pose_giver": Evil()}))
+    with pytest.raises(ValueError, match="m_0.pkl.*refusing") as e:  # an UnsafePickleError is a ValueError too
+        real.load_motions(folder)
+    assert isinstance(e.value, real.UnsafePickleError)
+    arrays = dict(giver=np.zeros((n, 34, 3), np.float32), receiver=np.ones((n, 34, 3), np.float32),
+                  object_pos=np.zeros((n, 3)), object_quat=np.zeros((n, 4)), offsets=np.array([0, n]),
+                  names=np.array(["m_0"]))
+    np.savez(tmp_path / "ok.npz", **arrays)
+    raw = (tmp_path / "ok.npz").read_bytes()
+    (tmp_path / "trunc.npz").write_bytes(raw[: len(raw) // 2])
+    (tmp_path / "junk.npz").write_bytes(b"\x93NUMPY junk")
+    np.save(tmp_path / "one.npy", np.zeros(3))
+    (tmp_path / "one.npy").rename(tmp_path / "one.npz")
+    for f in ("trunc.npz", "junk.npz", "one.npz"):
+        with pytest.raises(ValueError, match=f"cannot read .*{f}"):
+            real.load_motions(tmp_path / f)
+    arrays["giver"][:, [8, 15]] = np.nan  # no finite hand in any frame: the message names the motion
+    np.savez(tmp_path / "nohands.npz", **arrays)
+    with pytest.raises(ValueError, match="motion m_0: giver/receiver: no frame"):
+        real.load_task(tmp_path / "nohands.npz")
+
+
 def test_split_is_deterministic_and_order_free():
     names = [f"motion_normal_{i}" for i in range(800)]
     tr, va = real.split_indices(names)

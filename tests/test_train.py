@@ -236,6 +236,47 @@ def test_fit_resume_is_exact_and_logs(tmp_path):
         train.fit(MCFG, cfg, dict(data, y=data["y"][:, :3]), tmp_path / "bad", progress=False)
 
 
+def test_ctrl_c_saves_a_checkpoint_and_a_finished_run_keeps_its_result(tmp_path, capsys):
+    """Ctrl-C (a KeyboardInterrupt in the loop) saves the state of the last finished step before it propagates,
+    so nothing since the last periodic checkpoint is lost; resuming gives the uninterrupted run. Re-running a
+    finished run trains nothing and keeps the recorded final loss."""
+    data = _data()
+    cfg = train.TrainConfig(lr=1e-2, steps=10, batch_size=8, checkpoint_every=100, log_every=1, warmup_steps=2)
+    full, hist = train.fit(MCFG, cfg, data, tmp_path / "full", progress=False)
+
+    def interrupted(step):
+        if step == 7 and not (tmp_path / "hit").exists():
+            (tmp_path / "hit").touch()
+            raise KeyboardInterrupt
+        return train.sample_batch(data, cfg.batch_size, cfg.seed, step)
+
+    with pytest.raises(KeyboardInterrupt):
+        train.fit(MCFG, cfg, interrupted, tmp_path / "run", progress=False)
+    assert "interrupted at step 7" in capsys.readouterr().err
+    mngr = open_manager(tmp_path / "run" / "checkpoints")
+    assert mngr.latest_step() == 7  # no periodic save had happened (checkpoint_every=100)
+    mngr.close()
+    resumed, _ = train.fit(MCFG, cfg, interrupted, tmp_path / "run", progress=False)
+    for a, b in zip(jax.tree.leaves(full.params), jax.tree.leaves(resumed.params)):
+        np.testing.assert_array_equal(a, b)
+    again, hist2 = train.fit(MCFG, cfg, data, tmp_path / "full", progress=False)
+    assert hist2 == [] and int(again.step) == cfg.steps
+    assert "nothing to train" in capsys.readouterr().err
+    assert load_model(tmp_path / "full" / "model")[2]["extra"]["final_loss"] == hist[-1]["loss"]
+    with pytest.raises(ValueError, match="data\\['x'\\] contains NaN"):
+        train.fit(MCFG, cfg, dict(data, x=np.where(data["mask"][..., None], data["x"], np.nan)), tmp_path / "nan",
+                  progress=False)
+    raw = tmp_path / "d.npz"
+    np.savez(raw, **data)
+    (tmp_path / "trunc.npz").write_bytes(raw.read_bytes()[:300])
+    for bad in (tmp_path / "trunc.npz", tmp_path):  # a damaged file, a folder
+        assert train.main(["--data", str(bad), "--out", str(tmp_path / "cli"), "--quiet"]) == 2
+        assert "--data: cannot read" in capsys.readouterr().err
+    np.savez(raw, x=data["x"])
+    assert train.main(["--data", str(raw), "--out", str(tmp_path / "cli"), "--quiet"]) == 2
+    assert "has no array 'y'" in capsys.readouterr().err
+
+
 def test_corrupt_and_mismatched_training_checkpoint(tmp_path):
     model = models.build(MCFG)
     opt = train.make_optimizer(train.TrainConfig())

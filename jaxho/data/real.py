@@ -29,6 +29,7 @@ import io
 import math
 import pickle
 import re
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
@@ -105,7 +106,7 @@ class HandoverTask:
 # --------------------------------------------------------------------------------------------- pickles
 
 
-class UnsafePickleError(pickle.UnpicklingError):
+class UnsafePickleError(pickle.UnpicklingError, ValueError):
     """A pickle asked for a global that is not a numpy array building block."""
 
 
@@ -160,10 +161,10 @@ def _motion_from_dict(d, where: str):
     missing = [k for k in PICKLE_KEYS if k not in d]
     if missing:
         raise ValueError(f"{where}: missing keys {missing}")
-    g = np.asarray(d["pose_giver"], dtype=np.float32)
-    r = np.asarray(d["pose_receiver"], dtype=np.float32)
-    op = np.asarray(d["pose_object"], dtype=np.float32)
-    oq = np.asarray(d["quat_object"], dtype=np.float32)
+    try:
+        g, r, op, oq = (np.asarray(d[k], dtype=np.float32) for k in PICKLE_KEYS)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{where}: arrays must be numeric ({e})") from e
     _check_motion(g, r, op, oq, where)
     return g, r, op, oq
 
@@ -201,21 +202,33 @@ def load_motions(path: str | Path) -> Motions:
             raise ValueError(f"path: no *.pkl files in folder {path}")
         cols = [[], [], [], []]
         for f in files:
-            for c, a in zip(cols, _motion_from_dict(safe_load_pickle(f), str(f))):
+            try:
+                d = safe_load_pickle(f)
+            except UnsafePickleError as e:
+                raise UnsafePickleError(f"{f}: {e}") from e
+            except (pickle.UnpicklingError, EOFError, OSError, ValueError, TypeError, AttributeError,
+                    IndexError, KeyError, ImportError) as e:  # what a damaged or foreign pickle raises
+                raise ValueError(f"{f}: not a readable motion pickle ({type(e).__name__}: {e})") from e
+            for c, a in zip(cols, _motion_from_dict(d, str(f))):
                 c.append(a)
         return Motions(tuple(f.stem for f in files), *(tuple(c) for c in cols), rate_hz=SOURCE_RATE_HZ)
     if path.suffix != ".npz":
         raise ValueError(f"path: expected a .npz file or a folder of .pkl files, got {path}")
-    with np.load(path, allow_pickle=False) as d:
-        needed = ("giver", "receiver", "object_pos", "object_quat", "offsets", "names")
-        missing = [k for k in needed if k not in d.files]
-        if missing:
-            raise ValueError(f"path: {path} lacks arrays {missing}")
-        off = np.asarray(d["offsets"], dtype=np.int64)
-        names = tuple(str(n) for n in d["names"])
-        giver, receiver = d["giver"], d["receiver"]
-        opos, oquat = d["object_pos"], d["object_quat"]
-        rate = float(d["rate_hz"]) if "rate_hz" in d.files else SOURCE_RATE_HZ
+    needed = ("giver", "receiver", "object_pos", "object_quat", "offsets", "names")
+    try:
+        with np.load(path, allow_pickle=False) as d:
+            files = list(d.files)
+            arrays = {k: d[k] for k in needed + ("rate_hz",) if k in files}
+    except (OSError, EOFError, zipfile.BadZipFile, ValueError, AttributeError, TypeError) as e:  # truncated, not a zip
+        raise ValueError(f"path: cannot read {path} as an .npz archive ({type(e).__name__}: {e})") from e
+    missing = [k for k in needed if k not in arrays]
+    if missing:
+        raise ValueError(f"path: {path} lacks arrays {missing}")
+    off = np.asarray(arrays["offsets"], dtype=np.int64)
+    names = tuple(str(n) for n in arrays["names"])
+    giver, receiver = arrays["giver"], arrays["receiver"]
+    opos, oquat = arrays["object_pos"], arrays["object_quat"]
+    rate = float(arrays["rate_hz"]) if "rate_hz" in arrays else SOURCE_RATE_HZ
     if off.ndim != 1 or len(off) != len(names) + 1 or off[0] != 0 or off[-1] != len(giver) or np.any(np.diff(off) < 1):
         raise ValueError(f"path: {path} has inconsistent offsets/names")
     cols = [[], [], [], []]
@@ -265,8 +278,11 @@ def handover_from_motion(giver: np.ndarray, receiver: np.ndarray, stride: int = 
 def make_task(motions: Motions, stride: int = STRIDE) -> HandoverTask:
     """The real-data handover task of every motion."""
     xs, ts, hs, gs, rs = [], [], [], [], []
-    for g, r in zip(motions.giver, motions.receiver):
-        x, t, h, a, b = handover_from_motion(g, r, stride)
+    for name, g, r in zip(motions.names, motions.giver, motions.receiver):
+        try:
+            x, t, h, a, b = handover_from_motion(g, r, stride)
+        except ValueError as e:
+            raise ValueError(f"motion {name}: {e}") from e
         xs.append(x)
         ts.append(t)
         hs.append(h)
