@@ -108,11 +108,21 @@ def metrics(cfg: SimConfig, out: dict, grasp: Array, t_stop: Array, box_width: A
     }
 
 
+def last_observation(landmarks: Array, length: Array) -> Array:
+    """The last sample of ``landmarks`` (L, 12) before ``length`` with every entry finite (a dropout at the end
+    is skipped, as the controller's gate skips it); the sample at ``length − 1`` if none is. → (12,)"""
+    idx = jnp.arange(landmarks.shape[0])
+    ok = jnp.all(jnp.isfinite(landmarks), -1) & (idx < length)
+    k = jnp.max(jnp.where(ok, idx, -1))
+    return landmarks[jnp.where(k >= 0, k, jnp.maximum(length - 1, 0))]
+
+
 def wait_inputs(landmarks: Array, length: Array, R: Array, t: Array, tcfg: tg.TargetConfig, tau: float):
-    """The wait-then-move baseline's target: D_a from the last observed hands (robot frame), duration ``tau``."""
+    """The wait-then-move baseline's target: D_a from the last observed hands (robot frame, the last finite
+    sample: :func:`last_observation`), duration ``tau``."""
     from jaxho.data.synthetic import to_robot_frame
 
-    last = landmarks[jnp.maximum(length - 1, 0)]
+    last = last_observation(landmarks, length)
     c = to_robot_frame(last.reshape(4, 3), R, t)
     hands = jnp.stack([c[1], c[3]])  # (left, right) hand points
     return tg.absolute_targets(tcfg, hands[None], jnp.asarray([tau], hands.dtype))[0]
@@ -120,10 +130,11 @@ def wait_inputs(landmarks: Array, length: Array, R: Array, t: Array, tcfg: tg.Ta
 
 def wait_landmarks(landmarks: Array, length: Array) -> Array:
     """Landmarks as the wait baseline's gate sees them: the giver appears only at the final sample, so the
-    controller starts then. Samples before the last are NaN (held out), the last one repeated after it."""
+    controller starts then. Samples before the last are NaN (held out); from the last one on, the last
+    observation (:func:`last_observation`: a dropout at the end does not blind the baseline)."""
     L = landmarks.shape[0]
     i = jnp.arange(L)[:, None]
-    last = landmarks[jnp.maximum(length - 1, 0)]
+    last = last_observation(landmarks, length)
     return jnp.where(i < length - 1, jnp.nan, last)
 
 

@@ -365,3 +365,15 @@ def test_wait_baseline_sees_only_the_last_sample(setup):
     np.testing.assert_allclose(goal(lm.at[: n - 1].add(0.3)), g, atol=1e-6)
     d = jnp.array([0.05, -0.02, 0.03], lm.dtype)
     np.testing.assert_allclose(goal(lm.at[n - 1].add(jnp.tile(d, 4))), g + np.asarray(R.T @ d), atol=1e-5)
+    # a dropout at the end (11 of the benchmark's 1,000 motions end in one) does not blind the baseline: it
+    # aims at, and its gate sees, the last finite sample (here n − 2, after making it finite)
+    prev = np.asarray(lm[n - 2])
+    if not np.all(np.isfinite(prev)):
+        lm = lm.at[n - 2].set(lm[n - 1])
+        prev = np.asarray(lm[n - 2])
+    dropped = lm.at[n - 1, 4].set(jnp.nan)
+    np.testing.assert_array_equal(np.asarray(sim.last_observation(dropped, L)), prev)
+    np.testing.assert_array_equal(np.asarray(sim.wait_landmarks(dropped, L))[n - 1:],
+                                  np.broadcast_to(prev, w[n - 1:].shape))
+    np.testing.assert_allclose(goal(dropped), goal(lm.at[n - 1].set(lm[n - 2])), atol=1e-6)
+    assert np.all(np.isfinite(goal(dropped)))
