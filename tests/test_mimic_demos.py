@@ -133,7 +133,12 @@ def test_shipped_mapping_follows_a_new_stroke(three):
     assert got["pos_mean"] < 0.15 and got["pos_mean"] < home["pos_mean"] / 3, (got, home)
     with pytest.raises(ValueError, match="x must be"):
         demo.stream(m, c["x"][:, :27])
-    with pytest.raises(ValueError, match="x must be finite: samples \\[3\\]"):
-        demo.stream(m, np.where(np.arange(len(c["x"]))[:, None] == 3, np.nan, c["x"]))
+    with pytest.raises(ValueError, match="x\\[0\\] must be finite"):
+        demo.stream(m, np.where(np.arange(len(c["x"]))[:, None] == 0, np.nan, c["x"]))
+    held, _ = demo.stream(m, np.where(np.arange(len(c["x"]))[:, None] == 3, np.nan, c["x"]))  # a dropout: held
+    assert np.all(np.isfinite(held)) and np.allclose(held[:3], theta[:3])
     assert demo.main(["--seconds", "0.1"]) == 2  # bad input: a message and exit status 2, nothing compiled
     assert demo.main(["--mapping", "/nonexistent"]) == 2
+    for bad in (["--seconds", "inf"], ["--out", __file__]):  # refused before a minute of compiling
+        with pytest.raises(SystemExit):
+            demo.main(bad)

@@ -53,6 +53,33 @@ def test_predict_is_causal_and_streaming_matches(arch):
     np.testing.assert_allclose(np.stack(out), th, atol=1e-5)
 
 
+def test_dropouts_are_held_not_sent_to_the_joints():
+    """A tracker dropout (NaN or inf anywhere in a sample) used to propagate NaN joint targets for a whole window
+    (about a second at 40 Hz); the gate holds the last good sample, in predict and in the stream alike."""
+    m = _mapping("A")
+    bad = X.at[3].set(jnp.nan).at[7, 12].set(jnp.inf).at[8, 0].set(jnp.nan)
+    held = X.at[3].set(X[2]).at[7].set(X[6]).at[8].set(X[6])
+    th = PRED(m, bad)
+    assert bool(jnp.all(jnp.isfinite(th)))
+    np.testing.assert_allclose(th, PRED(m, held), atol=1e-6)
+    np.testing.assert_allclose(PRED(m, X.at[:2].set(jnp.nan)), PRED(m, X.at[:2].set(X[2])), atol=1e-6)
+    st, t0 = N.stream_init(m, bad[0])
+    out = [t0]
+    step = jax.jit(N.stream_step)
+    for t in range(1, 12):
+        st, tt = step(m, st, bad[t])
+        out.append(tt)
+    np.testing.assert_allclose(np.stack(out), th, atol=1e-5)
+    with pytest.raises(ValueError, match="x0 must be finite"):
+        N.stream_init(m, bad[3])
+    # q and −q are one orientation: any device quaternion's sign gives the same joints (it gave 3.3 rad apart)
+    flipped = X.at[:, 12:16].multiply(-1.0).at[5:, 20:24].multiply(-1.0)
+    np.testing.assert_allclose(PRED(m, flipped), PRED(m, X), atol=1e-6)
+    for fn, arg, name in ((PRED, X[:, :27], "x"), (PRED, X[0], "x"), (step, X[0, :27], "x_t")):
+        with pytest.raises(ValueError, match=f"{name} must have shape"):
+            fn(m, arg) if fn is PRED else fn(m, st, arg)
+
+
 def test_architecture_A_wires_eq6():
     """arm-RNN sees J = P_R - wv: shifting P_R and wv's output bias together leaves θ1..θ4 unchanged."""
     m = _mapping("A")

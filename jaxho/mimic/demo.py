@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -45,8 +46,8 @@ def stream(m, x) -> tuple[np.ndarray, np.ndarray]:
     x = np.asarray(x)
     if x.ndim != 2 or x.shape[1] != 28 or len(x) < 2:
         raise ValueError(f"x must be (T, 28) with T >= 2, got {x.shape}")
-    if not np.all(np.isfinite(x)):  # the networks have no dropout gate: a NaN sample would reach the joints
-        raise ValueError(f"x must be finite: samples {np.flatnonzero(~np.isfinite(x).all(1))[:5].tolist()} are not")
+    if not np.all(np.isfinite(x[0])):  # later dropouts are held by the networks' gate; the start needs a sample
+        raise ValueError("x[0] must be finite: start at the first sample the tracker delivered whole")
     step = jax.jit(networks.stream_step)
     state, th0 = jax.jit(networks.stream_init)(m, jnp.asarray(x[0]))
     thetas, lat = [np.asarray(th0)], []
@@ -178,6 +179,10 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=".", help="folder for mimic_demo.png / .json")
     ap.add_argument("--no-plot", action="store_true")
     args = ap.parse_args(argv)
+    if not math.isfinite(args.seconds):
+        ap.error(f"--seconds must be a finite number, got {args.seconds}")
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        ap.error(f"--out: {args.out} exists and is not a folder")
     try:
         run(args.mapping, args.seed, args.seconds, args.out, plot=not args.no_plot)
     except ValueError as err:

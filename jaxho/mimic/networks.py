@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxho.mimic.tracking import N_INPUT, SLICES
+from jaxho.mimic.tracking import N_INPUT, SLICES, reference_hemisphere
 from jaxho.models import lstm_layer
 
 __all__ = [
@@ -226,10 +226,34 @@ def _rnn_traj(m: Mapping, name: str, feats: jax.Array) -> jax.Array:
     return apply(cfg, m.nets[name], windows(feats, cfg.n_steps))
 
 
+def _check_x(name: str, x, lead: int):
+    """Shape check; device quaternions into the reference hemisphere (:func:`tracking.reference_hemisphere`)."""
+    x = jnp.asarray(x)
+    if x.ndim != lead + 1 or x.shape[-1] != N_INPUT:
+        want = f"(T, {N_INPUT})" if lead else f"({N_INPUT},)"
+        raise ValueError(f"{name} must have shape {want}, got {x.shape}")
+    return reference_hemisphere(x)
+
+
+def hold_last_good(x: jax.Array) -> jax.Array:
+    """Tracker dropouts gated out of x (T, 28): a sample with any non-finite entry is replaced by the last
+    sample that had none (leading bad samples by the first good one), as :func:`stream_step` does one sample at
+    a time; unchanged where every sample is good (and left as is if none is)."""
+    ok = jnp.all(jnp.isfinite(x), -1)
+    idx = jnp.arange(x.shape[0])
+    k = jax.lax.cummax(jnp.where(ok, idx, -1))
+    return x[jnp.where(k >= 0, k, jnp.argmax(ok))]
+
+
 def predict(m: Mapping, x: jax.Array) -> jax.Array:
-    """Joint targets θ1..θ7 along one trajectory: x (T, 28) → (T, 7) (each row from samples ≤ t only)."""
+    """Joint targets θ1..θ7 along one trajectory: x (T, 28) → (T, 7) (each row from samples ≤ t only).
+
+    Samples with NaN or inf (tracker dropouts) are replaced by the last good one (:func:`hold_last_good`), so a
+    dropout never turns into a NaN joint target; quaternions of either sign are accepted. θ is the networks'
+    raw output: clip it to the robot's joint limits before commanding it (:func:`jaxho.mimic.demo.score` does)."""
     if m.arch not in ARCHS:
         raise ValueError(f"arch must be one of {sorted(ARCHS)}, got {m.arch!r}")
+    x = hold_last_good(_check_x("x", x, 1))
     if m.arch == "single_ann":
         return apply(m.cfg("single_ann"), m.nets["single_ann"], x)
     if m.arch == "single_rnn":
@@ -246,21 +270,25 @@ def predict(m: Mapping, x: jax.Array) -> jax.Array:
 
 @flax.struct.dataclass
 class StreamState:
-    """Per-component input histories for one-sample-at-a-time inference: name → (n_steps, n_in) buffer."""
+    """Per-component input histories for one-sample-at-a-time inference: name → (n_steps, n_in) buffer;
+    ``last`` (28,) the last good tracking sample (the dropout gate's hold)."""
 
     buf: dict
+    last: jax.Array
 
 
 def stream_init(m: Mapping, x0: jax.Array) -> tuple[StreamState, jax.Array]:
     """Consume the first sample x0 (28,): every history filled with it (as :func:`windows` pads) →
     (state, θ_0 (7,)); continue with :func:`stream_step` from the second sample on."""
-    x0 = jnp.asarray(x0)
+    x0 = _check_x("x0", x0, 0)
+    if not isinstance(x0, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(x0))):
+        raise ValueError("x0 must be finite: start the stream at the first sample the tracker delivered whole")
     st = {}
     for name in ARCHS[m.arch]:
         cfg = m.cfg(name)
         if cfg.kind == "rnn":
             st[name] = jnp.zeros((cfg.n_steps, cfg.n_in), m.nets[name].w_out.dtype)
-    th, state = _stream(m, StreamState(buf=st), x0, fill=True)
+    th, state = _stream(m, StreamState(buf=st, last=x0), x0, fill=True)
     return state, th
 
 
@@ -286,11 +314,14 @@ def _stream(m: Mapping, state: StreamState, x_t, fill=False):
         th_arm = run("arm", component_inputs("arm", x_t, wv=wv))
         wrist = "wrist1" if m.arch == "A" else "wrist2"
         th = jnp.concatenate([th_arm, run(wrist, component_inputs(wrist, x_t, wv=wv, theta_arm=th_arm))], -1)
-    return th, StreamState(buf=b)
+    return th, StreamState(buf=b, last=x_t.astype(state.last.dtype))
 
 
 def stream_step(m: Mapping, state: StreamState, x_t: jax.Array) -> tuple[StreamState, jax.Array]:
-    """One tracking sample x_t (28,) → (new state, θ (7,)); equals the row of :func:`predict` at that time."""
-    th, state = _stream(m, state, jnp.asarray(x_t))
+    """One tracking sample x_t (28,) → (new state, θ (7,)); equals the row of :func:`predict` at that time.
+    A sample with NaN or inf (a tracker dropout) is replaced by the last good one."""
+    x_t = _check_x("x_t", x_t, 0)
+    x_t = jnp.where(jnp.all(jnp.isfinite(x_t)), x_t, state.last.astype(x_t.dtype))
+    th, state = _stream(m, state, x_t)
     return state, th
 

@@ -42,7 +42,7 @@ from jaxho.mimic import human
 
 __all__ = [
     "SLICES", "N_INPUT", "DEVICES", "NoiseConfig", "Devices", "device_poses", "to_input", "add_noise",
-    "track", "split_input", "controller_offset", "q_ref",
+    "track", "split_input", "controller_offset", "q_ref", "reference_hemisphere",
 ]
 
 N_INPUT = 28
@@ -142,6 +142,15 @@ def to_input(dev: Devices) -> jax.Array:
     """Devices (*batch, 4, 3|4) → 28-vectors (*batch, 28) in the layout of :data:`SLICES`."""
     batch = dev.pos.shape[:-2]
     return jnp.concatenate([dev.pos.reshape(batch + (12,)), dev.quat.reshape(batch + (16,))], -1)
+
+
+def reference_hemisphere(x: jax.Array) -> jax.Array:
+    """28-vectors (*batch, 28) with each device quaternion flipped into the hemisphere of :func:`q_ref` (the
+    convention of :func:`device_poses`): q and −q are one orientation, and raw tracker quaternions may come
+    with either sign. Unchanged for inputs already in the convention."""
+    q = x[..., 12:].reshape(x.shape[:-1] + (4, 4))
+    q = jnp.where(jnp.sum(q * jnp.asarray(q_ref(), x.dtype), -1, keepdims=True) < 0, -q, q)
+    return jnp.concatenate([x[..., :12], q.reshape(x.shape[:-1] + (16,))], -1)
 
 
 def split_input(x: jax.Array) -> dict[str, jax.Array]:
