@@ -193,5 +193,5 @@ def mean_by_share(errs: dict[str, jax.Array], valid: jax.Array | None = None) ->
         if e.ndim != 2:
             raise ValueError(f"errs[{k!r}] must have shape (N, S), got {e.shape}")
         w = np.ones(e.shape[0]) if valid is None else np.asarray(valid, np.float64)
-        out[k] = (w[:, None] * e).sum(0) / max(w.sum(), 1.0)
+        out[k] = (w[:, None] * np.where(w[:, None] > 0, e, 0.0)).sum(0) / max(w.sum(), 1.0)  # NaN rows masked
     return out

@@ -93,6 +93,14 @@ def test_all_prefixes_as_masked_arrays():
     # the last valid prefix is the whole sequence
     last = np.asarray(p.inputs[np.arange(n), lengths - 1])
     np.testing.assert_array_equal(last, x)
+    # unfilled dropouts inside the lengths are refused (eagerly); padding beyond them may hold anything
+    bad = x.copy()
+    bad[0, lengths[0] - 1, 0] = np.nan
+    with pytest.raises(ValueError, match="fill dropouts first"):
+        B.prefixes(bad, lengths)
+    pad = x.copy()
+    pad[0, lengths[0]:] = np.nan
+    assert np.all(np.isfinite(np.asarray(B.prefixes(pad, lengths).inputs)))
 
 
 def _targets(n, m=84, seed=0):

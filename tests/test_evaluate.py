@@ -106,6 +106,10 @@ def test_batch_shapes_and_broadcast(data):
     assert m["goal"].shape == (2,) and m["goal"][1] == pytest.approx(0.1, rel=1e-5)
     m2 = ev.mean_by_share(e, valid=np.array([1, 0, 0]))
     assert m2["goal"][1] == pytest.approx(float(e["goal"][0, 1]))
+    g = np.array(e["goal"], np.float64)
+    g[1] = np.nan  # a NaN row masked out does not leak into the mean
+    m3 = ev.mean_by_share({"goal": g}, valid=np.array([1, 0, 1]))
+    np.testing.assert_allclose(m3["goal"], g[[0, 2]].mean(0))
 
 
 def test_prefix_outputs_pick_share_rows():

@@ -172,6 +172,8 @@ def test_standardisation_statistics_and_decode():
     mask = np.arange(N) < 3
     tg3 = T.make_targets(CFG, values, "separate", mask=jnp.asarray(mask))
     np.testing.assert_allclose(np.asarray(tg3.mean), np.asarray(values)[:3].mean(0), atol=1e-5)
+    nan_out = T.make_targets(CFG, jnp.asarray(values).at[5, 7].set(jnp.nan), "separate", mask=jnp.asarray(mask))
+    np.testing.assert_allclose(np.asarray(nan_out.mean), np.asarray(tg3.mean), atol=1e-6)  # masked rows: ignored
     with pytest.raises(ValueError, match="values"):
         T.make_targets(CFG, values, "absolute")
 
@@ -241,6 +243,10 @@ def test_validation():
         T.absolute_targets(CFG, np.zeros((3, 2, 3)), np.ones(2))
     with pytest.raises(ValueError, match="tau"):
         T.separate_targets(CFG, np.zeros((3, 2, 3)), np.zeros(3))
+    with pytest.raises(ValueError, match="tau must be finite"):
+        T.absolute_targets(CFG, np.zeros((3, 2, 3)), np.array([1.0, np.inf, 1.0]))
+    with pytest.raises(ValueError, match="final_hands contains NaN"):
+        T.separate_targets(CFG, np.full((3, 2, 3), np.nan), np.ones(3))
 
 
 def test_float64_mode():

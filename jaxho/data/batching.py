@@ -20,6 +20,7 @@ import math
 import flax.struct
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxho.data.sensor import hold_last_valid
 
@@ -191,7 +192,9 @@ def prefixes(x: jax.Array, lengths: jax.Array, fw: FrameWeightConfig = FrameWeig
              seq: jax.Array | None = None) -> Prefixes:
     """Every prefix of every sequence: x (B, T, d), lengths (B,) → :class:`Prefixes` (B·T² memory).
 
-    ``seq`` (B,) optionally names the dataset rows of the batch (default 0…B−1).
+    x must be finite inside the lengths: fill tracker dropouts first (:func:`jaxho.data.sensor.hold_last_valid`,
+    as :func:`training_set` does); concrete inputs with NaN there raise. ``seq`` (B,) optionally names the
+    dataset rows of the batch (default 0…B−1).
     """
     x = jnp.asarray(x)
     if x.ndim != 3:
@@ -200,6 +203,11 @@ def prefixes(x: jax.Array, lengths: jax.Array, fw: FrameWeightConfig = FrameWeig
     lengths = _lengths(lengths, T)
     if lengths.shape[0] != B:
         raise ValueError(f"lengths must have shape ({B},), got {lengths.shape}")
+    if not isinstance(x, jax.core.Tracer) and not isinstance(lengths, jax.core.Tracer):
+        inside_len = np.arange(T)[None, :] < np.asarray(lengths)[:, None]
+        if not np.all(np.isfinite(np.asarray(x))[inside_len]):
+            raise ValueError("x contains NaN or inf inside the lengths: fill dropouts first "
+                             "(jaxho.data.sensor.hold_last_valid)")
     k = jnp.arange(T)
     inside = (k[None, :] <= k[:, None])[None]  # (1, P, T): frame k in prefix i
     valid = length_mask(lengths, T)  # (B, P)

@@ -326,8 +326,12 @@ def _check_inputs(final_hands, tau):
         raise ValueError(f"final_hands must have shape (n, 2, 3), got {final_hands.shape}")
     if tau.shape != final_hands.shape[:1]:
         raise ValueError(f"tau must have shape ({final_hands.shape[0]},), got {tau.shape}")
-    if not isinstance(tau, jax.core.Tracer) and not np.all(np.asarray(tau) > 0):
-        raise ValueError("tau must be > 0")
+    if not isinstance(tau, jax.core.Tracer):
+        t = np.asarray(tau)
+        if not (np.all(np.isfinite(t)) and np.all(t > 0)):
+            raise ValueError("tau must be finite and > 0")
+    if not isinstance(final_hands, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(final_hands))):
+        raise ValueError("final_hands contains NaN or inf")
     if not jnp.issubdtype(final_hands.dtype, jnp.floating):
         final_hands = final_hands.astype(jnp.result_type(float))
     return final_hands, tau.astype(final_hands.dtype)
@@ -367,6 +371,7 @@ def statistics(values: jax.Array, mask: jax.Array | None = None, min_std: float 
     """
     w = jnp.ones(values.shape[:1], values.dtype) if mask is None else jnp.asarray(mask, values.dtype)
     n = jnp.maximum(w.sum(), 1.0)
+    values = jnp.where(w[:, None] > 0, values, 0.0)  # a masked-out row may hold NaN (0 · NaN is NaN)
     mean = (w[:, None] * values).sum(0) / n
     std = jnp.sqrt((w[:, None] * (values - mean) ** 2).sum(0) / n)
     return mean, jnp.where(std < min_std * (1.0 + jnp.abs(mean)), 1.0, std)
