@@ -158,9 +158,13 @@ def main(argv=None) -> int:
     import json
 
     ap = argparse.ArgumentParser(prog="jaxho dmp-demo", description=__doc__)
-    ap.add_argument("--out", default="switching_demo.png")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="switching_demo.png", help="PNG file to write (its folder must exist)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the random goal switches")
     args = ap.parse_args(argv)
+    from pathlib import Path
+
+    if Path(args.out).is_dir() or not Path(args.out).resolve().parent.is_dir():
+        ap.error(f"--out: {args.out} must be a PNG file path in an existing folder")
     print("jaxho: DMP goal-switching demo (15 Hz re-planning, 100 Hz integration) ...", flush=True)
     m = run(args.out, args.seed)
     print(json.dumps(m, indent=2))

@@ -29,3 +29,14 @@ def test_compile_cache_dir():
     assert cli.compile_cache_dir({"JAX_COMPILATION_CACHE_DIR": "/j", "XDG_CACHE_HOME": "/c"}) == "/j"
     assert cli.compile_cache_dir({"JAXHO_NO_COMPILE_CACHE": "1", "JAX_COMPILATION_CACHE_DIR": "/j"}) is None
     assert cli.compile_cache_dir({"JAXHO_NO_COMPILE_CACHE": "0"}) is not None
+
+
+def test_dmp_demo_refuses_a_bad_out_before_any_work(tmp_path, capsys):
+    import pytest
+
+    from jaxho import switching_demo
+
+    for bad in (tmp_path, tmp_path / "missing" / "x.png"):  # a folder; a file in a folder that is not there
+        with pytest.raises(SystemExit) as e:
+            switching_demo.main(["--out", str(bad)])
+        assert e.value.code == 2 and "--out" in capsys.readouterr().err
