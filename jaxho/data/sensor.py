@@ -36,6 +36,14 @@ Structure of the model (all sizes in metres, rates per tracker frame):
   ``lost_hand_ratio`` × forearm beyond the wrist.
 * **Empty start.** The first 0…``empty_start_max`` frames of a recording are NaN (both arms).
 
+Event rates against sensor_noise.md (its figures in brackets): dropouts 0.002 starts per frame and arm of 1–7
+frames, about 0.6–1.0 % of frames per arm (NuiTrack's active arm: 0.4–1.2 %; its passive arm's 49–59 % are not
+modelled: both of the giver's arms are active here). Glitches 0.001 starts per frame and arm of 1–4 frames, about
+0.25–0.4 % of frames per arm, the same for both arms. That lies between the ZED's handing hand (0.1 %, 0.7 events
+per 1,000 frames) and its other hand (0.6 %); per-hand rates and the 5–6-frame tail of the glitch lengths (ZED: 1–6)
+are not modelled. It is a known simplification: changing it would change every synthetic dataset and the
+checkpoints trained on them.
+
 Landmark order of a frame (12-d, Eq. 1): see :data:`LANDMARK_ORDER`.
 """
 
