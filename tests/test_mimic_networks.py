@@ -18,6 +18,19 @@ PRED = jax.jit(N.predict)  # one compile per architecture, shared by the tests
 X = jax.random.normal(jax.random.PRNGKey(1), (12, 28))
 
 
+STEP = jax.jit(N.stream_step)
+
+
+def _stream(m, x):
+    """θ (T, 7) of x (T, 28) streamed one sample at a time, and the final stream state."""
+    st, t0 = N.stream_init(m, x[0])
+    out = [t0]
+    for t in range(1, len(x)):
+        st, tt = STEP(m, st, x[t])
+        out.append(tt)
+    return np.stack(out), st
+
+
 def _mapping(arch, key=jax.random.PRNGKey(0), dtype="float32"):
     names = N.ARCHS[arch]
     cfgs = tuple((n, N.component_config(n, dtype=dtype, **SMALL)) for n in names)
@@ -44,13 +57,7 @@ def test_predict_is_causal_and_streaming_matches(arch):
     th2 = pred(m, x.at[8:].set(5.0))
     np.testing.assert_allclose(th2[:8], th[:8], atol=1e-6)
     assert not np.allclose(th2[8:], th[8:])
-    st, t0 = N.stream_init(m, x[0])
-    out = [t0]
-    step = jax.jit(N.stream_step)
-    for t in range(1, 12):
-        st, tt = step(m, st, x[t])
-        out.append(tt)
-    np.testing.assert_allclose(np.stack(out), th, atol=1e-5)
+    np.testing.assert_allclose(_stream(m, x)[0], th, atol=1e-5)
 
 
 def test_dropouts_are_held_not_sent_to_the_joints():
@@ -63,19 +70,14 @@ def test_dropouts_are_held_not_sent_to_the_joints():
     assert bool(jnp.all(jnp.isfinite(th)))
     np.testing.assert_allclose(th, PRED(m, held), atol=1e-6)
     np.testing.assert_allclose(PRED(m, X.at[:2].set(jnp.nan)), PRED(m, X.at[:2].set(X[2])), atol=1e-6)
-    st, t0 = N.stream_init(m, bad[0])
-    out = [t0]
-    step = jax.jit(N.stream_step)
-    for t in range(1, 12):
-        st, tt = step(m, st, bad[t])
-        out.append(tt)
-    np.testing.assert_allclose(np.stack(out), th, atol=1e-5)
+    streamed, st = _stream(m, bad)
+    np.testing.assert_allclose(streamed, th, atol=1e-5)
     with pytest.raises(ValueError, match="x0 must be finite"):
         N.stream_init(m, bad[3])
     # q and −q are one orientation: any device quaternion's sign gives the same joints (it gave 3.3 rad apart)
     flipped = X.at[:, 12:16].multiply(-1.0).at[5:, 20:24].multiply(-1.0)
     np.testing.assert_allclose(PRED(m, flipped), PRED(m, X), atol=1e-6)
-    for fn, arg, name in ((PRED, X[:, :27], "x"), (PRED, X[0], "x"), (step, X[0, :27], "x_t")):
+    for fn, arg, name in ((PRED, X[:, :27], "x"), (PRED, X[0], "x"), (STEP, X[0, :27], "x_t")):
         with pytest.raises(ValueError, match=f"{name} must have shape"):
             fn(m, arg) if fn is PRED else fn(m, st, arg)
 
