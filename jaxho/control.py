@@ -555,7 +555,11 @@ class Controller:
         """
         cfg = self.cfg
         n = int(round(duration / cfg.control_dt))
+        if jnp.ndim(landmarks) != 2 or jnp.shape(landmarks)[1] != 12:
+            raise ValueError(f"landmarks must have shape (L, 12), got {jnp.shape(landmarks)}")
         L = int(landmarks.shape[0])
+        if not isinstance(length, jax.core.Tracer) and not 0 <= int(length) <= L:
+            raise ValueError(f"length must lie in [0, landmarks.shape[0] = {L}], got {int(length)}")
         arrive = sample_schedule(cfg, n, max(L, int(np.ceil(duration / cfg.sensor_dt)) + 1))
         s0 = self.init(q0, R, tcam, speed_gate, model_params, settle)
         idx = jnp.arange(L)

@@ -45,6 +45,14 @@ def test_share_split_and_mask():
     np.testing.assert_array_equal(m[-1].sum(-1), lengths)
     with pytest.raises(ValueError, match="shares"):
         B.share_lengths(jnp.asarray(lengths), (0, 50))
+    # narrow integer lengths do not overflow (int8 100 · 100 did), lengths longer than the arrays are refused
+    np.testing.assert_array_equal(np.asarray(B.share_lengths(np.array([100, 127], np.int8), (20, 100))),
+                                  [[20, 100], [26, 127]])
+    np.testing.assert_array_equal(np.asarray(B.share_lengths(np.array([200], np.uint8), (60,))), [[120]])
+    with pytest.raises(ValueError, match="lengths must be <="):
+        B.share_split(jnp.asarray(x)[:, :3], jnp.asarray(lengths), 100)
+    with pytest.raises(ValueError, match="lengths must be <="):
+        B.share_mask(jnp.asarray(lengths), 2)
 
 
 @given(st.integers(1, 40), st.floats(0.0, 20.0), st.floats(0.0, 1.0))

@@ -123,6 +123,10 @@ def test_python_step_with_none_and_bad_sample(setup):
             ctrl.init(q0, R, t)
     with pytest.raises(ValueError, match="speed_gate"):
         ctrl.init(q0, ds.R[0], ds.t[0], speed_gate=jnp.asarray(np.nan))
+    lm0 = ds.landmarks[0]
+    for lm_, L_, match in ((lm0, lm0.shape[0] + 1, "length must lie"), (lm0[:, :11], 5, "landmarks must have")):
+        with pytest.raises(ValueError, match=match):  # before anything compiles
+            ctrl.run(q0, lm_, L_, ds.R[0], ds.t[0], DURATION)
     s0 = setup["s0"]
     for bad in (np.zeros(13), np.zeros((2, 6)), np.zeros((12, 1))):  # static: caught under jit as well
         with pytest.raises(ValueError, match="sample must have shape"):

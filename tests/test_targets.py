@@ -129,6 +129,12 @@ def test_separate_targets_consistent_with_absolute():
     gl = np.asarray(p.goal)
     assert np.all(np.linalg.norm(gl[:, 0] - hands[:, 1], axis=-1) < np.linalg.norm(gl[:, 0] - hands[:, 0], axis=-1))
     np.testing.assert_allclose(np.asarray(jax.vmap(lambda h: T.arm_goals(CFG, h))(jnp.asarray(hands))), gl, atol=1e-5)
+    # coincident hands (they gave NaN goals): the arms sit across the yaw's hand line, continuous with nearly
+    # coincident ones
+    h = jnp.asarray(hands[0])
+    same = np.asarray(T.arm_goals(CFG, h.at[1].set(h[0])))
+    near = np.asarray(T.arm_goals(CFG, h.at[1].set(h[0] + jnp.array([0.0, 1e-6, 0.0], h.dtype))))
+    assert np.all(np.isfinite(same)) and np.allclose(same, near, atol=1e-4)
     for arm in (0, 1):
         arm_p = jax.tree_util.tree_map(lambda a: a[:, arm], p)
         y = np.asarray(_rollout(arm_p))
@@ -243,6 +249,11 @@ def test_validation():
         T.absolute_targets(CFG, np.zeros((3, 2, 3)), np.ones(2))
     with pytest.raises(ValueError, match="tau"):
         T.separate_targets(CFG, np.zeros((3, 2, 3)), np.zeros(3))
+    for n in (0, -1, 2.5):
+        with pytest.raises(ValueError, match="n_basis must be an integer"):
+            T.decode_absolute(np.zeros((1, 6)), n)
+    with pytest.raises(ValueError, match="n_basis"):
+        T.decode_separate(np.zeros(14), 0)
     with pytest.raises(ValueError, match="tau must be finite"):
         T.absolute_targets(CFG, np.zeros((3, 2, 3)), np.array([1.0, np.inf, 1.0]))
     with pytest.raises(ValueError, match="final_hands contains NaN"):

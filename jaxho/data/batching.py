@@ -236,20 +236,23 @@ def share_lengths(lengths: jax.Array, shares: tuple[int, ...] = SHARES) -> jax.A
     for s in shares:
         if int(s) != s or not 0 < s <= 100:
             raise ValueError(f"shares must be integer percentages in (0, 100], got {shares!r}")
+    lengths = lengths.astype(jnp.promote_types(lengths.dtype, jnp.int32))  # int8 · 100 would overflow
     p = jnp.asarray(shares, lengths.dtype)
     return jnp.maximum(1, (lengths[:, None] * p[None, :] + 99) // 100)
 
 
 def share_mask(lengths: jax.Array, max_len: int, shares: tuple[int, ...] = SHARES) -> jax.Array:
     """(S, n, max_len) bool: frames observed at each share."""
-    sl = share_lengths(lengths, shares)  # (n, S)
+    sl = share_lengths(_lengths(lengths, max_len), shares)  # (n, S)
     return jnp.arange(max_len)[None, None, :] < sl.T[:, :, None]
 
 
 def share_split(x: jax.Array, lengths: jax.Array, share: int) -> tuple[jax.Array, jax.Array]:
     """The first ``share`` % of each sequence: x (n, T, d) zeroed after it, and its lengths (n,)."""
     x = jnp.asarray(x)
-    sl = share_lengths(lengths, (share,))[:, 0]
+    if x.ndim != 3:
+        raise ValueError(f"x must have shape (n, T, d), got {x.shape}")
+    sl = share_lengths(_lengths(lengths, x.shape[1]), (share,))[:, 0]
     keep = jnp.arange(x.shape[1])[None, :] < sl[:, None]
     return jnp.where(keep[..., None], x, 0.0), sl
 

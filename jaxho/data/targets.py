@@ -195,6 +195,12 @@ def _check_last(name: str, v, m: int) -> jax.Array:
     return v
 
 
+def _check_n_basis(n) -> int:
+    if isinstance(n, bool) or int(n) != n or n < 2:
+        raise ValueError(f"n_basis must be an integer >= 2, got {n!r}")
+    return int(n)
+
+
 def _n_basis_from(m: int, per: int, extra: int, name: str) -> int:
     n = (m - extra) // per
     if n < 2 or n * per + extra != m:
@@ -228,7 +234,7 @@ def decode_absolute(v: jax.Array, n_basis: int | None = None) -> AbsoluteTarget:
     v = jnp.asarray(v)
     if v.ndim < 1:
         raise ValueError(f"v must have shape (..., 3 n_basis + 9), got {v.shape}")
-    n = _n_basis_from(v.shape[-1], 3, 9, "v") if n_basis is None else n_basis
+    n = _n_basis_from(v.shape[-1], 3, 9, "v") if n_basis is None else _check_n_basis(n_basis)
     v = _check_last("v", v, 3 * n + 9)
     return AbsoluteTarget(dmp=_decode_dmp(v[..., :-2], n), beta=v[..., -2], s=v[..., -1])
 
@@ -246,7 +252,7 @@ def decode_separate(v: jax.Array, n_basis: int | None = None) -> dmp.PositionDMP
     v = jnp.asarray(v)
     if v.ndim < 1:
         raise ValueError(f"v must have shape (..., 2 (3 n_basis + 7)), got {v.shape}")
-    n = _n_basis_from(v.shape[-1], 6, 14, "v") if n_basis is None else n_basis
+    n = _n_basis_from(v.shape[-1], 6, 14, "v") if n_basis is None else _check_n_basis(n_basis)
     v = _check_last("v", v, 2 * (3 * n + 7))
     return _decode_dmp(v.reshape(v.shape[:-1] + (2, 3 * n + 7)), n)
 
@@ -298,9 +304,10 @@ def handover_goal(cfg: TargetConfig, final_hands: jax.Array) -> tuple[jax.Array,
 def arm_goals(cfg: TargetConfig, final_hands: jax.Array) -> jax.Array:
     """The D_s end points of final (left, right) giver hands (2, 3): (2, 3) goals of arm 0 (at the giver's right
     hand) and arm 1, each moved like :func:`handover_goal`'s and ``distance_offset / 2`` outward along d."""
-    beta, _ = final_yaw_distance(final_hands)
+    beta, n = final_yaw_distance(final_hands)
     d = final_hands[1] - final_hands[0]
-    d = d / jnp.linalg.norm(d)
+    along = jnp.stack([-jnp.sin(beta), jnp.cos(beta), jnp.zeros_like(beta)])  # d's horizontal direction at yaw β
+    d = jnp.where(n > 1e-9, d / jnp.where(n > 1e-9, n, 1.0), along)  # coincident hands: the yaw's direction
     shift = cfg.approach_offset * _facing(beta) + jnp.array([0.0, 0.0, cfg.height_offset], final_hands.dtype)
     half = 0.5 * cfg.distance_offset
     return jnp.stack([final_hands[1] + shift + half * d, final_hands[0] + shift - half * d])  # arm 0, arm 1
