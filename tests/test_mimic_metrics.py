@@ -32,6 +32,13 @@ def test_angle_is_a_bi_invariant_metric_on_rotations(a, b, c):
     assert float(ANGLE(a, a)) < 2e-3
 
 
+def test_angle_gradient_is_finite_at_equal_orientations():
+    q = jnp.asarray([0.5, 0.5, 0.5, 0.5], jnp.float32)
+    for other in (q, -q):  # NaN before: the norm of a zero vector part
+        g = jax.grad(lambda a: metrics.angle(a, other))(q)
+        assert bool(jnp.all(jnp.isfinite(g)))
+
+
 @settings(max_examples=60, deadline=None)
 @given(UNIT, UNIT)
 def test_quaternion_distance_is_2_sin_quarter_angle(a, b):

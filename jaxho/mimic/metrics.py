@@ -60,7 +60,9 @@ def angle(q1: jax.Array, q2: jax.Array) -> jax.Array:
     """Eq. 14: θ = 2 arccos|q1 · q2| ∈ [0, π] (rad); (..., 4) → (...)."""
     q1, q2 = quat.normalize(jnp.asarray(q1)), quat.normalize(jnp.asarray(q2))
     rel = quat.mul(quat.conj(q1), q2)
-    v = jnp.linalg.norm(rel[..., 1:], axis=-1)
+    sq = jnp.sum(rel[..., 1:] ** 2, -1)
+    tiny = sq < 1e-24
+    v = jnp.where(tiny, 0.0, jnp.sqrt(jnp.where(tiny, 1.0, sq)))  # |vector part|, gradient 0 (not NaN) at q1 = ±q2
     return 2.0 * jnp.arctan2(v, jnp.abs(rel[..., 0]))
 
 
