@@ -50,6 +50,12 @@ def braking_speed(d: Array, a: float, dt: float) -> Array:
     return (m - 1.0) * a * dt + r
 
 
+def last_finite(landmarks: Array, length: Array) -> Array:
+    """Index of the last sample of ``landmarks`` (L, 12) before ``length`` with every entry finite; −1 if none."""
+    idx = jnp.arange(landmarks.shape[0])
+    return jnp.max(jnp.where(jnp.all(jnp.isfinite(landmarks), -1) & (idx < length), idx, -1))
+
+
 @dataclasses.dataclass(frozen=True)
 class ControllerConfig:
     """Static controller settings.
@@ -562,8 +568,7 @@ class Controller:
             raise ValueError(f"length must lie in [0, landmarks.shape[0] = {L}], got {int(length)}")
         arrive = sample_schedule(cfg, n, max(L, int(np.ceil(duration / cfg.sensor_dt)) + 1))
         s0 = self.init(q0, R, tcam, speed_gate, model_params, settle)
-        idx = jnp.arange(L)
-        last = jnp.max(jnp.where(jnp.all(jnp.isfinite(landmarks), -1) & (idx < length), idx, -1))  # −1: none
+        last = last_finite(landmarks, length)
 
         def body(s, xs):
             k, i = xs

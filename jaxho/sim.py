@@ -111,9 +111,7 @@ def metrics(cfg: SimConfig, out: dict, grasp: Array, t_stop: Array, box_width: A
 def last_observation(landmarks: Array, length: Array) -> Array:
     """The last sample of ``landmarks`` (L, 12) before ``length`` with every entry finite (a dropout at the end
     is skipped, as the controller's gate skips it); the sample at ``length − 1`` if none is. → (12,)"""
-    idx = jnp.arange(landmarks.shape[0])
-    ok = jnp.all(jnp.isfinite(landmarks), -1) & (idx < length)
-    k = jnp.max(jnp.where(ok, idx, -1))
+    k = control.last_finite(landmarks, length)
     return landmarks[jnp.where(k >= 0, k, jnp.maximum(length - 1, 0))]
 
 
