@@ -25,6 +25,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from jaxho import quat
+from jaxho._checks import check_last
 
 Array = jnp.ndarray
 
@@ -39,20 +40,14 @@ def quat_sqrt(r: Array) -> Array:
     return quat.normalize(r + one)
 
 
-def _pose(x, name: str) -> Array:
-    x = jnp.asarray(x)
-    if x.ndim == 0 or x.shape[-1] != 7:
-        raise ValueError(f"{name} must have shape (..., 7) (position, then quaternion w, x, y, z), got {x.shape}")
-    return x
-
-
 def absolute_relative(pose_1: Array, pose_2: Array) -> tuple[Array, Array, Array, Array]:
     """Eq. 2: per-arm poses ``(*batch, 7)`` → (abs_pos (*b, 3), abs_quat (*b, 4), rel_pos (*b, 3), rel_quat (*b, 4)).
 
     Quaternions are renormalised. ``abs_quat`` has the sign of q_1 ∗ s (s with w ≥ 0); ``rel_quat = q̄_1 ∗ q_2``
     keeps the sign of the inputs, so :func:`per_arm` inverts this map exactly.
     """
-    pose_1, pose_2 = _pose(pose_1, "pose_1"), _pose(pose_2, "pose_2")
+    what = " (position, then quaternion w, x, y, z)"
+    pose_1, pose_2 = check_last("pose_1", pose_1, 7, what), check_last("pose_2", pose_2, 7, what)
     y1, q1 = pose_1[..., :3], quat.normalize(pose_1[..., 3:])
     y2, q2 = pose_2[..., :3], quat.normalize(pose_2[..., 3:])
     rel_quat = quat.mul(quat.conj(q1), q2)

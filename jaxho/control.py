@@ -33,6 +33,7 @@ import numpy as np
 from flax import struct
 
 from jaxho import bimanual, dmp, ik, kinematics, packing, quat
+from jaxho._checks import check_finite
 from jaxho.data import targets as tg
 
 Array = jnp.ndarray
@@ -329,8 +330,7 @@ class Controller:
                 continue
             if jnp.shape(v) != shape:
                 raise ValueError(f"{name} must have shape {shape}, got {jnp.shape(v)}")
-            if not isinstance(v, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(v))):
-                raise ValueError(f"{name} contains NaN or inf")
+            check_finite(name, v)
         q_grip, _, ap, rp = self.reference(q0)
         dtype = q0.dtype
         d0 = jnp.linalg.norm(rp)

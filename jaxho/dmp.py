@@ -38,6 +38,7 @@ import numpy as np
 from flax import struct
 
 from jaxho import _quat_soa as qs
+from jaxho._checks import check_finite as _check_finite, is_concrete as _concrete
 from jaxho import quat
 
 Array = jnp.ndarray
@@ -234,15 +235,6 @@ class Schedule:
 # ----------------------------------------------------------------------------------------------------------
 # Validation (Python boundary)
 # ----------------------------------------------------------------------------------------------------------
-def _concrete(x) -> bool:
-    return not isinstance(x, jax.core.Tracer)
-
-
-def _check_finite(name: str, x) -> None:
-    if _concrete(x) and not np.all(np.isfinite(np.asarray(x))):
-        raise ValueError(f"{name} contains NaN or inf")
-
-
 def _check_shape(name: str, x, tail: tuple[int, ...]) -> None:
     shape = jnp.shape(x)
     if len(shape) < len(tail) or tuple(shape[len(shape) - len(tail):]) != tail:

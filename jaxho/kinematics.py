@@ -31,6 +31,7 @@ import numpy as np
 from jaxho._mjx import mjx
 
 from jaxho import quat
+from jaxho._checks import check_finite
 from jaxho.robots import Robot
 
 Array = jnp.ndarray
@@ -45,8 +46,7 @@ def _batched(robot: Robot, fn, q: Array):
     q = jnp.asarray(q)
     if q.ndim == 0 or q.shape[-1] != robot.nq:
         raise ValueError(f"q: expected shape (..., {robot.nq}) for {robot.name}, got {q.shape}")
-    if not isinstance(q, jax.core.Tracer) and not bool(np.all(np.isfinite(np.asarray(q)))):
-        raise ValueError("q contains NaN or inf")
+    check_finite("q", q)
     if q.ndim == 1:
         return fn(q)
     batch = q.shape[:-1]

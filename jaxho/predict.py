@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import json
 import math
-import zipfile
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -45,6 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxho import models as _models
+from jaxho._checks import read_npz
 from jaxho.models import transformer as _transformer
 
 FORMAT = "jaxho-handover-predictor-v1"
@@ -604,11 +604,7 @@ def load_predictor(path: str | Path) -> HandoverPredictor:
     if model_config["n_in"] != nf or model_config["n_out"] < HEADS[features.head]:
         raise ValueError(f"path: model config must have n_in={nf} and n_out >= {HEADS[features.head]} "
                          f"(head {features.head!r}), got n_in={model_config['n_in']}, n_out={model_config['n_out']}")
-    try:
-        with np.load(par_path, allow_pickle=False) as d:
-            flat = {k: np.asarray(d[k], np.float32) for k in d.files}
-    except (OSError, EOFError, zipfile.BadZipFile, ValueError, TypeError, AttributeError) as e:
-        raise ValueError(f"path: cannot read {par_path} ({type(e).__name__}: {e})") from e
+    flat = {k: np.asarray(v, np.float32) for k, v in read_npz(par_path, "path").items()}
     bad = [k for k, v in flat.items() if not np.all(np.isfinite(v))]
     if bad:
         raise ValueError(f"path: {par_path} holds NaN or inf parameters: {bad[:5]}")

@@ -16,17 +16,11 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from jaxho._checks import check_last
+
 Array = jnp.ndarray
 
 _EPS = 1e-12
-
-
-def _as(x, name: str, n: int) -> Array:
-    """``x`` as an array whose last axis has length ``n`` (lists and NumPy arrays accepted); static check only."""
-    x = jnp.asarray(x)
-    if x.ndim == 0 or x.shape[-1] != n:
-        raise ValueError(f"{name} must have shape (..., {n}), got {x.shape}")
-    return x
 
 
 def identity(shape: tuple[int, ...] = (), dtype=None) -> Array:
@@ -37,7 +31,7 @@ def identity(shape: tuple[int, ...] = (), dtype=None) -> Array:
 
 def mul(a: Array, b: Array) -> Array:
     """Hamilton product ``a * b``; ``(*batch, 4) x (*batch, 4) -> (*batch, 4)``."""
-    a, b = _as(a, "a", 4), _as(b, "b", 4)
+    a, b = check_last("a", a, 4), check_last("b", b, 4)
     aw, ax, ay, az = jnp.moveaxis(a, -1, 0)
     bw, bx, by, bz = jnp.moveaxis(b, -1, 0)
     return jnp.stack(
@@ -53,7 +47,7 @@ def mul(a: Array, b: Array) -> Array:
 
 def conj(q: Array) -> Array:
     """Conjugate ``q̄`` (the inverse of a unit quaternion); ``(*batch, 4)``."""
-    q = _as(q, "q", 4)
+    q = check_last("q", q, 4)
     return q * jnp.array([1.0, -1.0, -1.0, -1.0], dtype=q.dtype)
 
 
@@ -67,7 +61,7 @@ def _safe_norm(v: Array, axis: int = -1, keepdims: bool = False) -> tuple[Array,
 
 def normalize(q: Array) -> Array:
     """Unit-norm copy of ``q`` (identity where ``q`` is zero); ``(*batch, 4)``."""
-    q = _as(q, "q", 4)
+    q = check_last("q", q, 4)
     n, small = _safe_norm(q, keepdims=True)
     return jnp.where(small, identity(q.shape[:-1], q.dtype), q / jnp.where(small, 1.0, n))
 
@@ -82,7 +76,7 @@ def log(q: Array) -> Array:
 
     φ ∈ [0, π]. Near the identity ``log ≈ v`` (the vector part); at φ = π the result has norm π.
     """
-    q = _as(q, "q", 4)
+    q = check_last("q", q, 4)
     w = q[..., 0]
     v = q[..., 1:]
     vn, tiny = _safe_norm(v)
@@ -97,7 +91,7 @@ def log(q: Array) -> Array:
 
 def exp(v: Array) -> Array:
     """Inverse of :func:`log`: ``(*batch, 3) -> (*batch, 4)``, ``(cos |v|, v/|v| sin |v|)``."""
-    v = _as(v, "v", 3)
+    v = check_last("v", v, 3)
     n, small = _safe_norm(v)
     safe_n = jnp.where(small, 1.0, n)
     sinc = jnp.where(small, 1.0 - n * n / 6.0, jnp.sin(safe_n) / safe_n)
@@ -141,7 +135,7 @@ def slerp(q0: Array, q1: Array, t: Array) -> Array:
     ``slerp(q0, q1, 0) = q0``, ``slerp(q0, q1, 1) = ±q1`` (the representative nearest ``q0``), constant
     angular speed in ``t``.
     """
-    q0, q1, t = _as(q0, "q0", 4), _as(q1, "q1", 4), jnp.asarray(t)
+    q0, q1, t = check_last("q0", q0, 4), check_last("q1", q1, 4), jnp.asarray(t)
     d = jnp.sum(q0 * q1, axis=-1, keepdims=True)
     q1 = jnp.where(d < 0, -q1, q1)
     rel = log(mul(q1, conj(q0)))

@@ -34,6 +34,7 @@ import optax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from jaxho import models
+from jaxho._checks import read_npz
 from jaxho.checkpoint import CheckpointError, load_model, open_manager, restore_latest, save_model
 
 __all__ = [
@@ -664,20 +665,6 @@ def _json_arg(text: str | None) -> dict:
     return out
 
 
-def _load_npz(path: str) -> dict:
-    """The arrays of an npz file; a missing, unreadable or non-npz file → ValueError naming it."""
-    import zipfile
-
-    try:
-        z = np.load(path, allow_pickle=False)
-        if not hasattr(z, "files"):
-            raise ValueError("a single .npy array, not an .npz archive")
-        with z:
-            return {k: z[k] for k in z.files}
-    except (OSError, EOFError, zipfile.BadZipFile, ValueError) as e:
-        raise ValueError(f"--data: cannot read {path} as an .npz file ({type(e).__name__}: {e})") from e
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="jaxho train", description="Train a handover prediction network (Eq. 14).")
     p.add_argument("--data", required=True,
@@ -703,7 +690,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        arrays = _load_npz(args.data)
+        arrays = read_npz(args.data, "--data")
         for k in ("x", "y"):
             if k not in arrays:
                 raise ValueError(f"--data: {args.data} has no array {k!r} (it has {sorted(arrays)})")

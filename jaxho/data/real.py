@@ -29,12 +29,13 @@ import io
 import math
 import pickle
 import re
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
+
+from jaxho._checks import read_npz
 
 SOURCE_RATE_HZ = 30.0
 STRIDE = 2  # 30 Hz -> 15 Hz
@@ -215,12 +216,7 @@ def load_motions(path: str | Path) -> Motions:
     if path.suffix != ".npz":
         raise ValueError(f"path: expected a .npz file or a folder of .pkl files, got {path}")
     needed = ("giver", "receiver", "object_pos", "object_quat", "offsets", "names")
-    try:
-        with np.load(path, allow_pickle=False) as d:
-            files = list(d.files)
-            arrays = {k: d[k] for k in needed + ("rate_hz",) if k in files}
-    except (OSError, EOFError, zipfile.BadZipFile, ValueError, AttributeError, TypeError) as e:  # truncated, not a zip
-        raise ValueError(f"path: cannot read {path} as an .npz archive ({type(e).__name__}: {e})") from e
+    arrays = read_npz(path, "path")
     missing = [k for k in needed if k not in arrays]
     if missing:
         raise ValueError(f"path: {path} lacks arrays {missing}")

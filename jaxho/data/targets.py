@@ -40,6 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxho import dmp, quat, trajectory
+from jaxho._checks import check_finite, check_last
 
 __all__ = [
     "RobotInit", "ROBOT_INIT", "TargetConfig", "Layout", "absolute_layout", "separate_layout",
@@ -188,13 +189,6 @@ class AbsoluteTarget:
     s: jax.Array
 
 
-def _check_last(name: str, v, m: int) -> jax.Array:
-    v = jnp.asarray(v)
-    if v.ndim < 1 or v.shape[-1] != m:
-        raise ValueError(f"{name} must have shape (..., {m}), got {v.shape}")
-    return v
-
-
 def _check_n_basis(n) -> int:
     if isinstance(n, bool) or int(n) != n or n < 2:
         raise ValueError(f"n_basis must be an integer >= 2, got {n!r}")
@@ -235,7 +229,7 @@ def decode_absolute(v: jax.Array, n_basis: int | None = None) -> AbsoluteTarget:
     if v.ndim < 1:
         raise ValueError(f"v must have shape (..., 3 n_basis + 9), got {v.shape}")
     n = _n_basis_from(v.shape[-1], 3, 9, "v") if n_basis is None else _check_n_basis(n_basis)
-    v = _check_last("v", v, 3 * n + 9)
+    v = check_last("v", v, 3 * n + 9)
     return AbsoluteTarget(dmp=_decode_dmp(v[..., :-2], n), beta=v[..., -2], s=v[..., -1])
 
 
@@ -253,7 +247,7 @@ def decode_separate(v: jax.Array, n_basis: int | None = None) -> dmp.PositionDMP
     if v.ndim < 1:
         raise ValueError(f"v must have shape (..., 2 (3 n_basis + 7)), got {v.shape}")
     n = _n_basis_from(v.shape[-1], 6, 14, "v") if n_basis is None else _check_n_basis(n_basis)
-    v = _check_last("v", v, 2 * (3 * n + 7))
+    v = check_last("v", v, 2 * (3 * n + 7))
     return _decode_dmp(v.reshape(v.shape[:-1] + (2, 3 * n + 7)), n)
 
 
@@ -337,8 +331,7 @@ def _check_inputs(final_hands, tau):
         t = np.asarray(tau)
         if not (np.all(np.isfinite(t)) and np.all(t > 0)):
             raise ValueError("tau must be finite and > 0")
-    if not isinstance(final_hands, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(final_hands))):
-        raise ValueError("final_hands contains NaN or inf")
+    check_finite("final_hands", final_hands)
     if not jnp.issubdtype(final_hands.dtype, jnp.floating):
         final_hands = final_hands.astype(jnp.result_type(float))
     return final_hands, tau.astype(final_hands.dtype)
@@ -439,7 +432,7 @@ def make_targets(cfg: TargetConfig, values: jax.Array, kind: str, mask: jax.Arra
     if kind not in ("absolute", "separate"):
         raise ValueError(f"kind must be 'absolute' or 'separate', got {kind!r}")
     layout = absolute_layout(cfg.dmp.n_basis) if kind == "absolute" else separate_layout(cfg.dmp.n_basis)
-    values = _check_last("values", values, layout.size)
+    values = check_last("values", values, layout.size)
     mean, std = statistics(values, mask)
     return Targets(values=values, mean=mean, std=std, weights=jnp.asarray(loss_weights(cfg, layout), values.dtype),
                    layout=layout, kind=kind)
