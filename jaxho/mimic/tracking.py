@@ -132,10 +132,12 @@ def device_poses(frames: human.Frames) -> Devices:
     :func:`q_ref`.
     """
     pos, R = _device_poses_raw(frames)
-    q = quat.from_matrix(R)
-    ref = jnp.asarray(q_ref(), q.dtype)
-    q = jnp.where(jnp.sum(q * ref, -1, keepdims=True) < 0, -q, q)
-    return Devices(pos=pos, quat=q)
+    return Devices(pos=pos, quat=_ref_hemisphere(quat.from_matrix(R)))
+
+
+def _ref_hemisphere(q: jax.Array) -> jax.Array:
+    """Device quaternions (*batch, 4, 4), each flipped into the hemisphere of its :func:`q_ref`."""
+    return jnp.where(jnp.sum(q * jnp.asarray(q_ref(), q.dtype), -1, keepdims=True) < 0, -q, q)
 
 
 def to_input(dev: Devices) -> jax.Array:
@@ -148,9 +150,9 @@ def reference_hemisphere(x: jax.Array) -> jax.Array:
     """28-vectors (*batch, 28) with each device quaternion flipped into the hemisphere of :func:`q_ref` (the
     convention of :func:`device_poses`): q and −q are one orientation, and raw tracker quaternions may come
     with either sign. Unchanged for inputs already in the convention."""
-    q = x[..., 12:].reshape(x.shape[:-1] + (4, 4))
-    q = jnp.where(jnp.sum(q * jnp.asarray(q_ref(), x.dtype), -1, keepdims=True) < 0, -q, q)
-    return jnp.concatenate([x[..., :12], q.reshape(x.shape[:-1] + (16,))], -1)
+    k = SLICES["Q_R"].start  # the four quaternions follow the four positions
+    q = _ref_hemisphere(x[..., k:].reshape(x.shape[:-1] + (4, 4)))
+    return jnp.concatenate([x[..., :k], q.reshape(x.shape[:-1] + (16,))], -1)
 
 
 def split_input(x: jax.Array) -> dict[str, jax.Array]:
