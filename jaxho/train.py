@@ -620,17 +620,15 @@ def fit(
                     manager.save(done, args=ocp.args.StandardSave(state), force=True)
                     saved = done
         except KeyboardInterrupt:  # Ctrl-C: keep what was trained since the last periodic checkpoint
-            bar.close()
             if int(state.step) > saved:
-                manager.save(int(state.step), args=ocp.args.StandardSave(state), force=True)
-            manager.wait_until_finished()
-            manager.close()
+                manager.save(int(state.step), args=ocp.args.StandardSave(state), force=True)  # written in finally
             print(f"\njaxho.train: interrupted at step {int(state.step)}; checkpoint saved in {run_dir / 'checkpoints'}, "
                   "run the same command again to resume", file=sys.stderr)
             raise
-    bar.close()
-    manager.wait_until_finished()
-    manager.close()
+        finally:  # every way out of the loop: the progress line ends, pending saves are written
+            bar.close()
+            manager.wait_until_finished()
+            manager.close()
     save_model(run_dir / "model", state.params, mcfg,
                extra={"train": cfg.to_dict(), "steps": int(state.step),
                       "final_loss": history[-1]["loss"] if history else _last_loss(log_path)})
