@@ -240,6 +240,30 @@ def test_config_validation_names_field(field, value):
         sensor.SensorConfig(**{field: value})
 
 
+@pytest.mark.parametrize("field,value", [
+    ("dropout_nan", "no"), ("dropout_nan", 2), ("rate_hz", "30"), ("rate_hz", True), ("sigma_gain", None),
+    ("empty_start_max", 2.5), ("empty_start_max", float("inf")), ("glitch_frames", (True, True)),
+    ("dropout_frames", ("a", "b")), ("lost_jump", ("a", 1.0)),
+])
+def test_config_validation_of_types(field, value):
+    """Booleans must be bools, numbers numbers (a truthy string or True for 1 used to pass or raise TypeError)."""
+    with pytest.raises(ValueError, match=field):
+        sensor.SensorConfig(**{field: value})
+
+
+def test_config_accepts_numpy_scalars():
+    cfg = sensor.SensorConfig(rate_hz=np.float32(30.0), empty_start_max=np.int64(1), dropout_nan=np.bool_(False))
+    assert hash(cfg) == hash(cfg) and not cfg.dropout_nan
+
+
+@pytest.mark.parametrize("T", [0, 1])
+def test_observe_needs_two_frames(T):
+    with pytest.raises(ValueError, match="wrists.*2 frames"):
+        sensor.observe(jax.random.key(0), QUIET, jnp.ones((T, 2, 3)), jnp.zeros((T, 2, 3)))
+    with pytest.raises(ValueError, match="x must"):
+        sensor.keypoint_speed(jnp.ones((T, 2, 3)), 30.0)
+
+
 def test_observe_validates_shapes():
     with pytest.raises(ValueError, match="wrists"):
         sensor.observe(jax.random.key(0), QUIET, jnp.zeros((5, 3)), jnp.zeros((5, 3)))

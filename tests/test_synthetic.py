@@ -165,6 +165,8 @@ def test_tilt_option():
 @pytest.mark.parametrize("kwargs,name", [
     (dict(max_len=10), "max_len"), (dict(box_width=(0.5, 0.2)), "box_width"), (dict(capture_hz=7.0), "capture_hz"),
     (dict(stop_speed=0.0), "stop_speed"), (dict(via_time=(0.0, 0.5)), "via_time"), (dict(sensor=1), "sensor"),
+    (dict(max_len=56.0), "max_len"), (dict(capture_hz="15"), "capture_hz"), (dict(start_bearing=None), "start_bearing"),
+    (dict(camera_aim=("a", 0.0, 1.0)), "camera_aim"), (dict(goal_x=(True, 1.0)), "goal_x"),
 ])
 def test_config_validation(kwargs, name):
     with pytest.raises(ValueError, match=name):
