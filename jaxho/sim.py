@@ -76,14 +76,23 @@ def simulate(ctrl: control.Controller, q0: Array, landmarks: Array, length: Arra
     return ctrl.run(q0, landmarks, length, R, t, duration)
 
 
+#: Fewest ticks :func:`metrics` can score: the joint jerk is a third difference of q.
+_MIN_TICKS = 4
+
+
 def metrics(cfg: SimConfig, out: dict, grasp: Array, t_stop: Array, box_width: Array, dt: float) -> dict:
     """Scores of one run (vmappable): out from :func:`simulate`, grasp (2, 7), t_stop (), box_width ().
 
     Returns pos_err (2,) and rot_err (2,) at the stop, success (bool), t_ready − t_stop (s; +inf if never),
     clear (whenever the grippers' midpoint came within ``near_box`` of the grasp midpoint before ready, they
     were wider apart than the box), peak joint velocity (rad/s), peak and RMS
-    joint jerk (rad/s³), number of switches.
+    joint jerk (rad/s³), number of switches. A run needs n >= 4 ticks (the jerk is a third difference of q);
+    fewer → ValueError (shapes are static, so this holds under vmap and jit too).
     """
+    for k in ("ee", "t", "q", "n_switches"):
+        if jnp.ndim(out[k]) < 1 or jnp.shape(out[k])[0] < _MIN_TICKS:
+            raise ValueError(f"out[{k!r}] must have at least {_MIN_TICKS} ticks (the jerk is a third difference), "
+                             f"got shape {jnp.shape(out[k])}")
     ee = out["ee"]  # (n, 2, 7)
     t = out["t"]
     pe = jnp.linalg.norm(ee[..., :3] - grasp[:, :3], axis=-1)  # (n, 2)

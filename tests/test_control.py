@@ -303,6 +303,15 @@ def test_metrics_on_a_perfect_and_a_late_run():
         assert bool(m["clear"])
 
 
+@pytest.mark.parametrize("n", [0, 3])
+def test_metrics_need_four_ticks(n):
+    """An empty (or 3-tick) run has no jerk: a clear error instead of a reduction over an empty array."""
+    out = {"ee": jnp.zeros((n, 2, 7)), "t": jnp.zeros(n), "q": jnp.zeros((n, 15)),
+           "n_switches": jnp.zeros(n, jnp.int32)}
+    with pytest.raises(ValueError, match="at least 4 ticks"):
+        sim.metrics(sim.SimConfig(), out, jnp.zeros((2, 7)), jnp.asarray(0.5), jnp.asarray(0.3), 0.01)
+
+
 def test_separate_arm_mode_with_oracle_reaches_grasp(setup):
     """Mode 'separate' (Eqs. 12-13, 164 outputs): two arm DMPs end on the abs/rel oracle's grasp poses, here from
     arm goals 8 cm off that settling corrects (the settled goals go through the same decoding as predictions)."""
