@@ -20,6 +20,7 @@ N motions, S shares, T padded frames, m outputs, K = n_steps + 1 trajectory samp
 from __future__ import annotations
 
 import math
+import warnings
 
 import flax.struct
 import jax
@@ -28,6 +29,7 @@ import numpy as np
 
 from jaxho import dmp as dmp_lib
 from jaxho import trajectory
+from jaxho._checks import check_finite, is_concrete
 from jaxho.data import targets as targets_lib
 from jaxho.data.batching import SHARES, share_lengths
 
@@ -122,18 +124,43 @@ def summarize_separate(cfg: targets_lib.TargetConfig, ecfg: EvalConfig, v: jax.A
     return _batched(one, v, m)
 
 
-def truth_summary(cfg: targets_lib.TargetConfig, ecfg: EvalConfig, v_abs: jax.Array) -> tuple[Summary, jax.Array]:
-    """Ground truth from true D_a vectors (*batch, 3N + 9): (Summary with the exact minimum-jerk trajectory
-    from start to goal over τ, mask (*batch, K) of samples with t ≤ τ)."""
+def _check_truth_tau(name: str, ecfg: EvalConfig, tau: jax.Array) -> None:
+    """Concrete true τ (*batch,) must be finite and positive (ValueError naming ``name``); one longer than the
+    horizon ``n_steps · dt`` warns: the trajectory error then ignores the motion's tail."""
+    if not is_concrete(tau) or tau.size == 0:
+        return
+    check_finite(f"{name}'s true tau", tau)
+    tau = np.asarray(tau, np.float64)
+    if not np.all(tau > 0):
+        raise ValueError(f"{name}: the true tau must be positive, got {tau[tau <= 0][:5].tolist()}")
+    horizon = ecfg.n_steps * ecfg.dt
+    if tau.max() > horizon + 1e-6:
+        warnings.warn(f"{name}: the longest true tau ({tau.max():.3f} s) exceeds the evaluation horizon "
+                      f"EvalConfig.n_steps * dt = {ecfg.n_steps} * {ecfg.dt} = {horizon:.3f} s: the trajectory error "
+                      f"ignores the motion after it; raise EvalConfig.n_steps to cover it", stacklevel=4)
+
+
+def _truth(cfg: targets_lib.TargetConfig, ecfg: EvalConfig, v_abs: jax.Array, name: str) -> tuple[Summary, jax.Array]:
+    """:func:`truth_summary` with the argument's name for the messages."""
     m = 3 * cfg.dmp.n_basis + 9
-    v_abs = _check_m("v_abs", v_abs, m)
+    v_abs = _check_m(name, v_abs, m)
     t = targets_lib.decode_absolute(v_abs, cfg.dmp.n_basis)
+    _check_truth_tau(name, ecfg, t.dmp.tau)
     times = jnp.arange(ecfg.n_steps + 1, dtype=v_abs.dtype) * ecfg.dt  # (K,)
     tau = t.dmp.tau[..., None]  # (*batch, 1)
     s = trajectory.minimum_jerk_profile(jnp.clip(times / tau, 0.0, 1.0))[..., None]  # (*batch, K, 1)
     traj = t.dmp.start[..., None, :] + (t.dmp.goal - t.dmp.start)[..., None, :] * s
     mask = times <= tau + 1e-6
     return Summary(traj=traj, goal=t.dmp.goal, beta=t.beta, s=t.s), mask
+
+
+def truth_summary(cfg: targets_lib.TargetConfig, ecfg: EvalConfig, v_abs: jax.Array) -> tuple[Summary, jax.Array]:
+    """Ground truth from true D_a vectors (*batch, 3N + 9): (Summary with the exact minimum-jerk trajectory
+    from start to goal over τ, mask (*batch, K) of samples with t ≤ τ).
+
+    When concrete, every true τ must be positive and finite (else ValueError); a τ beyond the horizon
+    ``ecfg.n_steps · ecfg.dt`` warns (its samples after the horizon do not count: raise ``n_steps``)."""
+    return _truth(cfg, ecfg, v_abs, "v_abs")
 
 
 def errors(pred: Summary, truth: Summary, mask: jax.Array) -> dict[str, jax.Array]:
@@ -168,15 +195,16 @@ def evaluate(cfg: targets_lib.TargetConfig, ecfg: EvalConfig, pred: jax.Array, t
     """Errors of un-standardised predictions ``pred`` (*batch, m) of ``kind`` "absolute" (m = 84) or
     "separate" (m = 164) against the true D_a vectors ``truth_abs`` (broadcastable to (*batch, 84)).
 
-    E.g. pred (N, S, m) from :func:`prefix_outputs` and truth_abs (N, 1, 84) → four (N, S) arrays.
+    E.g. pred (N, S, m) from :func:`prefix_outputs` and truth_abs (N, 1, 84) → four (N, S) arrays. The true τ
+    are checked as in :func:`truth_summary`.
     """
     if kind not in ("absolute", "separate"):
         raise ValueError(f"kind must be 'absolute' or 'separate', got {kind!r}")
     pred = _check_m("pred", pred, 3 * cfg.dmp.n_basis + 9 if kind == "absolute" else 2 * (3 * cfg.dmp.n_basis + 7))
     truth_abs = _check_m("truth_abs", truth_abs, 3 * cfg.dmp.n_basis + 9)
+    t, mask = _truth(cfg, ecfg, truth_abs, "truth_abs")
     summ = summarize_absolute if kind == "absolute" else summarize_separate
     p = summ(cfg, ecfg, pred)
-    t, mask = truth_summary(cfg, ecfg, truth_abs)
     try:
         jnp.broadcast_shapes(p.goal.shape, t.goal.shape)
     except ValueError as e:

@@ -1,6 +1,7 @@
 """Fig. 3 metrics: perfect predictions, known offsets, separate → absolute consistency, share gathering."""
 
 import math
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -131,6 +132,34 @@ def test_float64():
         e = jax.jit(lambda p: ev.evaluate(CFG, ECFG, p, p, "absolute"))(va)
         assert e["trajectory"].dtype == jnp.float64
         assert float(e["goal"].max()) == 0.0 and float(e["trajectory"].max()) < 5e-3
+
+
+def _with_tau(va, tau):
+    """D_a vectors va (N, 84) with their τ (the entry before β and s) replaced."""
+    return va.at[:, -3].set(tau)
+
+
+def test_true_tau_must_be_positive_and_finite(data):
+    _, tau, va, _ = data
+    np.testing.assert_allclose(T.decode_absolute(va, CFG.dmp.n_basis).dmp.tau, tau, rtol=1e-6)  # τ's slot
+    for bad in (0.0, -1.0, np.nan):
+        with pytest.raises(ValueError, match="truth_abs"):
+            ev.evaluate(CFG, ECFG, va, _with_tau(va, bad), "absolute")
+        with pytest.raises(ValueError, match="v_abs"):
+            ev.truth_summary(CFG, ECFG, _with_tau(va, bad))
+    jax.jit(lambda v: ev.truth_summary(CFG, ECFG, v))(_with_tau(va, 0.0))  # traced: not checked
+
+
+def test_tau_beyond_the_horizon_warns(data):
+    _, _, va, _ = data
+    long = _with_tau(va, ECFG.n_steps * ECFG.dt + 0.1)  # 2.6 s against a 2.5 s horizon
+    with pytest.warns(UserWarning, match=r"2\.600 s.*n_steps") as rec:
+        s_warn, m_warn = ev.truth_summary(CFG, ECFG, long)
+    assert rec[0].filename == __file__  # points at the caller
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        s_ok, m_ok = ev.truth_summary(CFG, ECFG, va)  # within the horizon: silent
+    assert m_warn.shape == m_ok.shape
 
 
 def test_bad_input(data):
