@@ -15,7 +15,10 @@ Task metrics (Table 3) on an end-effector path p (T, 3) sampled every dt: start-
 time the speed exceeds ``v_start``), end-mission time Et (the time after which the speed stays below
 ``v_stop``), travel time Tt = Et − St and travel distance Td (path length between St and Et).
 
-All functions are pure jnp and accept leading batch dimensions where shapes say so.
+:func:`position_error`, :func:`quat_distance`, :func:`quaternion_error` and :func:`angle` are pure jnp
+(jittable, vmappable) and accept leading batch dimensions where shapes say so. :func:`task_metrics` and
+:func:`summary` are host-side reporting functions: task_metrics computes in NumPy (float64) and both return
+Python floats, so neither can be jitted or vmapped.
 """
 
 from __future__ import annotations
@@ -68,7 +71,8 @@ def angle(q1: jax.Array, q2: jax.Array) -> jax.Array:
 
 def task_metrics(p: jax.Array, dt: float, v_start: float = 0.05, v_stop: float = 0.05,
                  min_duration: float = 0.1) -> dict:
-    """Table 3 for one path p (T, 3): dict St, Et, Tt (s) and Td (m), as numpy floats (times from sample 0).
+    """Table 3 for one path p (T, 3): dict St, Et, Tt (s) and Td (m), as Python floats (times from sample 0).
+    Host-side NumPy (float64), not jittable: call it on concrete arrays.
 
     Speeds are central differences of p; moving means faster than the threshold for at least
     ``min_duration`` s in a row (so single jitter spikes do not start a mission). The path is not smoothed:

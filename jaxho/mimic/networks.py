@@ -18,6 +18,11 @@ the training data, so parameters work in natural units at the boundary (m, rad, 
 Parameters are ``flax.struct`` pytrees (:class:`RNNParams`, :class:`ANNParams`, :class:`Mapping`); the layer
 sizes live in a static :class:`NetConfig`. The recurrence uses :func:`jaxho.models.lstm_layer` (one fused
 gate matmul per step, hand-written backward pass). Everything is pure and un-jitted.
+
+Dtype: a network computes in its parameters' dtype (:attr:`NetConfig.dtype`, float32 by default and in the
+shipped mapping): inputs are cast to it, and :func:`apply`, :func:`predict`, :func:`stream_init` and
+:func:`stream_step` return joint targets of that dtype, also under ``jax_enable_x64`` with float64 inputs. For
+float64 targets train the networks with ``dtype="float64"``.
 """
 
 from __future__ import annotations
@@ -171,7 +176,7 @@ def apply_normalized(cfg: NetConfig, params, x: jax.Array) -> jax.Array:
 
 
 def apply(cfg: NetConfig, params, x: jax.Array) -> jax.Array:
-    """Output in natural units; shapes as :func:`apply_normalized`."""
+    """Output in natural units, in the parameters' dtype (x is cast to it); shapes as :func:`apply_normalized`."""
     return params.y_scale.denorm(apply_normalized(cfg, params, x))
 
 
@@ -250,7 +255,8 @@ def predict(m: Mapping, x: jax.Array) -> jax.Array:
 
     Samples with NaN or inf (tracker dropouts) are replaced by the last good one (:func:`hold_last_good`), so a
     dropout never turns into a NaN joint target; quaternions of either sign are accepted. θ is the networks'
-    raw output: clip it to the robot's joint limits before commanding it (:func:`jaxho.mimic.demo.score` does)."""
+    raw output: clip it to the robot's joint limits before commanding it (:func:`jaxho.mimic.demo.score` does).
+    θ has the networks' parameter dtype, not x's (module docstring: Dtype)."""
     if m.arch not in ARCHS:
         raise ValueError(f"arch must be one of {sorted(ARCHS)}, got {m.arch!r}")
     x = hold_last_good(_check_x("x", x, 1))
@@ -319,7 +325,8 @@ def _stream(m: Mapping, state: StreamState, x_t, fill=False):
 
 def stream_step(m: Mapping, state: StreamState, x_t: jax.Array) -> tuple[StreamState, jax.Array]:
     """One tracking sample x_t (28,) → (new state, θ (7,)); equals the row of :func:`predict` at that time.
-    A sample with NaN or inf (a tracker dropout) is replaced by the last good one."""
+    A sample with NaN or inf (a tracker dropout) is replaced by the last good one. θ has the networks' parameter
+    dtype (module docstring: Dtype)."""
     x_t = _check_x("x_t", x_t, 0)
     x_t = jnp.where(jnp.all(jnp.isfinite(x_t)), x_t, state.last.astype(x_t.dtype))
     th, state = _stream(m, state, x_t)
