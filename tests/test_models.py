@@ -294,6 +294,22 @@ def test_bf16_matmul_lstm_close_to_float32(x):
     np.testing.assert_allclose(np.stack(ys, 1), y16, atol=1e-4 * float(jnp.abs(y32).max()) + 1e-5)
 
 
+@pytest.mark.parametrize("hoist", [False, True])
+def test_bfloat16_model_with_bf16_matmuls(x, hoist):
+    """dtype "bfloat16" with bf16 matmuls (the autocast-like setting): the scans' float32 gates must go back
+    into the bf16 carries (this raised a scan carry-type TypeError, forward and backward); values near float32."""
+    cfg = dict(LSTM_CFG, n_layers=2, wavefront=False, hoist=hoist)
+    m32, params = models.init(cfg, jax.random.key(0))
+    m16 = models.build(dict(cfg, dtype="bfloat16", matmul_dtype="bfloat16"))
+    y32, y16 = m32.apply(params, x), m16.apply(params, x)
+    assert y16.dtype == jnp.bfloat16
+    np.testing.assert_allclose(np.asarray(y16, np.float32), y32, atol=5e-2 * float(jnp.abs(y32).max()))
+    grad = lambda m: jax.grad(lambda p: jnp.sum(m.apply(p, x).astype(jnp.float32) ** 2))(params)
+    for a, b in zip(jax.tree.leaves(grad(m16)), jax.tree.leaves(grad(m32))):
+        assert a.dtype == b.dtype == jnp.float32  # parameters (and their gradients) stay float32
+        np.testing.assert_allclose(a, b, atol=1e-1 * float(jnp.abs(b).max()) + 1e-6)
+
+
 def test_dropout_only_when_training(x):
     cfg = dict(LSTM_CFG, dropout=0.5, n_layers=1)
     model, params = models.init(cfg, jax.random.key(0))

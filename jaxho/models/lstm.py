@@ -106,6 +106,7 @@ def _recurrence(w, b, xs, h0, c0, unroll, mm=None, keep=False, hoist=False):
         def body(carry, zx_t):
             h, c = carry
             h, c, act = _gates(zx_t + _ein("bh,hk->bk", h, w_h, mm), c)
+            h, c = h.astype(h0.dtype), c.astype(c0.dtype)  # float32 gates of bf16 matmuls → the carry's dtype
             return (h, c), ((h, c, act) if keep else h)
 
         _, out = jax.lax.scan(body, (h0, c0), zx, unroll=unroll)
@@ -115,6 +116,7 @@ def _recurrence(w, b, xs, h0, c0, unroll, mm=None, keep=False, hoist=False):
         h, c = carry
         z = _ein("bd,dk->bk", jnp.concatenate([x_t, h], axis=-1), w_mm, mm) + b
         h, c, act = _gates(z, c)
+        h, c = h.astype(h0.dtype), c.astype(c0.dtype)
         return (h, c), ((h, c, act) if keep else h)
 
     _, out = jax.lax.scan(body, (h0, c0), xs, unroll=unroll)
@@ -230,7 +232,8 @@ def _lstm_bwd(unroll, mm, hoist, res, d_hs):
             dh_out, act, c, cp = inp
             dz, dc = _dz(dh_out + dh_next, dc_next, act, c, cp, H)
             # stacked in the matmul dtype: the contractions below read it in that dtype anyway (half the bytes)
-            return (_ein("bk,kh->bh", dz, w_h_t, mm).astype(dh_next.dtype), dc), (dz if mm is None else dz.astype(mm))
+            return ((_ein("bk,kh->bh", dz, w_h_t, mm).astype(dh_next.dtype), dc.astype(dc_next.dtype)),
+                    (dz if mm is None else dz.astype(mm)))
 
         (dh0, dc0), dzs = jax.lax.scan(body_h, (zeros, zeros), (d_hs, acts, cs, c_prev), reverse=True, unroll=unroll)
         dw_x = _ein("tbd,tbk->dk", xs, dzs, mm)
@@ -258,7 +261,7 @@ def _lstm_bwd(unroll, mm, hoist, res, d_hs):
         dz, dc = _dz(dh_out + dh_next, dc_next, act, c, cp, H)
         dw = dw + dw_step(xh_t, dz)
         dxh = _ein("bk,kd->bd", dz, w_t, mm).astype(dh_next.dtype)  # (B, d + H)
-        return (dxh[:, d:], dc, dw), (dxh[:, :d], jnp.sum(dz, axis=0))
+        return (dxh[:, d:], dc.astype(dc_next.dtype), dw), (dxh[:, :d], jnp.sum(dz, axis=0))
 
     carry0 = (zeros, zeros, jnp.zeros(w.shape, jnp.result_type(w, jnp.float32)))
     (dh0, dc0, dw), (d_xs, d_bs) = jax.lax.scan(
