@@ -151,12 +151,14 @@ def weighted_loss(
     pred: (B, T, m) predictions after every sample; target: (B, m) (constant over the sequence) or (B, T, m);
     mask: (B, T) valid samples (None = all); gamma: (B, T) or (T,) frame weights (None = 1); alpha: (m,)
     per-output weights — the α_g, α_y, α_τ, α_s of Eq. 14 spread over their outputs, 1 on the basis weights,
-    for either layout (84 abs/rel outputs or 164 separate-arm outputs). Returns a scalar in pred's dtype.
+    for either layout (84 abs/rel outputs or 164 separate-arm outputs). Returns a scalar in pred's dtype, at
+    least float32: a bfloat16 model's predictions are scored in float32 (as mixed-precision training does).
     """
     if pred.ndim != 3:
         raise ValueError(f"pred must be (B, T, m), got shape {pred.shape}")
     B, T, m = pred.shape
-    dt = pred.dtype
+    dt = jnp.promote_types(pred.dtype, jnp.float32)
+    pred = pred.astype(dt)
     if target.shape == (B, m):
         target = target[:, None, :]
     elif target.shape != (B, T, m):

@@ -71,6 +71,18 @@ def test_weighted_loss_matches_eq14(m):
                                rtol=1e-5)
 
 
+def test_weighted_loss_of_bfloat16_predictions_in_float32():
+    """A bf16 model's predictions are scored in float32: the bf16 values exactly, not a bf16 sum of bf16
+    squares (which rounded the loss to 3 significant digits)."""
+    rng = np.random.default_rng(3)
+    pred = jnp.asarray(rng.normal(size=(64, T, 84)), jnp.bfloat16)
+    target = rng.normal(size=(64, 84)).astype(np.float32)
+    got = train.weighted_loss(pred, target)
+    assert got.dtype == jnp.float32
+    want = _numpy_eq14(np.asarray(pred, np.float64), target, np.ones((64, T), bool), np.ones((64, T)), np.ones(84))
+    np.testing.assert_allclose(got, want, rtol=1e-5)
+
+
 def test_weighted_loss_validates_shapes():
     pred = jnp.zeros((2, T, 4))
     with pytest.raises(ValueError, match="target"):
