@@ -45,7 +45,8 @@ def parse(argv=None):
     p.add_argument("--stream-transformer", type=int, default=0, metavar="N",
                    help="also stream the Fig. 2 transformer over N samples, cached against full passes (0: skip)")
     p.add_argument("--variants", default="jaxho_f32,jaxho_bf16,flax_rnn,torch_f32,torch_bf16",
-                   help="comma-separated subset of jaxho_f32, jaxho_bf16 (add _hoist or _perstep to force the "
+                   help="comma-separated subset of jaxho_f32, jaxho_bf16 (bf16 matmuls), jaxho_bf16all (the whole model in "
+                        "bfloat16 with bf16 matmuls, as PyTorch's autocast; parameters float32) (add _hoist or _perstep to force the "
                         "layer-after-layer LSTM schedule, _wave for the wavefront stack, _layers for layer after "
                         "layer with its per-backend schedule, _fused for the Pallas LSTM kernel; default per backend), flax_rnn, torch_f32, torch_bf16")
     p.add_argument("--unroll", type=lambda v: v if v == "auto" else int(v), default="auto",
@@ -133,7 +134,7 @@ def check_variant(variant: str) -> None:
     """Raise ValueError naming ``--variants`` for a name this benchmark does not know."""
     parts = variant.split("_")
     ok = variant in ("flax_rnn", "torch_f32", "torch_bf16") or (
-        parts[0] == "jaxho" and len(parts) in (2, 3) and parts[1] in ("f32", "bf16")
+        parts[0] == "jaxho" and len(parts) in (2, 3) and parts[1] in ("f32", "bf16", "bf16all")
         and (len(parts) == 2 or parts[2] in ("hoist", "perstep", "wave", "layers", "fused")))
     if not ok:
         raise ValueError(f"--variants: unknown variant {variant!r}")
@@ -148,13 +149,14 @@ def jax_train_step(variant: str, batch: dict, unroll: int):
     from jaxho import models, train
 
     opt = optax.adam(1e-3)
-    if variant.startswith("jaxho_"):  # jaxho_{f32|bf16}[_{hoist|perstep|wave|layers|fused}]: default is per backend
+    if variant.startswith("jaxho_"):  # jaxho_{f32|bf16|bf16all}[_{hoist|perstep|wave|layers|fused}]: default is per backend
         parts = variant.split("_")
         sched = parts[2] if len(parts) == 3 else "auto"
         hoist = sched == "hoist" if sched in ("hoist", "perstep") else "auto"
         wavefront = {"wave": True, "layers": False, "hoist": False, "perstep": False, "fused": False}.get(sched, "auto")
         cfg = {"kind": "lstm", "n_in": D_IN, "n_out": N_OUT, "hidden": HIDDEN, "n_layers": N_LAYERS,
-               "unroll": unroll, "matmul_dtype": "bfloat16" if parts[1] == "bf16" else None, "hoist": hoist,
+               "unroll": unroll, "matmul_dtype": None if parts[1] == "f32" else "bfloat16", "hoist": hoist,
+               "dtype": "bfloat16" if parts[1] == "bf16all" else "float32",
                "wavefront": wavefront, "fused": {"fused": True, "auto": "auto"}.get(sched, False)}
         model = models.build(cfg)
         step = train.make_train_step(model, opt)
