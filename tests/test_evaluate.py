@@ -77,7 +77,7 @@ def test_known_offsets_exact():
 def test_translated_dmp_gives_translation_error(data):
     """Shifting a D_a DMP's start and goal by δ translates its rollout: errors |δ| (up to the fit error)."""
     _, _, va, _ = data
-    delta = jnp.array([0.02, 0.05, -0.04])
+    delta = jnp.array([0.02, 0.05, -0.04], va.dtype)
     p = va.at[:, 0:3].add(delta).at[:, 3:6].add(delta)
     e = _EV(CFG, ECFG, p, va, "absolute")
     n = float(jnp.linalg.norm(delta))
