@@ -7,6 +7,7 @@ Faults, applied to the whole input sequence (frames 0..h) with a fixed seed per 
 - glitches: the handing arm displaced by a 10–34 cm jump for 1–6 frames (the ZED's figures in
   ``../shared/data/sensor_noise.md``) on the given share of frames;
 - the last observed frame of every prefix lost (the frame that matters most at 100 %).
+``--extrapolate-frames`` compares how long a lost keypoint continues at its last velocity before it holds.
 
 The shipped checkpoints were trained on all 800 motions of ``handovers_dev.npz``, so the clean row is in sample;
 what this measures is the change from it, not an out-of-sample error.
@@ -17,6 +18,7 @@ what this measures is the change from it, not an out-of-sample error.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -105,6 +107,9 @@ def main(argv=None):
                     help="shares of frames hit by dropouts")
     ap.add_argument("--glitch-shares", type=float, nargs="+", default=[0.005, 0.02, 0.05],
                     help="shares of frames hit by glitches (the ZED's giver: 0.1-0.6 %%)")
+    ap.add_argument("--extrapolate-frames", type=int, nargs="+", default=[0, 1, 3, 6],
+                    help="FeatureConfig.extrapolate_frames settings run side by side (0: a lost keypoint holds at "
+                         "once; the shipped default is jaxho.predict.EXTRAPOLATE_FRAMES)")
     ap.add_argument("--n", type=int, default=0, help="at most this many motions (0 = all)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=str(ROOT / "experiments" / "results" / "real_robustness.json"))
@@ -121,14 +126,19 @@ def main(argv=None):
     t0 = time.perf_counter()
     for name in args.predictors:
         path = Path(name) if Path(name).exists() else CHECKPOINTS / name
-        pred = predict.load_predictor(path)
-        rows = []
-        for j, (kind, share) in enumerate(conditions):
-            r = score(pred, task, kind, share, args.seed + j)
-            rows.append(r)
-            print(f"{path.name:30s} {kind:6s} {share:5.1%}  " + "  ".join(f"{v:5.2f}" for v in r["mean_cm"])
-                  + f"  cm   non-finite {r['non_finite']}   ({time.perf_counter() - t0:.0f} s)", flush=True)
-        out["results"][path.name] = rows
+        loaded = predict.load_predictor(path)
+        for e in args.extrapolate_frames:
+            pred = dataclasses.replace(loaded, features=loaded.features.replace(extrapolate_frames=e))
+            label = f"{path.name} extrapolate_frames={e}"
+            rows = []
+            for j, (kind, share) in enumerate(conditions):  # the same faults (seeds) for every setting
+                if kind == "clean" and e != args.extrapolate_frames[0]:
+                    continue  # no dropout: the fill changes nothing
+                r = score(pred, task, kind, share, args.seed + j)
+                rows.append(r)
+                print(f"{label:45s} {kind:6s} {share:5.1%}  " + "  ".join(f"{v:5.2f}" for v in r["mean_cm"])
+                      + f"  cm   non-finite {r['non_finite']}   ({time.perf_counter() - t0:.0f} s)", flush=True)
+            out["results"][label] = rows
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=1))
     print(f"-> {args.out}")

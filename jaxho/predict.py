@@ -6,8 +6,9 @@ wrist, right hand; see :mod:`jaxho.data.real`), 15 Hz, world frame, metres — t
 
 Pipeline (all of it stored in the checkpoint's ``config.json``, so :func:`load_predictor` needs nothing else):
 
-1. **Dropouts** (NaN or inf): each keypoint holds its last finite value; a keypoint never seen yet takes its
-   training-set mean at frame 0 (``fill``). Causal, so batch and streaming agree.
+1. **Dropouts** (NaN or inf): each keypoint continues at its last velocity for up to ``EXTRAPOLATE_FRAMES``
+   frames, then holds (:func:`fill_dropouts`); a keypoint never seen yet takes its training-set mean at frame 0
+   (``fill``). Causal, so batch and streaming agree; a sequence without dropouts is unchanged by it.
 2. **Features** per frame t (:func:`frame_features`): positions relative to a scene centre; velocities over
    ``vel_lag`` frames; displacement since frame 0; the two forearm directions (hand − wrist); elapsed time;
    with ``feature_set`` 2 also the right hand's speed, distance to the scene centre, distance moved since
@@ -51,6 +52,17 @@ FORMAT = "jaxho-handover-predictor-v1"
 INPUT_DIM = 12
 RIGHT_HAND = slice(9, 12)  # keypoint 15 within the 12-vector
 DT = 1.0 / 15.0
+#: A keypoint lost by the tracker continues at its last velocity for this many frames, then holds (0.2 s at
+#: 15 Hz). On the real handovers with injected dropouts, 1 and 3 tie, and both beat holding at once and 6
+#: (BENCHMARKS.md, "Tracker faults"). A checkpoint's ``features.extrapolate_frames`` overrides it.
+EXTRAPOLATE_FRAMES = 3
+
+
+def _int_field(d: dict, key: str, default: int) -> int:
+    v = d.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise ValueError(f"config features: {key} must be an integer, got {v!r}")
+    return v
 
 
 # ----------------------------------------------------------------------------------------------- features
@@ -62,6 +74,8 @@ class FeatureConfig:
 
     center: (3,) scene centre; fill: (12,) value of a never-seen keypoint; feat_mean, feat_std: (F,);
     target_scale: metres per network output unit; vel_lag: frames of the velocity difference.
+    extrapolate_frames: frames a lost keypoint continues at its last velocity before it holds
+    (:func:`fill_dropouts`; 0 = hold at once).
     """
 
     center: Any
@@ -75,6 +89,7 @@ class FeatureConfig:
     head: str = flax.struct.field(pytree_node=False, default="hand")
     hand_offset: Any = None  # (3,) head "anchor": training mean of (handover point − right hand at the handover)
     feature_set: int = flax.struct.field(pytree_node=False, default=1)  # 1: 43 features; 2: + 7 right-hand ones
+    extrapolate_frames: int = flax.struct.field(pytree_node=False, default=EXTRAPOLATE_FRAMES)
 
     @property
     def n_features(self) -> int:
@@ -98,6 +113,7 @@ class FeatureConfig:
             "head": self.head,
             "hand_offset": None if self.hand_offset is None else np.asarray(self.hand_offset, np.float64).tolist(),
             "feature_set": int(self.feature_set),
+            "extrapolate_frames": int(self.extrapolate_frames),
         }
 
     @staticmethod
@@ -131,6 +147,7 @@ class FeatureConfig:
             head=str(d.get("head", "hand")),
             hand_offset=None if d.get("hand_offset") is None else arr("hand_offset", 3),
             feature_set=int(d.get("feature_set", 1)),
+            extrapolate_frames=_int_field(d, "extrapolate_frames", EXTRAPOLATE_FRAMES),
         )
         if fc.feature_set not in (1, 2):
             raise ValueError(f"config features: feature_set must be 1 or 2, got {fc.feature_set}")
@@ -151,6 +168,8 @@ class FeatureConfig:
             raise ValueError(f"config features: vel_lag must be an integer >= 1, got {fc.vel_lag}")
         if not (math.isfinite(fc.time_scale) and fc.time_scale > 0):
             raise ValueError(f"config features: time_scale must be a finite number > 0, got {fc.time_scale}")
+        if fc.extrapolate_frames < 0:
+            raise ValueError(f"config features: extrapolate_frames must be an integer >= 0, got {fc.extrapolate_frames}")
         return fc
 
 
@@ -194,20 +213,31 @@ def n_features(feature_set: int = 1) -> int:
     return 43 if feature_set == 1 else 50
 
 
-def fill_dropouts(x: jax.Array, fill: jax.Array) -> jax.Array:
-    """Hold the last finite value of each keypoint; ``fill`` before the first one.
+def fill_dropouts(x: jax.Array, fill: jax.Array, extrapolate_frames: int = EXTRAPOLATE_FRAMES) -> jax.Array:
+    """Fill lost keypoints: each continues from its last finite sample at its last velocity for up to
+    ``extrapolate_frames`` frames (default :data:`EXTRAPOLATE_FRAMES`; 0 = hold at once), then holds; ``fill``
+    before its first finite sample.
 
-    x: (T, 12) possibly with NaN/inf; fill: (12,) → (T, 12) finite (when fill is).
+    x: (T, 12) possibly with NaN/inf; fill: (12,) → (T, 12) finite (when fill is). A keypoint is lost when any
+    of its 3 values is not finite. Its velocity is the difference of its last two finite samples over the frames
+    between them (zero after only one). Finite samples pass unchanged.
     """
     kp = x.reshape(x.shape[0], 4, 3)
-    ok = jnp.all(jnp.isfinite(kp), axis=-1, keepdims=True)  # (T, 4, 1): a keypoint is good when all 3 are
+    ok = jnp.all(jnp.isfinite(kp), axis=-1)  # (T, 4)
+    kp = jnp.where(ok[..., None], kp, 0.0)
+    dt = kp.dtype
 
-    def body(last, inp):
+    def body(carry, inp):
+        last, vel, k, seen = carry  # k: frames since the last finite sample (1 = the previous frame)
         v, good = inp
-        new = jnp.where(good, v, last)
-        return new, new
+        lost = last + vel * jnp.minimum(k, extrapolate_frames)[:, None]
+        out = jnp.where(good[:, None], v, lost)
+        vel = jnp.where((good & seen)[:, None], (v - last) / k[:, None], vel)
+        carry = (jnp.where(good[:, None], v, last), vel, jnp.where(good, 1.0, k + 1.0).astype(dt), seen | good)
+        return carry, out
 
-    _, out = jax.lax.scan(body, jnp.asarray(fill, x.dtype).reshape(4, 3), (jnp.where(ok, kp, 0.0), ok))
+    carry0 = (jnp.asarray(fill, dt).reshape(4, 3), jnp.zeros((4, 3), dt), jnp.ones(4, dt), jnp.zeros(4, bool))
+    _, out = jax.lax.scan(body, carry0, (kp, ok))
     return out.reshape(x.shape)
 
 
@@ -463,7 +493,7 @@ def _member_apply(module, params, feats):
 @partial(jax.jit, static_argnums=(0,))
 def _predict_all(module, params, fc: FeatureConfig, corr: Correction | None, x):
     x = x.astype(jnp.float32)
-    xf = fill_dropouts(x, jnp.asarray(fc.fill, jnp.float32))
+    xf = fill_dropouts(x, jnp.asarray(fc.fill, jnp.float32), fc.extrapolate_frames)
     feats = frame_features(xf, fc)
     res = jax.vmap(lambda p: _member_apply(module, p, feats))(params)  # (K, T, n_out)
     hand = xf[:, RIGHT_HAND]
@@ -490,6 +520,9 @@ class PredictorStream:
         self._lag = predictor.features.vel_lag
         self._llag = predictor.features.max_lag
         self._last = np.asarray(predictor.features.fill, np.float32).reshape(4, 3).copy()
+        self._vel = np.zeros((4, 3), np.float32)  # as fill_dropouts: last velocity, frames since, seen
+        self._since = np.ones(4, np.float32)
+        self._seen = np.zeros(4, bool)
         self._hist: list[np.ndarray] = []  # last max_lag + 1 filled samples
         self._first: np.ndarray | None = None
         self._t = 0
@@ -507,8 +540,14 @@ class PredictorStream:
             raise ValueError(f"sample must be ({INPUT_DIM},), got {np.shape(sample)}")
         kp = s.reshape(4, 3)
         good = np.all(np.isfinite(kp), axis=-1)
+        kp = np.where(good[:, None], kp, np.float32(0.0))
+        lost = self._last + self._vel * np.minimum(self._since, np.float32(self._p.features.extrapolate_frames))[:, None]
+        x = np.where(good[:, None], kp, lost).astype(np.float32).reshape(-1)
+        self._vel = np.where((good & self._seen)[:, None], (kp - self._last) / self._since[:, None],
+                             self._vel).astype(np.float32)
         self._last = np.where(good[:, None], kp, self._last).astype(np.float32)
-        x = self._last.reshape(-1).copy()
+        self._since = np.where(good, np.float32(1.0), self._since + np.float32(1.0)).astype(np.float32)
+        self._seen |= good
         if self._first is None:
             self._first = x
         self._hist = (self._hist + [x])[-(self._llag + 1) :]

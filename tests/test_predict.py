@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -120,18 +121,60 @@ def test_nan_dropouts_give_finite_predictions(tiny):
     assert np.all(np.isfinite(tiny(x)))
     assert np.all(np.isfinite(tiny.predict_all(x)))
     assert np.all(np.isfinite(tiny(np.full((4, 12), np.nan))))
-    # a held sample equals repeating the last good one
+    # a lost keypoint equals its constant-velocity continuation for EXTRAPOLATE_FRAMES frames, then held there
     clean = motion(20)
     held = clean.copy()
-    held[12:15, 9:12] = np.nan
+    held[12:17, 9:12] = np.nan
+    v = clean[11, 9:12] - clean[10, 9:12]
     rep = clean.copy()
-    rep[12:15, 9:12] = clean[11, 9:12]
-    np.testing.assert_allclose(tiny.predict_all(held), tiny.predict_all(rep), atol=1e-6)
+    rep[12:17, 9:12] = clean[11, 9:12] + np.minimum(np.arange(1, 6), P.EXTRAPOLATE_FRAMES)[:, None] * v
+    np.testing.assert_allclose(tiny.predict_all(held), tiny.predict_all(rep), atol=1e-5)
+
+
+def test_fill_dropouts_extrapolates_then_holds():
+    fill = np.arange(12, dtype=np.float32)
+    x = np.full((9, 12), np.nan, np.float32)
+    x[1, :3], x[3, :3] = 1.0, 2.0  # keypoint 0: seen at frames 1 and 3 (velocity 0.5 a frame), then lost
+    x[:, 3:6] = np.arange(9)[:, None]  # keypoint 1: never lost
+    x[4, 6] = np.inf  # keypoint 2: only one finite sample ...
+    x[2, 6:9] = 7.0  # ... at frame 2: velocity 0, so it holds
+    out = np.asarray(P.fill_dropouts(x, fill))
+    np.testing.assert_array_equal(out[0, :3], fill[:3])  # before its first sample: the fill
+    # frame 2: one sample so far, so held; from frame 4 on at 0.5 a frame for 3 frames, then held
+    np.testing.assert_allclose(out[:, 0], [0.0, 1.0, 1.0, 2.0, 2.5, 3.0, 3.5, 3.5, 3.5])
+    np.testing.assert_array_equal(out[:, 3:6], x[:, 3:6])  # finite samples pass unchanged
+    np.testing.assert_array_equal(out[2:, 6:9], 7.0)
+    np.testing.assert_array_equal(out[:, 9:12], np.broadcast_to(fill[9:12], (9, 3)))  # never seen: fill
+    held = np.asarray(P.fill_dropouts(x, fill, 0))  # 0: hold at once
+    np.testing.assert_allclose(held[:, 0], [0.0, 1.0, 1.0, 2.0, 2.0, 2.0, 2.0, 2.0, 2.0])
+
+
+def test_extrapolate_frames_config(tiny, tmp_path):
+    """features.extrapolate_frames: saved, loaded (absent = EXTRAPOLATE_FRAMES), validated, used by batch and
+    stream alike."""
+    assert tiny.features.extrapolate_frames == P.EXTRAPOLATE_FRAMES
+    fc0 = tiny.features.replace(extrapolate_frames=0)
+    assert P.FeatureConfig.from_json(fc0.to_json()).extrapolate_frames == 0
+    d = tiny.features.to_json()
+    del d["extrapolate_frames"]
+    assert P.FeatureConfig.from_json(d).extrapolate_frames == P.EXTRAPOLATE_FRAMES
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="extrapolate_frames"):
+            P.FeatureConfig.from_json(dict(d, extrapolate_frames=bad))
+    x = motion(16, seed=5)
+    x[8:13, 9:12] = np.nan
+    hold = dataclasses.replace(tiny, features=fc0)
+    y_hold, y_ext = hold.predict_all(x), tiny.predict_all(x)
+    assert np.max(np.abs(y_hold[8:] - y_ext[8:])) > 1e-4 and np.allclose(y_hold[:8], y_ext[:8], atol=1e-6)
+    s = hold.stream()
+    np.testing.assert_allclose(np.stack([s.update(v) for v in x]), y_hold, atol=2e-5)
 
 
 def test_stream_equals_batch(tiny):
     x = motion(21, seed=3)
     x[5, 9:12] = np.nan
+    x[9:14, 0:3] = np.nan  # longer than EXTRAPOLATE_FRAMES: continued, then held
+    x[0, 6:9] = np.nan  # not seen at the first sample
     s = tiny.stream()
     ys = np.stack([s.update(v) for v in x])
     np.testing.assert_allclose(ys, tiny.predict_all(x), atol=2e-5)
