@@ -169,7 +169,8 @@ class FeatureConfig:
         if not (math.isfinite(fc.time_scale) and fc.time_scale > 0):
             raise ValueError(f"config features: time_scale must be a finite number > 0, got {fc.time_scale}")
         if fc.extrapolate_frames < 0:
-            raise ValueError(f"config features: extrapolate_frames must be an integer >= 0, got {fc.extrapolate_frames}")
+            raise ValueError(
+                f"config features: extrapolate_frames must be an integer >= 0, got {fc.extrapolate_frames}")
         return fc
 
 
@@ -541,7 +542,8 @@ class PredictorStream:
         kp = s.reshape(4, 3)
         good = np.all(np.isfinite(kp), axis=-1)
         kp = np.where(good[:, None], kp, np.float32(0.0))
-        lost = self._last + self._vel * np.minimum(self._since, np.float32(self._p.features.extrapolate_frames))[:, None]
+        ahead = np.minimum(self._since, np.float32(self._p.features.extrapolate_frames))
+        lost = self._last + self._vel * ahead[:, None]
         x = np.where(good[:, None], kp, lost).astype(np.float32).reshape(-1)
         self._vel = np.where((good & self._seen)[:, None], (kp - self._last) / self._since[:, None],
                              self._vel).astype(np.float32)
