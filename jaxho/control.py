@@ -33,7 +33,7 @@ import numpy as np
 from flax import struct
 
 from jaxho import bimanual, dmp, ik, kinematics, packing, quat
-from jaxho._checks import check_finite
+from jaxho._checks import check_finite, is_concrete
 from jaxho.data import targets as tg
 
 Array = jnp.ndarray
@@ -240,7 +240,7 @@ def _commit_together(tree):
     model's parameters are), and a state that goes from partly uncommitted to committed between two calls
     compiles the tick a second time (7-18 s on the 2-core dev VM), so a real-time loop's second tick stalled."""
     leaves = jax.tree_util.tree_leaves(tree)
-    if any(isinstance(x, jax.core.Tracer) for x in leaves):
+    if not all(is_concrete(x) for x in leaves):
         return tree
     dev = next((next(iter(x.devices())) for x in leaves if isinstance(x, jax.Array) and x.committed), None)
     return tree if dev is None else jax.device_put(tree, dev)
@@ -564,7 +564,7 @@ class Controller:
         if jnp.ndim(landmarks) != 2 or jnp.shape(landmarks)[1] != 12:
             raise ValueError(f"landmarks must have shape (L, 12), got {jnp.shape(landmarks)}")
         L = int(landmarks.shape[0])
-        if not isinstance(length, jax.core.Tracer) and not 0 <= int(length) <= L:
+        if is_concrete(length) and not 0 <= int(length) <= L:
             raise ValueError(f"length must lie in [0, landmarks.shape[0] = {L}], got {int(length)}")
         arrive = sample_schedule(cfg, n, max(L, int(np.ceil(duration / cfg.sensor_dt)) + 1))
         s0 = self.init(q0, R, tcam, speed_gate, model_params, settle)

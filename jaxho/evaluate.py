@@ -184,7 +184,7 @@ def prefix_outputs(outputs: jax.Array, lengths: jax.Array, shares: tuple[int, ..
     lengths = jnp.asarray(lengths)
     if lengths.shape != outputs.shape[:1]:
         raise ValueError(f"lengths must have shape ({outputs.shape[0]},), got {lengths.shape}")
-    if not isinstance(lengths, jax.core.Tracer) and lengths.size and int(lengths.max()) > outputs.shape[1]:
+    if is_concrete(lengths) and lengths.size and int(lengths.max()) > outputs.shape[1]:
         raise ValueError(f"lengths must be <= T = {outputs.shape[1]}")
     idx = share_lengths(lengths, shares) - 1  # (N, S)
     return jnp.take_along_axis(outputs, idx[..., None], axis=1)

@@ -48,6 +48,7 @@ import numpy as np
 from jax import lax
 
 from jaxho import bimanual, kinematics, quat
+from jaxho._checks import is_concrete
 from jaxho.robots import Robot
 
 Array = jnp.ndarray
@@ -515,19 +516,15 @@ def _track(cfg: IKConfig, residual: Callable, x0: Array, lo: Array, hi: Array, k
 # ----------------------------------------------------------------------------------------------- validation
 
 
-def _is_tracer(x) -> bool:
-    return isinstance(x, jax.core.Tracer)
-
-
 def _check(name: str, x, last: int) -> Array:
     """Shape ``(*batch, last)`` check; finiteness check when ``x`` is concrete. Raises ValueError naming ``name``."""
     if x is None:
         raise ValueError(f"{name}: required")
-    if not _is_tracer(x):
+    if is_concrete(x):
         x = np.asarray(x) if not isinstance(x, jax.Array) else x
     if x.ndim < 1 or x.shape[-1] != last:
         raise ValueError(f"{name}: expected shape (*batch, {last}), got {tuple(x.shape)}")
-    if not _is_tracer(x) and not bool(np.all(np.isfinite(np.asarray(x)))):
+    if is_concrete(x) and not bool(np.all(np.isfinite(np.asarray(x)))):
         raise ValueError(f"{name}: contains non-finite values")
     return x
 

@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxho._checks import is_concrete
 from jaxho.data.sensor import hold_last_valid
 
 #: Shares of observed motion (percent) used for evaluation.
@@ -56,7 +57,7 @@ def _lengths(lengths, max_len: int | None = None) -> jax.Array:
     lengths = jnp.asarray(lengths)
     if lengths.ndim != 1 or not jnp.issubdtype(lengths.dtype, jnp.integer):
         raise ValueError(f"lengths must be a 1-D integer array (n,), got {lengths.dtype} {lengths.shape}")
-    if not isinstance(lengths, jax.core.Tracer):
+    if is_concrete(lengths):
         if lengths.size and int(lengths.min()) < 1:
             raise ValueError("lengths must be >= 1")
         if max_len is not None and lengths.size and int(lengths.max()) > max_len:
@@ -203,7 +204,7 @@ def prefixes(x: jax.Array, lengths: jax.Array, fw: FrameWeightConfig = FrameWeig
     lengths = _lengths(lengths, T)
     if lengths.shape[0] != B:
         raise ValueError(f"lengths must have shape ({B},), got {lengths.shape}")
-    if not isinstance(x, jax.core.Tracer) and not isinstance(lengths, jax.core.Tracer):
+    if is_concrete(x) and is_concrete(lengths):
         inside_len = np.arange(T)[None, :] < np.asarray(lengths)[:, None]
         if not np.all(np.isfinite(np.asarray(x))[inside_len]):
             raise ValueError("x contains NaN or inf inside the lengths: fill dropouts first "

@@ -40,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxho import dmp, quat, trajectory
-from jaxho._checks import check_finite, check_last
+from jaxho._checks import check_finite, check_last, is_concrete
 
 __all__ = [
     "RobotInit", "ROBOT_INIT", "TargetConfig", "Layout", "absolute_layout", "separate_layout",
@@ -327,7 +327,7 @@ def _check_inputs(final_hands, tau):
         raise ValueError(f"final_hands must have shape (n, 2, 3), got {final_hands.shape}")
     if tau.shape != final_hands.shape[:1]:
         raise ValueError(f"tau must have shape ({final_hands.shape[0]},), got {tau.shape}")
-    if not isinstance(tau, jax.core.Tracer):
+    if is_concrete(tau):
         t = np.asarray(tau)
         if not (np.all(np.isfinite(t)) and np.all(t > 0)):
             raise ValueError("tau must be finite and > 0")

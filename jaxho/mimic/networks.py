@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxho._checks import is_concrete
 from jaxho.mimic.tracking import N_INPUT, SLICES, reference_hemisphere
 from jaxho.models import lstm_layer
 
@@ -287,7 +288,7 @@ def stream_init(m: Mapping, x0: jax.Array) -> tuple[StreamState, jax.Array]:
     """Consume the first sample x0 (28,): every history filled with it (as :func:`windows` pads) →
     (state, θ_0 (7,)); continue with :func:`stream_step` from the second sample on."""
     x0 = _check_x("x0", x0, 0)
-    if not isinstance(x0, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(x0))):
+    if is_concrete(x0) and not np.all(np.isfinite(np.asarray(x0))):
         raise ValueError("x0 must be finite: start the stream at the first sample the tracker delivered whole")
     st = {}
     for name in ARCHS[m.arch]:
