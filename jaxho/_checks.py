@@ -3,6 +3,7 @@ shape-checked). Each raises ``ValueError`` naming the argument."""
 
 from __future__ import annotations
 
+import dataclasses
 import zipfile
 
 import jax
@@ -41,3 +42,28 @@ def read_npz(path, name: str) -> dict:
             return {k: z[k] for k in z.files}
     except (OSError, EOFError, zipfile.BadZipFile, ValueError, TypeError, AttributeError) as e:
         raise ValueError(f"{name}: cannot read {path} as an .npz archive ({type(e).__name__}: {e})") from e
+
+
+def is_number(v, integer: bool = False) -> bool:
+    """True for a real scalar (Python, NumPy or concrete 0-d JAX; an integer one if ``integer``), False for a
+    bool (True would pass as 1), a string or anything else."""
+    if isinstance(v, (bool, np.bool_, str, bytes)) or not is_concrete(v):
+        return False
+    try:
+        a = np.asarray(v)
+    except (TypeError, ValueError):
+        return False
+    return a.ndim == 0 and a.dtype.kind in ("iu" if integer else "iuf")
+
+
+def check_field_types(cfg) -> None:
+    """Every field of a config dataclass annotated ``float``, ``int`` or ``bool`` holds a real number, an integer
+    or a bool (``dropout_nan="no"`` or ``rate_hz="30"`` are refused with the field's name)."""
+    for f in dataclasses.fields(cfg):
+        v, kind = getattr(cfg, f.name), f.type if isinstance(f.type, str) else getattr(f.type, "__name__", "")
+        if kind == "bool" and not isinstance(v, (bool, np.bool_)):
+            raise ValueError(f"{f.name} must be a bool, got {v!r}")
+        if kind == "int" and not is_number(v, integer=True):
+            raise ValueError(f"{f.name} must be an int, got {v!r}")
+        if kind == "float" and not is_number(v):
+            raise ValueError(f"{f.name} must be a real number, got {v!r}")

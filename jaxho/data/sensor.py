@@ -55,9 +55,8 @@ import math
 import flax.struct
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from jaxho._checks import is_concrete
+from jaxho._checks import check_field_types, is_number
 
 __all__ = ["LANDMARK_ORDER", "HAND_RATIO", "SensorConfig", "Observation", "observe", "ar2_noise", "noise_scale",
            "keypoint_speed", "hold_last_valid"]
@@ -68,33 +67,8 @@ LANDMARK_ORDER = ("left_wrist", "left_hand", "right_wrist", "right_hand")
 HAND_RATIO = 0.2
 
 
-def _is_number(v, integer: bool = False) -> bool:
-    """True for a real scalar (Python, NumPy or concrete 0-d JAX; an integer one if ``integer``), False for a
-    bool (True would pass as 1), a string or anything else."""
-    if isinstance(v, (bool, np.bool_, str, bytes)) or not is_concrete(v):
-        return False
-    try:
-        a = np.asarray(v)
-    except (TypeError, ValueError):
-        return False
-    return a.ndim == 0 and a.dtype.kind in ("iu" if integer else "iuf")
-
-
-def _check_field_types(cfg) -> None:
-    """Every field of a config dataclass annotated ``float``, ``int`` or ``bool`` holds a real number, an integer
-    or a bool (``dropout_nan="no"`` or ``rate_hz="30"`` are refused with the field's name)."""
-    for f in dataclasses.fields(cfg):
-        v, kind = getattr(cfg, f.name), f.type if isinstance(f.type, str) else getattr(f.type, "__name__", "")
-        if kind == "bool" and not isinstance(v, (bool, np.bool_)):
-            raise ValueError(f"{f.name} must be a bool, got {v!r}")
-        if kind == "int" and not _is_number(v, integer=True):
-            raise ValueError(f"{f.name} must be an int, got {v!r}")
-        if kind == "float" and not _is_number(v):
-            raise ValueError(f"{f.name} must be a real number, got {v!r}")
-
-
 def _check_range(name: str, rng: tuple[float, float], low: float = -math.inf, high: float = math.inf) -> None:
-    if (not isinstance(rng, (tuple, list)) or len(rng) != 2 or not all(_is_number(v) and math.isfinite(v) for v in rng)
+    if (not isinstance(rng, (tuple, list)) or len(rng) != 2 or not all(is_number(v) and math.isfinite(v) for v in rng)
             or rng[0] > rng[1]):
         raise ValueError(f"{name} must be a finite (low, high) pair with low <= high, got {rng!r}")
     if rng[0] < low or rng[1] > high:
@@ -131,7 +105,7 @@ class SensorConfig:
     empty_start_max: int = 2  #: the first 0..empty_start_max frames are empty (NaN)
 
     def __post_init__(self):
-        _check_field_types(self)
+        check_field_types(self)
         for name in ("rate_hz", "sigma_max", "knee_speed"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"{name} must be a positive finite number, got {getattr(self, name)!r}")
@@ -151,7 +125,7 @@ class SensorConfig:
                 raise ValueError(f"{name} must be a probability in [0, 1], got {getattr(self, name)!r}")
         for name in ("glitch_frames", "dropout_frames"):
             rng = getattr(self, name)
-            if (not isinstance(rng, (tuple, list)) or len(rng) != 2 or not all(_is_number(v, integer=True) for v in rng)
+            if (not isinstance(rng, (tuple, list)) or len(rng) != 2 or not all(is_number(v, integer=True) for v in rng)
                     or not 1 <= rng[0] <= rng[1]):
                 raise ValueError(f"{name} must be integers (low, high) with 1 <= low <= high, got {rng!r}")
         _check_range("glitch_jump", self.glitch_jump, 0.0)

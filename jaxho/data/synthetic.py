@@ -35,7 +35,8 @@ import jax.numpy as jnp
 
 from jaxho import trajectory
 from jaxho.data import sensor as sensor_lib
-from jaxho.data.sensor import LANDMARK_ORDER, SensorConfig, _check_field_types, _check_range, _is_number
+from jaxho._checks import check_field_types, is_number
+from jaxho.data.sensor import LANDMARK_ORDER, SensorConfig, _check_range
 
 #: Default number of motions, as in the handover paper's database (Section IV-A).
 N_MOTIONS = 1151
@@ -91,7 +92,7 @@ class SceneConfig:
     def __post_init__(self):
         if not isinstance(self.sensor, SensorConfig):
             raise ValueError(f"sensor must be a SensorConfig, got {type(self.sensor).__name__}")
-        _check_field_types(self)
+        check_field_types(self)
         if not (math.isfinite(self.capture_hz) and self.capture_hz > 0):
             raise ValueError(f"capture_hz must be positive, got {self.capture_hz!r}")
         ratio = self.sensor.rate_hz / self.capture_hz
@@ -118,7 +119,7 @@ class SceneConfig:
         if not (math.isfinite(self.stop_speed) and self.stop_speed > 0):
             raise ValueError(f"stop_speed must be positive, got {self.stop_speed!r}")
         if (not isinstance(self.camera_aim, (tuple, list)) or len(self.camera_aim) != 3
-                or not all(_is_number(v) and math.isfinite(v) for v in self.camera_aim)):
+                or not all(is_number(v) and math.isfinite(v) for v in self.camera_aim)):
             raise ValueError(f"camera_aim must be 3 finite numbers, got {self.camera_aim!r}")
         need = math.ceil((self.onset_delay[1] + self.duration[1]) * self.capture_hz) + 2
         if self.max_len < need:
