@@ -4,7 +4,7 @@ tile sizes against the XLA scan of ``lstm_layer`` (hoisted schedule) and PyTorch
     python experiments/bench_lstm_fused.py --batch 4096 --configs 16x64x4 32x64x4 --out results.json
 
 First checks the kernel against ``lstm_layer`` on the device (values and all six gradients, f32 and bf16).
-A config ``BxHxW`` is block_b × block_h × num_warps (W 0: Pallas' default). Failing configs are recorded with
+A config ``BxHxW`` is block_b × block_h × num_warps (W 0: the default tiles' warps). Failing configs are recorded with
 their error and skipped. Medians over ``--rounds`` interleaved rounds; compile time kept apart.
 """
 
@@ -29,6 +29,8 @@ def parse(argv=None):
     p.add_argument("--hidden", type=int, default=256)
     p.add_argument("--configs", nargs="+", default=["16x64x4", "32x64x4", "32x64x8", "64x64x8", "16x128x8"])
     p.add_argument("--dtypes", nargs="+", default=["bf16"], choices=["bf16", "f32"])
+    p.add_argument("--stores", nargs="+", default=["auto"], choices=["auto", "float32"],
+                   help="storage of the kernel's gates and input projections (auto: the matmul dtype)")
     p.add_argument("--rounds", type=int, default=15)
     p.add_argument("--no-torch", action="store_true")
     p.add_argument("--no-check", action="store_true", help="skip the correctness check on the device")
@@ -64,10 +66,11 @@ def main(argv=None):
 
     # --- correctness on the device ---
     a, ct = inputs(200, seed=1)
-    for mm_name, mm in () if args.no_check else (("f32", None), ("bf16", "bfloat16")):
+    checks = (("f32", None, None), ("bf16", "bfloat16", None), ("bf16_store_float32", "bfloat16", "float32"))
+    for mm_name, mm, st in () if args.no_check else checks:
         ref = grad_fn(lambda *x: lstm_layer(*x, 1, mm, True))(a, ct)
-        try:
-            got = grad_fn(lambda *x: lstm_layer_fused(*x, mm, interpret=args.interpret))(a, ct)  # default tiles
+        try:  # default tiles
+            got = grad_fn(lambda *x: lstm_layer_fused(*x, mm, interpret=args.interpret, store=st))(a, ct)
             rel = [float(jnp.max(jnp.abs(g - r)) / (jnp.max(jnp.abs(r)) + 1e-30))
                    for g, r in zip(jax.tree.leaves(got[1]), jax.tree.leaves(ref[1]))]
             out["check"][mm_name] = {"loss_ref": float(ref[0]), "loss_fused": float(got[0]), "grad_rel_err": rel}
@@ -82,8 +85,11 @@ def main(argv=None):
             runs = {"xla_hoist_u5": grad_fn(lambda *x: lstm_layer(*x, 5, mm, True))}
             for c in args.configs:
                 bb, bh, nw = (int(v) for v in c.split("x"))
-                runs[f"fused_{c}"] = grad_fn(lambda *x, bb=bb, bh=bh, nw=nw:
-                                             lstm_layer_fused(*x, mm, bb, bh, nw or None, args.interpret))
+                for store in args.stores:
+                    st = None if store == "auto" else store
+                    name = f"fused_{c}" + ("" if store == "auto" else f"_store_{store}")
+                    runs[name] = grad_fn(lambda *x, bb=bb, bh=bh, nw=nw, st=st:
+                                         lstm_layer_fused(*x, mm, bb, bh, nw or None, args.interpret, st))
             fns = {}
             for name, f in runs.items():
                 key = f"B{B}_{dname}_{name}"

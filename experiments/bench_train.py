@@ -135,7 +135,8 @@ def check_variant(variant: str) -> None:
     parts = variant.split("_")
     ok = variant in ("flax_rnn", "torch_f32", "torch_bf16") or (
         parts[0] == "jaxho" and len(parts) in (2, 3) and parts[1] in ("f32", "bf16", "bf16all")
-        and (len(parts) == 2 or parts[2] in ("hoist", "perstep", "wave", "layers", "fused")))
+        and (len(parts) == 2 or parts[2] in ("hoist", "perstep", "wave", "layers", "fused", "fused32", "fused128",
+                                             "fusedold")))
     if not ok:
         raise ValueError(f"--variants: unknown variant {variant!r}")
 
@@ -149,15 +150,21 @@ def jax_train_step(variant: str, batch: dict, unroll: int):
     from jaxho import models, train
 
     opt = optax.adam(1e-3)
-    if variant.startswith("jaxho_"):  # jaxho_{f32|bf16|bf16all}[_{hoist|perstep|wave|layers|fused}]: default is per backend
+    # jaxho_{f32|bf16|bf16all}[_{hoist|perstep|wave|layers|fused|fused32|fused128|fusedold}]: default is per
+    # backend; the last three are the fused kernel with other settings than its defaults, for side-by-sides of
+    # those choices: float32 storage of its gates and input projections (the default stores them in bf16 with
+    # bf16 matmuls), the 16x128x4 tiles (default at H 256: 16x256x8), and both (the defaults until 2026-12-22)
+    patch = {"fused32": dict(store="float32"), "fused128": dict(block_h=128, num_warps=4),
+             "fusedold": dict(store="float32", block_h=128, num_warps=4)}.get(variant.split("_")[-1])
+    if variant.startswith("jaxho_"):
         parts = variant.split("_")
         sched = parts[2] if len(parts) == 3 else "auto"
         hoist = sched == "hoist" if sched in ("hoist", "perstep") else "auto"
-        wavefront = {"wave": True, "layers": False, "hoist": False, "perstep": False, "fused": False}.get(sched, "auto")
+        wavefront = "auto" if sched == "auto" else sched == "wave"
         cfg = {"kind": "lstm", "n_in": D_IN, "n_out": N_OUT, "hidden": HIDDEN, "n_layers": N_LAYERS,
                "unroll": unroll, "matmul_dtype": None if parts[1] == "f32" else "bfloat16", "hoist": hoist,
                "dtype": "bfloat16" if parts[1] == "bf16all" else "float32",
-               "wavefront": wavefront, "fused": {"fused": True, "auto": "auto"}.get(sched, False)}
+               "wavefront": wavefront, "fused": "auto" if sched == "auto" else sched.startswith("fused")}
         model = models.build(cfg)
         step = train.make_train_step(model, opt)
         state = train.init_state(model, opt, jax.random.key(0), D_IN)
@@ -188,7 +195,19 @@ def jax_train_step(variant: str, batch: dict, unroll: int):
         return float(m["loss"])
 
     t0 = time.perf_counter()
-    run()
+    if patch:  # the layers look the kernel up when traced: trace this variant's step with those settings
+        import functools
+
+        from jaxho.models import lstm_fused
+
+        kernel = lstm_fused.lstm_layer_fused
+        lstm_fused.lstm_layer_fused = functools.partial(kernel, **patch)
+        try:
+            run()
+        finally:
+            lstm_fused.lstm_layer_fused = kernel
+    else:
+        run()
     return run, time.perf_counter() - t0
 
 
@@ -421,16 +440,17 @@ def main(argv=None) -> dict:
                 res[v]["speedup_vs_torch_bf16"] = res["torch_bf16"]["median_ms"] / res[v]["median_ms"]
         result["train"][str(B)] = res
 
-    times, first, diff = jax_stream(args.stream_samples)
-    result["stream"]["jaxho"] = {"compile_s": first, **summary(times["full"])}
-    result["stream"]["jaxho_primed_latency"] = {"max_abs_diff_vs_full": diff, **summary(times["primed_latency"])}
-    result["stream"]["jaxho_primed_total"] = summary(times["primed_total"])
+    if args.stream_samples:
+        times, first, diff = jax_stream(args.stream_samples)
+        result["stream"]["jaxho"] = {"compile_s": first, **summary(times["full"])}
+        result["stream"]["jaxho_primed_latency"] = {"max_abs_diff_vs_full": diff, **summary(times["primed_latency"])}
+        result["stream"]["jaxho_primed_total"] = summary(times["primed_total"])
     if args.stream_transformer:
         times, diff = jax_stream_transformer(args.stream_transformer)
         for k, v in times.items():
             result["stream"][f"transformer_{k}"] = {**summary(v), "max_ms": float(np.max(v) * 1e3),
                                                     "total_s": float(np.sum(v)), "max_abs_diff": diff}
-    if torch is not None:  # batch-1 inference: 1 thread is torch's best setting (thread wake-ups dominate)
+    if torch is not None and args.stream_samples:  # batch 1: 1 thread is torch's best (thread wake-ups dominate)
         for nt in sorted({1, args.threads}):
             times, first = torch_stream(torch, args.stream_samples, nt)
             result["stream"][f"torch_cpu_{nt}thread"] = {"first_s": first, **summary(times)}

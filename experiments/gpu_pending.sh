@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The GPU measurements the open issues still wait for, each short enough for one ≤ 10-minute device call.
 #
-#   bash experiments/gpu_pending.sh OUT_DIR ik|dmp|dmp-unroll|train|train-wave[-unroll|-batches]|train-auto|train-fused|train-bf16|fig3 [SEED]
+#   bash experiments/gpu_pending.sh OUT_DIR ik|dmp|dmp-unroll|train|train-wave[-unroll|-batches]|train-auto|train-fused|train-bf16|train-store|fig3 [SEED]
 #
 #   ik          IK solves/s at batch 1024 and 65,536 (issue 3; target ≥ 100,000/s), MJX and chain kinematics
 #   dmp         Cartesian DMP rollouts at 1 … 262,144, RK4 and Heun, this code against an earlier one (issue 2;
@@ -22,10 +22,13 @@
 #               warps) and FUSED_BATCH="4096 256" narrow it
 #   train-bf16  the default bf16-matmul step and the whole model in bf16 (jaxho_bf16all, autocast's setting) beside
 #               cuDNN bf16 autocast and f32 at B = 4096 / 256 (issue 5)
+#   train-store the fused kernel's bf16 storage of gates and input projections (the default with bf16 matmuls)
+#               against float32 storage: one layer at two tiles, the train step at B = 4096 beside the previous
+#               defaults, the whole model in bf16 and cuDNN, then training curves of the storages (issue 5)
 #   fig3  Fig. 3 at the paper's sizes, one seed per call (issue 5); afterwards, here:
 #         python experiments/fig3_prediction_errors.py --merge OUT/fig3_prediction_errors_gpu_s*.json --tag gpu
 set -euo pipefail
-usage="usage: gpu_pending.sh OUT_DIR ik|dmp|dmp-unroll|train|train-wave[-unroll|-batches]|train-auto|train-fused|train-bf16|fig3 [SEED]"
+usage="usage: gpu_pending.sh OUT_DIR ik|dmp|dmp-unroll|train|train-wave[-unroll|-batches]|train-auto|train-fused|train-bf16|train-store|fig3 [SEED]"
 out=${1:?$usage}
 job=${2:?$usage}
 mkdir -p "$out"
@@ -69,9 +72,17 @@ case "$job" in
   train-bf16)
     python experiments/bench_train.py --device-batch 4096 256 --rounds 10 --threads 16 --stream-samples 5 \
       --variants jaxho_bf16,jaxho_bf16all,torch_bf16,torch_f32 --out "$out/bench_train_gpu_bf16all.json" ;;
+  train-store)
+    python experiments/bench_lstm_fused.py --batch 4096 --rounds 10 --configs 16x128x4 16x256x8 --stores auto float32 \
+      --out "$out/bench_lstm_fused_store.json"
+    python experiments/bench_train.py --device-batch 4096 --rounds 10 --threads 16 --stream-samples 0 \
+      --variants jaxho_bf16,jaxho_bf16_fused128,jaxho_bf16_fusedold,jaxho_bf16all,torch_bf16,torch_f32 \
+      --out "$out/bench_train_gpu_store.json"
+    python experiments/fused_store_training.py --batch 4096 --steps 600 --log-every 100 \
+      --out "$out/fused_store_training.json" ;;
   fig3)
     seed=${3:-0}
     python experiments/fig3_prediction_errors.py --hidden 256 --tf-layers 4 --steps 3000 --seeds "$seed" \
       --device-batch 256 --tag "gpu_s$seed" --out-dir "$out" ;;
-  *) echo "unknown job '$job' (ik, dmp, dmp-unroll, train, train-wave, train-wave-unroll, train-wave-batches, train-auto, train-fused, train-bf16 or fig3)" >&2; exit 2 ;;
+  *) echo "unknown job '$job' (ik, dmp, dmp-unroll, train, train-wave, train-wave-unroll, train-wave-batches, train-auto, train-fused, train-bf16, train-store or fig3)" >&2; exit 2 ;;
 esac

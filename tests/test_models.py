@@ -223,11 +223,13 @@ def test_wavefront_stack_matches_layer_after_layer(mm, lstm, x):
             np.testing.assert_allclose(a, b_, atol=(1e-5 if mm is None else 3e-2) * float(jnp.abs(b_).max()) + 1e-6)
 
 
-@pytest.mark.parametrize("mm", [None, "bfloat16"])
-def test_fused_kernel_matches_lstm_layer(mm, lstm, x):
+@pytest.mark.parametrize("mm,store", [(None, None), ("bfloat16", "float32"), ("bfloat16", None)],
+                         ids=["f32", "bf16-mm", "bf16-mm-bf16-store"])
+def test_fused_kernel_matches_lstm_layer(mm, store, lstm, x):
     """The Pallas kernel (run in the Pallas interpreter here) against the XLA scan of lstm_layer: values and all
     six gradients, a batch that needs padding, two hidden chunks (the in-kernel matmul crosses chunks), nonzero
-    initial state; and LSTMNet(fused=True) against the default model."""
+    initial state; and LSTMNet(fused=True) against the default model. With full-precision storage the two agree to
+    float rounding; with the bf16 storage that bf16 matmuls default to, to the bf16 rounding of what is stored."""
     from jaxho.models.lstm import lstm_layer
     from jaxho.models.lstm_fused import lstm_layer_fused
 
@@ -238,36 +240,45 @@ def test_fused_kernel_matches_lstm_layer(mm, lstm, x):
             jax.random.normal(k[4], (Bn, H)) * 0.5, jax.random.normal(k[5], (Bn, H)) * 0.5)
     ct = jax.random.normal(k[6], (Tn, Bn, H))
     f_ref = lambda *a: jnp.sum(lstm_layer(*a, 1, mm, True) * ct)
-    f_fused = lambda *a: jnp.sum(lstm_layer_fused(*a, mm, 16, 16, None, True) * ct)
+    f_fused = lambda *a: jnp.sum(lstm_layer_fused(*a, mm, 16, 16, None, True, store) * ct)
     l_ref, g_ref = jax.value_and_grad(f_ref, range(6))(*args)
     l_fused, g_fused = jax.value_and_grad(f_fused, range(6))(*args)
-    np.testing.assert_allclose(l_fused, l_ref, rtol=1e-5, atol=1e-4)
+    bf16_store = mm is not None and store is None
+    tol = 1e-2 if bf16_store else 1e-5  # bf16 keeps 8 significant bits: 2^-8 = 4e-3 relative per rounding
+    np.testing.assert_allclose(l_fused, l_ref, rtol=tol, atol=1e-4)
     for a, b_ in zip(g_fused, g_ref):
-        np.testing.assert_allclose(a, b_, atol=1e-5 * float(jnp.abs(b_).max()) + 1e-7)
+        np.testing.assert_allclose(a, b_, atol=tol * float(jnp.abs(b_).max()) + 1e-7)
     with pytest.raises(ValueError, match="block_h"):
         lstm_layer_fused(*args, mm, 16, 24, None, True)
     with pytest.raises(ValueError, match="block_b"):
         lstm_layer_fused(*args, mm, 8, 16, None, True)
+    with pytest.raises(ValueError, match="store"):
+        lstm_layer_fused(*args, mm, 16, 16, None, True, "int32")
+    if store is not None:
+        return  # LSTMNet(fused=True) takes the default storage
     model, params, apply, _ = lstm
     ref = model if mm is None else models.build(dict(LSTM_CFG, matmul_dtype=mm))
     fused = models.build(dict(LSTM_CFG, fused=True, matmul_dtype=mm))
     xs = x[:, :3]
-    np.testing.assert_allclose(jax.jit(fused.apply)(params, xs), jax.jit(ref.apply)(params, xs), atol=1e-5)
+    y_ref = jax.jit(ref.apply)(params, xs)
+    np.testing.assert_allclose(jax.jit(fused.apply)(params, xs), y_ref,
+                               atol=(1e-2 * float(jnp.abs(y_ref).max())) if bf16_store else 1e-5)
 
 
 @pytest.mark.parametrize("x64", [False, True], ids=["float32", "x64"])
 def test_fused_kernel_lowers_to_triton_for_cuda(x64):
     """The Pallas kernels, not interpreted, lower to Triton IR for a CUDA GPU on any machine (cross-platform
     lowering, nothing compiled or run): Pallas' checks on shapes and primitives pass at the benchmark's sizes
-    (T 45, H 256) and tiles, forward and backward, f32 and bf16 matmuls. What this cannot see: Triton's own
-    compilation to PTX (registers, shared memory) happens on the GPU."""
+    (T 45, H 256) and tiles (the default ones included), forward and backward, f32 and bf16 matmuls. What this
+    cannot see: Triton's own compilation to PTX (registers, shared memory) happens on the GPU."""
     from jaxho.models.lstm_fused import lstm_layer_fused
 
     Tn, Bn, H = 45, 64, 256
     args = tuple(jax.ShapeDtypeStruct(shape, jnp.float32)  # shapes only: nothing is computed
                  for shape in ((H, 4 * H), (H, 4 * H), (4 * H,), (Tn, Bn, H), (Bn, H), (Bn, H)))
     with jax.enable_x64(x64):
-        for mm, (bb, bh, nw) in ((None, (32, 64, 8)), ("bfloat16", (16, 64, 4)), ("bfloat16", (16, 128, None))):
+        for mm, (bb, bh, nw) in ((None, (32, 64, 8)), (None, (None, None, None)), ("bfloat16", (16, 128, 4)),
+                                 ("bfloat16", (None, None, None))):
             loss = lambda *a: jnp.sum(lstm_layer_fused(*a, mm, bb, bh, nw, False) ** 2)
             text = jax.jit(jax.grad(loss, range(6))).trace(*args).lower(lowering_platforms=("cuda",)).as_text()
             assert text.count("xla.gpu.triton") == 2, (mm, bb, bh, nw)  # one forward, one backward kernel

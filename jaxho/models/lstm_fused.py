@@ -15,6 +15,12 @@ Inside a program the hidden units are split into ``H / block_h`` column chunks, 
 static grid of (block_b × block_h)·(block_h × block_h) tensor-core products whose operands are registers (h)
 and W_h tiles read from L2 each step; no chunk needs another program's data and no barrier is needed.
 
+With bf16 matmuls the (T, B, 4H) tensors that pass between the kernels and XLA — the input projections zx and
+the activated gates kept for the backward pass — and the cell states kept for it are *stored* in bfloat16 (each
+is rounded once when written; every sum, gate and cell update inside the kernels stays in the compute dtype), as
+cuDNN under autocast stores them; that halves the layer's largest memory traffic. ``store`` overrides it
+(``"float32"``: the full-precision storage of before).
+
 Constraints (checked): ``block_b`` and ``block_h`` powers of two ≥ 16, ``block_h`` divides H. The batch is
 padded to a multiple of ``block_b``. ``interpret=True`` runs the same kernels on any backend (slow; for tests).
 """
@@ -44,15 +50,26 @@ def _pow2(n: int) -> bool:
     return n >= 16 and n & (n - 1) == 0
 
 
-#: Default tiles (block_b, block_h, num_warps): the fastest of a sweep on an H200 at B 4096, T 45, H 256 in bf16
-#: (one layer forward + backward 5.2 ms against the XLA scan's 6.3; 16x64x4 7.3, 16x64x2 10.7, 64x64x4 14.4,
-#: 32x128x8 18.0 ms; BENCHMARKS.md).
-BLOCK_B, BLOCK_H, NUM_WARPS = 16, 128, 4
+#: Default tiles (block_b, block_h, num_warps), picked by :func:`default_tiles`: with bf16 matmuls a 256-wide hidden
+#: chunk with 8 warps where 256 divides the hidden width, else a 128-wide one with 4 warps. On an H100 at B 4096,
+#: T 45, H 256 in bf16 (one layer forward + backward, bf16 storage): 16x256x8 4.35 / 4.55 ms, 16x128x4 4.89 / 5.00,
+#: the XLA scan 6.97 / 7.13, cuDNN 6.58 / 6.82 (two runs); sweeps of other tiles on an H100 and an H200 were slower
+#: (BENCHMARKS.md). With float32 matmuls a 256-wide chunk asks for 256 KiB of shared memory, over the H100's 227.
+BLOCK_B = 16
+TILES_256 = (BLOCK_B, 256, 8)
+TILES_128 = (BLOCK_B, 128, 4)
 
 
-def supports(H: int, block_h: int = BLOCK_H) -> bool:
-    """Whether the kernel takes hidden width ``H`` with the hidden chunk ``block_h`` (default tiles)."""
-    block_h = min(block_h, H)
+def default_tiles(H: int, mm: str | None = None) -> tuple[int, int, int]:
+    """(block_b, block_h, num_warps) the kernel uses for hidden width ``H`` and matmul dtype ``mm`` unless told
+    otherwise."""
+    return TILES_256 if mm is not None and H % 256 == 0 else TILES_128
+
+
+def supports(H: int, block_h: int | None = None) -> bool:
+    """Whether the kernel takes hidden width ``H`` with the hidden chunk ``block_h`` (None: the default tiles,
+    which take the same widths with either matmul dtype)."""
+    block_h = min(default_tiles(H)[1] if block_h is None else block_h, H)
     return _pow2(block_h) and H % block_h == 0
 
 
@@ -163,19 +180,20 @@ def _tiling(T: int, B: int, H: int, block_b: int):
     return -(-B // block_b) * block_b, seq, pl.BlockSpec((block_b, H), lambda b: (b, 0))
 
 
-def _fwd_call(zx, w_h, h0, c0, mm, block_b, block_h, num_warps, interpret):
+def _fwd_call(zx, w_h, h0, c0, mm, st, block_b, block_h, num_warps, interpret):
+    """hs in the compute dtype (h0's); cs and the activated gates in the storage dtype ``st``."""
     T, B, G = zx.shape
     H = h0.shape[-1]
     Bp, seq, state = _tiling(T, B, H, block_b)
     zx, h0, c0 = _pad_b(zx, 1, Bp), _pad_b(h0, 0, Bp), _pad_b(c0, 0, Bp)
-    dt = zx.dtype
+    dt = h0.dtype
     hs, cs, acts = pl.pallas_call(
         functools.partial(_fwd_kernel, nh=block_h, mm=mm),
         grid=(Bp // block_b,),
         in_specs=[seq(G), pl.BlockSpec((H, G), lambda b: (0, 0)), state, state],
         out_specs=[seq(H), seq(H), seq(G)],
-        out_shape=[jax.ShapeDtypeStruct((T, Bp, H), dt), jax.ShapeDtypeStruct((T, Bp, H), dt),
-                   jax.ShapeDtypeStruct((T, Bp, G), dt)],
+        out_shape=[jax.ShapeDtypeStruct((T, Bp, H), dt), jax.ShapeDtypeStruct((T, Bp, H), st),
+                   jax.ShapeDtypeStruct((T, Bp, G), st)],
         compiler_params=_compiler_params(num_warps),
         interpret=interpret,
         name="lstm_fused_fwd",
@@ -184,11 +202,12 @@ def _fwd_call(zx, w_h, h0, c0, mm, block_b, block_h, num_warps, interpret):
 
 
 def _bwd_call(dhs, acts, cs, c0, w_h, mm, block_b, block_h, num_warps, interpret):
+    """dhs, c0, w_h in the compute dtype; acts, cs as stored by the forward."""
     T, B, H = dhs.shape
     G = 4 * H
     Bp, seq, state = _tiling(T, B, H, block_b)
     dhs, acts, cs, c0 = _pad_b(dhs, 1, Bp), _pad_b(acts, 1, Bp), _pad_b(cs, 1, Bp), _pad_b(c0, 0, Bp)
-    dt = cs.dtype
+    dt = dhs.dtype
     w_t = w_h.T if mm is None else w_h.T.astype(mm)
     dzs, dh0, dc0 = pl.pallas_call(
         functools.partial(_bwd_kernel, nh=block_h, mm=mm),
@@ -204,36 +223,55 @@ def _bwd_call(dhs, acts, cs, c0, w_h, mm, block_b, block_h, num_warps, interpret
     return dzs[:, :B], dh0[:B], dc0[:B]
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(6, 7, 8, 9, 10))
-def lstm_layer_fused(w_x, w_h, b, xs, h0, c0, mm=None, block_b=BLOCK_B, block_h=BLOCK_H, num_warps=NUM_WARPS,
-                     interpret=False):
+@functools.partial(jax.custom_vjp, nondiff_argnums=(6, 7, 8, 9, 10, 11))
+def lstm_layer_fused(w_x, w_h, b, xs, h0, c0, mm=None, block_b=None, block_h=None, num_warps=None,
+                     interpret=False, store=None):
     """One LSTM layer over a time-major sequence, recurrence fused into one kernel per direction.
 
     w_x: (d, 4H), w_h: (H, 4H), b: (4H,), xs: (T, B, d), h0, c0: (B, H) → hs: (T, B, H).
     mm: None or "bfloat16" (matmul operands; float32 accumulation, gates and cell state in the compute dtype).
     block_b: sequences per program; block_h: hidden-unit chunk of the in-kernel matmuls (min(block_h, H) is used);
-    num_warps: Triton warps per program (None: Pallas' Triton default); interpret: run the kernels in the Pallas
-    interpreter (any backend). Same values as :func:`jaxho.models.lstm.lstm_layer` to rounding. Default tiles:
-    :data:`BLOCK_B`, :data:`BLOCK_H`, :data:`NUM_WARPS`.
+    num_warps: Triton warps per program (each of the three None: from :func:`default_tiles`); interpret: run the
+    kernels in the Pallas interpreter (any backend); store: dtype name of the stored input projections, gates and
+    cell states (None: ``mm`` if set, else the compute dtype). Same values as :func:`jaxho.models.lstm.lstm_layer`
+    to rounding (with bf16 storage: to the bf16 rounding of what is stored).
     """
-    return _fwd(w_x, w_h, b, xs, h0, c0, mm, block_b, block_h, num_warps, interpret)[0]
+    return _fwd(w_x, w_h, b, xs, h0, c0, mm, block_b, block_h, num_warps, interpret, store)[0]
 
 
-def _fwd(w_x, w_h, b, xs, h0, c0, mm, block_b, block_h, num_warps, interpret):
+def _store_dtype(store, mm, dt):
+    if store is None:
+        return dt if mm is None else jnp.dtype(mm)
+    st = jnp.dtype(store)
+    if not jnp.issubdtype(st, jnp.floating):
+        raise ValueError(f"store must name a floating dtype, got {store!r}")
+    return st
+
+
+def _tiles(H, mm, block_b, block_h, num_warps):
+    """The tiles asked for, each None from :func:`default_tiles`; block_h capped at H."""
+    bb, bh, nw = default_tiles(H, mm)
+    return (bb if block_b is None else block_b), min(bh if block_h is None else block_h, H), (
+        nw if num_warps is None else num_warps)
+
+
+def _fwd(w_x, w_h, b, xs, h0, c0, mm, block_b, block_h, num_warps, interpret, store):
     H = h0.shape[-1]
-    block_h = min(block_h, H)
+    block_b, block_h, num_warps = _tiles(H, mm, block_b, block_h, num_warps)
     _check(H, block_b, block_h)
     dt = jnp.result_type(xs, w_x, w_h, b, h0, c0)
-    zx = (_ein("tbd,dk->tbk", xs, w_x, mm) + b).astype(dt)  # input projections of all steps: one matmul
-    hs, cs, acts = _fwd_call(zx, w_h.astype(dt), h0.astype(dt), c0.astype(dt), mm, block_b, block_h, num_warps,
-                             interpret)
+    st = _store_dtype(store, mm, dt)
+    zx = (_ein("tbd,dk->tbk", xs, w_x, mm) + b).astype(st)  # input projections of all steps: one matmul
+    hs, cs, acts = _fwd_call(zx, w_h.astype(dt), h0.astype(dt), c0.astype(dt), mm, st, block_b, block_h,
+                             num_warps, interpret)
     return hs, (w_x, w_h, xs, h0, c0, hs, cs, acts)
 
 
-def _bwd(mm, block_b, block_h, num_warps, interpret, res, d_hs):
+def _bwd(mm, block_b, block_h, num_warps, interpret, store, res, d_hs):
     w_x, w_h, xs, h0, c0, hs, cs, acts = res
-    block_h = min(block_h, h0.shape[-1])
-    dzs, dh0, dc0 = _bwd_call(d_hs.astype(cs.dtype), acts, cs, c0.astype(cs.dtype), w_h.astype(cs.dtype), mm,
+    block_b, block_h, num_warps = _tiles(h0.shape[-1], mm, block_b, block_h, num_warps)
+    dt = hs.dtype
+    dzs, dh0, dc0 = _bwd_call(d_hs.astype(dt), acts, cs, c0.astype(dt), w_h.astype(dt), mm,
                               block_b, block_h, num_warps, interpret)
     h_prev = jnp.concatenate([h0[None].astype(hs.dtype), hs[:-1]], axis=0)  # (T, B, H)
     dw_x = _ein("tbd,tbk->dk", xs, dzs, mm)
