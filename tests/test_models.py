@@ -180,9 +180,9 @@ def test_wavefront_auto_picks_by_backend_and_batch():
     assert not _use_wavefront("auto", WAVEFRONT_MAX_BATCH + 1, "gpu")
     assert not _use_wavefront("auto", 1, "cpu")
     assert _use_wavefront(True, 10**6, "cpu") and not _use_wavefront(False, 1, "gpu")
-    from jaxho.models.lstm import _use_fused  # the fused kernel's switch: GPUs, above the wavefront's batches
+    from jaxho.models.lstm import FUSED_MIN_BATCH, _use_fused  # the fused kernel's switch: GPUs, large batches
     assert models.normalize_config({"kind": "lstm", "n_in": 12, "n_out": 84})["fused"] == "auto"
-    assert _use_fused("auto", WAVEFRONT_MAX_BATCH + 1, "gpu") and not _use_fused("auto", WAVEFRONT_MAX_BATCH, "gpu")
+    assert _use_fused("auto", FUSED_MIN_BATCH, "gpu") and not _use_fused("auto", FUSED_MIN_BATCH - 1, "gpu")
     assert not _use_fused("auto", 10**6, "cpu") and not _use_fused("auto", 10**6, "tpu")
     assert not _use_fused("auto", 10**6, "gpu", matmul_dtype=None)  # float32 matmuls: the XLA scan is faster
     assert not any(_use_fused("auto", 10**6, "gpu", hidden=h) for h in (8, 96, 192))  # widths the tiles don't take

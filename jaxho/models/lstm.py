@@ -148,18 +148,23 @@ def _per_backend(flag: bool | str) -> bool:
 #: on CPU layer after layer is faster at every size measured. See BENCHMARKS.md, "Wavefront stack".
 WAVEFRONT_MAX_BATCH = 1024
 
+#: Smallest batch for which ``fused="auto"`` takes the Pallas kernel on GPUs (bf16 matmuls); it comes before the
+#: wavefront. Train step on an H100 (T 45, hidden 256, bf16 matmuls), kernel against the wavefront: 7.3 vs 4.0 ms
+#: at B 256, 7.3 vs 5.2 at 512, 8.1 vs 7.7 at 768, 7.4 / 7.9 vs 8.1 / 8.2 at 1024 (two runs), 9.3 vs 15.1 at 2048:
+#: the kernel's time hardly grows with the batch until its programs fill the GPU. See BENCHMARKS.md.
+FUSED_MIN_BATCH = 1024
+
 
 def _use_fused(flag: bool | str, batch: int, backend: str | None = None, matmul_dtype: str | None = "bfloat16",
                hidden: int = 256) -> bool:
-    """``fused`` switch: ``"auto"`` → the Pallas LSTM kernel on GPUs for batches above
-    :data:`WAVEFRONT_MAX_BATCH` (where the wavefront stack is not taken) with bf16 matmuls (in float32 the
-    kernel is 6× slower than the XLA scan on an H200: 118 vs 20 ms per train step at B 4096) and a hidden width
-    its tiles take (:func:`jaxho.models.lstm_fused.supports`)."""
+    """``fused`` switch: ``"auto"`` → the Pallas LSTM kernel on GPUs for batches of :data:`FUSED_MIN_BATCH` or
+    more with bf16 matmuls (in float32 the kernel is 5–6× slower than the XLA scan: 118 vs 20 ms per train step
+    at B 4096 on an H200) and a hidden width its tiles take (:func:`jaxho.models.lstm_fused.supports`)."""
     if flag == "auto":
         from jaxho.models.lstm_fused import supports  # it builds on this module's helpers
 
         backend = jax.default_backend() if backend is None else backend
-        return (backend == "gpu" and batch > WAVEFRONT_MAX_BATCH and matmul_dtype == "bfloat16"
+        return (backend == "gpu" and batch >= FUSED_MIN_BATCH and matmul_dtype == "bfloat16"
                 and supports(hidden))
     return bool(flag)
 
@@ -469,7 +474,7 @@ class LSTMNet(nn.Module):
         layers' inputs are known only one step ahead).
       fused: run each layer's recurrence as one Pallas kernel per direction
         (:func:`jaxho.models.lstm_fused.lstm_layer_fused`; the layers' input projections and weight gradients
-        stay XLA matmuls); "auto" (default) takes it on GPUs above :data:`WAVEFRONT_MAX_BATCH` with bf16
+        stay XLA matmuls); "auto" (default) takes it on GPUs from :data:`FUSED_MIN_BATCH` on with bf16
         ``matmul_dtype`` and a hidden width its tiles take (the train step at B 4096 on an H100: 1.05–1.09×
         cuDNN's bf16 step, BENCHMARKS.md); True always — on GPUs it compiles through Triton, elsewhere it runs
         in the Pallas interpreter (slow: for tests); False never. Same values either way (tested; with bf16 matmuls the kernel
