@@ -56,6 +56,17 @@ def is_number(v, integer: bool = False) -> bool:
     return a.ndim == 0 and a.dtype.kind in ("iu" if integer else "iuf")
 
 
+def tuple_fields(cfg) -> None:
+    """Fields of a frozen config dataclass annotated ``tuple[...]`` that hold a list or a 1-d NumPy array are
+    stored as tuples of Python scalars instead, so the config stays hashable (a jit static argument) and
+    compares equal to the same config written with tuples."""
+    for f in dataclasses.fields(cfg):
+        kind = f.type if isinstance(f.type, str) else str(f.type)
+        v = getattr(cfg, f.name)
+        if kind.startswith("tuple") and (isinstance(v, list) or (isinstance(v, np.ndarray) and v.ndim == 1)):
+            object.__setattr__(cfg, f.name, tuple(np.asarray(v).tolist() if isinstance(v, np.ndarray) else v))
+
+
 def check_field_types(cfg) -> None:
     """Every field of a config dataclass annotated ``float``, ``int`` or ``bool`` holds a real number, an integer
     or a bool (``dropout_nan="no"`` or ``rate_hz="30"`` are refused with the field's name)."""

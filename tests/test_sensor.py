@@ -256,6 +256,21 @@ def test_config_accepts_numpy_scalars():
     assert hash(cfg) == hash(cfg) and not cfg.dropout_nan
 
 
+def test_config_ranges_as_lists_or_arrays_stay_hashable():
+    """A range written as a list or a NumPy array is stored as a tuple: the config still hashes (a jit static
+    argument) and equals the one written with tuples, in SensorConfig and in the SceneConfig that holds it."""
+    from jaxho.data import synthetic
+
+    cfg = sensor.SensorConfig(glitch_frames=[1, 3], lost_jump=np.array([0.2, 0.5]))
+    ref = sensor.SensorConfig(glitch_frames=(1, 3), lost_jump=(0.2, 0.5))
+    assert cfg == ref and hash(cfg) == hash(ref) and isinstance(cfg.glitch_frames, tuple)
+    scene = synthetic.SceneConfig(goal_x=[0.4, 0.5], camera_aim=np.array([1.2, 0.0, 1.0]), sensor=cfg)
+    assert scene == synthetic.SceneConfig(goal_x=(0.4, 0.5), camera_aim=(1.2, 0.0, 1.0), sensor=ref)
+    assert hash(scene) == hash(synthetic.SceneConfig(goal_x=(0.4, 0.5), sensor=ref))
+    with pytest.raises(ValueError, match="goal_x"):
+        synthetic.SceneConfig(goal_x=[0.5])
+
+
 @pytest.mark.parametrize("T", [0, 1])
 def test_observe_needs_two_frames(T):
     with pytest.raises(ValueError, match="wrists.*2 frames"):

@@ -56,7 +56,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
-from jaxho._checks import check_field_types, is_number
+from jaxho._checks import check_field_types, is_number, tuple_fields
 
 __all__ = ["LANDMARK_ORDER", "HAND_RATIO", "SensorConfig", "Observation", "observe", "ar2_noise", "noise_scale",
            "keypoint_speed", "hold_last_valid"]
@@ -105,6 +105,7 @@ class SensorConfig:
     empty_start_max: int = 2  #: the first 0..empty_start_max frames are empty (NaN)
 
     def __post_init__(self):
+        tuple_fields(self)
         check_field_types(self)
         for name in ("rate_hz", "sigma_max", "knee_speed"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):

@@ -35,7 +35,7 @@ import jax.numpy as jnp
 
 from jaxho import trajectory
 from jaxho.data import sensor as sensor_lib
-from jaxho._checks import check_field_types, is_number
+from jaxho._checks import check_field_types, is_number, tuple_fields
 from jaxho.data.sensor import LANDMARK_ORDER, SensorConfig, _check_range
 
 #: Default number of motions, as in the handover paper's database (Section IV-A).
@@ -92,6 +92,7 @@ class SceneConfig:
     def __post_init__(self):
         if not isinstance(self.sensor, SensorConfig):
             raise ValueError(f"sensor must be a SensorConfig, got {type(self.sensor).__name__}")
+        tuple_fields(self)
         check_field_types(self)
         if not (math.isfinite(self.capture_hz) and self.capture_hz > 0):
             raise ValueError(f"capture_hz must be positive, got {self.capture_hz!r}")
