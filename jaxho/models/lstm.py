@@ -477,8 +477,8 @@ class LSTMNet(nn.Module):
         stay XLA matmuls); "auto" (default) takes it on GPUs from :data:`FUSED_MIN_BATCH` on with bf16
         ``matmul_dtype`` and a hidden width its tiles take (the train step at B 4096 on an H100: 1.05–1.09×
         cuDNN's bf16 step, BENCHMARKS.md); True always — on GPUs it compiles through Triton, elsewhere it runs
-        in the Pallas interpreter (slow: for tests); False never. Same values either way (tested; with bf16 matmuls the kernel
-        stores its gates and input projections in bf16, so there to bf16 rounding).
+        in the Pallas interpreter (slow: for tests); False never. Same values either way (tested; with bf16
+        matmuls the kernel stores its gates and input projections in bf16, so there to bf16 rounding).
       dtype / param_dtype: compute and parameter dtypes (float32 by default, also with jax_enable_x64).
 
     ``__call__(x, mask=None, deterministic=True)``: x (B, T, n_in) → (B, T, n_out); row t depends on samples

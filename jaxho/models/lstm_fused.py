@@ -240,6 +240,7 @@ def lstm_layer_fused(w_x, w_h, b, xs, h0, c0, mm=None, block_b=None, block_h=Non
 
 
 def _store_dtype(store, mm, dt):
+    """dtype of what the kernels store (``store`` of :func:`lstm_layer_fused`); dt is the compute dtype."""
     if store is None:
         return dt if mm is None else jnp.dtype(mm)
     st = jnp.dtype(store)
