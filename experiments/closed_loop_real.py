@@ -59,7 +59,12 @@ def main(argv=None):
     ap.add_argument("--reseed-ticks", type=lambda v: [int(x) for x in v.split(",")],
                     default=[control.ControllerConfig().reseed_ticks],
                     help="ControllerConfig.reseed_ticks values run side by side (each with every margin), e.g. 0,10")
+    ap.add_argument("--tau", default=str(sim.SimConfig().wait_tau),
+                    help="τ (s) of the plans toward the predicted and the true goal (default: wait-then-move's), or "
+                         "'duration' (the motion's duration up to the handover, which a causal controller does not "
+                         "know; the default until 2026-12-22)")
     args = ap.parse_args(argv)
+    tau = None if args.tau == "duration" else float(args.tau)
     if not Path(args.data).exists():
         ap.error(f"--data: no such file or folder: {args.data}")
     info = machine_info()
@@ -72,7 +77,7 @@ def main(argv=None):
     print(f"{len(val)} validation motions; predictions from {args.predictor}", flush=True)
     if trained_on_every_motion(pr):
         print("note: this predictor was trained on every motion, these included (in sample)", flush=True)
-    scenes = [real_scene(task, int(i), pr) for i in val]
+    scenes = [real_scene(task, int(i), pr, tau=tau) for i in val]
     Ls = np.array([len(s[0]) for s in scenes])
     Lmax = int(Ls.max())
     lm = np.full((len(val), Lmax, 12), np.nan)
@@ -92,7 +97,7 @@ def main(argv=None):
     duration = float((Lmax - 1) / 15.0 + scfg.tail)
     f = jnp.float32 if not jax.config.jax_enable_x64 else jnp.float64
     res = {"machine": info, "n": len(val), "split": "validation (jaxho.data.real.split_indices defaults)",
-           "predictor": args.predictor, "in_sample": trained_on_every_motion(pr), "by_limit_margin": {},
+           "predictor": args.predictor, "tau": args.tau, "in_sample": trained_on_every_motion(pr), "by_limit_margin": {},
            "by_config": {}}
     cast = lambda *arrays: [a if a.dtype.kind == "i" else a.astype(f) for a in arrays]  # noqa: E731
     configs = [dict(limit_margin=m, reseed_ticks=r) for r in args.reseed_ticks for m in args.limit_margins]

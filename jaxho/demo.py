@@ -62,13 +62,17 @@ def real_motion(data_path: str, motion: int, predictor_path: Path):
     return real_scene(task, motion, predict.load_predictor(predictor_path))
 
 
-def real_scene(task, motion: int, predictor, spot=None):
+def real_scene(task, motion: int, predictor, spot=None, tau: float | None = 1.5):
     """:func:`real_motion` for motion ``motion`` of a loaded :class:`jaxho.data.real.HandoverTask`, with the goals
     from ``predictor`` (a :class:`jaxho.predict.HandoverPredictor`) after every sample.
 
     The motion is moved rigidly (a yaw and a shift) so that the giver comes from +x and the true handover point
     lands on ``spot`` (robot frame, (3,)); by default a spot drawn for this motion index (deterministic) from the
-    synthetic scenes' handover region, so the robot has to move from its home pose.
+    synthetic scenes' handover region, so the robot has to move from its home pose. ``tau``: the plans' τ (s)
+    for the predicted and the true goal, since the real-data predictors give only the goal; by default the
+    wait-then-move baseline's (:attr:`jaxho.sim.SimConfig.wait_tau`). None: the motion's duration up to the
+    handover (at least 0.5 s), which a causal controller cannot know; long motions then converge late
+    (BENCHMARKS.md, "Real giver motions").
     """
     import jax.numpy as jnp
 
@@ -99,7 +103,9 @@ def real_scene(task, motion: int, predictor, spot=None):
     half = 0.5 * 0.3  # default box half-width: s = 0.3 + offset
     L = len(x)
     hands_pred = np.stack([to_robot(preds) + [0, -half, 0], to_robot(preds) + [0, half, 0]], 1)  # (left, right)
-    tau = np.full(L, max(0.5, (L - 1) / 15.0))
+    if tau is not None and not (np.isfinite(tau) and tau > 0):
+        raise ValueError(f"tau must be a positive number of seconds, got {tau!r}")
+    tau = np.full(L, max(0.5, (L - 1) / 15.0) if tau is None else float(tau))
     true_hands = np.stack([to_robot(point) + [0, -half, 0], to_robot(point) + [0, half, 0]])
     # one compiled call for the L predicted targets and the true one (op-by-op dispatch is ~10x slower here)
     y_all = np.asarray(tg.absolute_targets(

@@ -1,8 +1,10 @@
 """The real-motion placement used by `jaxho demo --data` and experiments/closed_loop_real.py."""
 
 import numpy as np
+import pytest
 
-from jaxho.data import real
+from jaxho import sim
+from jaxho.data import real, targets as tg
 from jaxho.data.synthetic import to_robot_frame
 from jaxho.demo import real_scene
 
@@ -40,6 +42,15 @@ def test_real_scene_places_the_handover_point_in_front_of_the_robot():
     goal = slice(3, 6)
     np.testing.assert_allclose(y_seq[:, goal], np.repeat(y_true[None, goal], L, 0), atol=1e-5)
     assert bw > 0
+    # the plans' τ: wait-then-move's by default (causal), the motion's duration on request, a given value else
+    tau_at = tg.absolute_layout(tg.TargetConfig().dmp.n_basis).slice("tau").start
+    np.testing.assert_allclose(y_seq[:, tau_at], sim.SimConfig().wait_tau, rtol=1e-6)
+    for tau, want in ((None, (L - 1) / 15.0), (0.8, 0.8)):
+        y_seq, y_true = real_scene(task, 0, _Oracle(point), tau=tau)[3:5]
+        np.testing.assert_allclose(np.append(y_seq[:, tau_at], y_true[tau_at]), want, rtol=1e-6)
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="tau"):
+            real_scene(task, 0, _Oracle(point), tau=bad)
 
 
 def test_render_strip_with_a_stand_in_renderer(tmp_path, monkeypatch):
