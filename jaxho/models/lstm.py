@@ -475,8 +475,8 @@ class LSTMNet(nn.Module):
       fused: run each layer's recurrence as one Pallas kernel per direction
         (:func:`jaxho.models.lstm_fused.lstm_layer_fused`; the layers' input projections and weight gradients
         stay XLA matmuls); "auto" (default) takes it on GPUs from :data:`FUSED_MIN_BATCH` on with bf16
-        ``matmul_dtype`` and a hidden width its tiles take (the train step at B 4096 on an H100: 1.05–1.09×
-        cuDNN's bf16 step, BENCHMARKS.md); True always — on GPUs it compiles through Triton, elsewhere it runs
+        ``matmul_dtype`` and a hidden width its tiles take (the train step at B 4096 on an H100: 0.98–1.09×
+        cuDNN's bf16 step over four runs, BENCHMARKS.md); True always — on GPUs it compiles through Triton, elsewhere it runs
         in the Pallas interpreter (slow: for tests); False never. Same values either way (tested; with bf16
         matmuls the kernel stores its gates and input projections in bf16, so there to bf16 rounding).
       dtype / param_dtype: compute and parameter dtypes (float32 by default, also with jax_enable_x64).
