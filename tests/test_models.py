@@ -239,7 +239,7 @@ def test_fused_kernel_matches_lstm_layer(mm, store, lstm, x):
             jax.random.normal(k[2], (4 * H,)) * 0.3, jax.random.normal(k[3], (Tn, Bn, d)),
             jax.random.normal(k[4], (Bn, H)) * 0.5, jax.random.normal(k[5], (Bn, H)) * 0.5)
     ct = jax.random.normal(k[6], (Tn, Bn, H))
-    f_ref = lambda *a: jnp.sum(lstm_layer(*a, 1, mm, True) * ct)
+    f_ref = lambda *a: jnp.sum(lstm_layer(*a, 1, mm, False) * ct)  # per step: ∂b from the unrounded ∂z, as here
     f_fused = lambda *a: jnp.sum(lstm_layer_fused(*a, mm, 16, 16, None, True, store) * ct)
     l_ref, g_ref = jax.value_and_grad(f_ref, range(6))(*args)
     l_fused, g_fused = jax.value_and_grad(f_fused, range(6))(*args)

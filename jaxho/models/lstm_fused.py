@@ -5,11 +5,11 @@ Same equations, gate order and mixed-precision contract as :func:`jaxho.models.l
 recurrent matmul h_{t−1} W_h, the gate nonlinearities and the cell update, forward and backward — is one
 *persistent* kernel per direction: a program owns ``block_b`` sequences for all T steps and keeps h and c in
 registers, because sequences are independent in time. Everything that is not sequential stays in XLA as large
-matmuls over T·B rows: the input projections before the forward kernel, ∂W_x, ∂W_h, ∂x and ∂b after the
-backward one.
+matmuls over T·B rows: the input projections before the forward kernel, ∂W = [∂W_x; ∂W_h] and ∂x after the
+backward one (∂b, the sum of ∂z, comes out of the backward kernel).
 
     forward kernel:  zx (T, B, 4H) = x W_x + b, W_h (H, 4H), h0, c0 (B, H) → hs, cs (T, B, H), gates (T, B, 4H)
-    backward kernel: ∂hs (T, B, H), gates, cs, W_hᵀ (4H, H), c0 → ∂z (T, B, 4H), ∂h0, ∂c0 (B, H)
+    backward kernel: ∂hs (T, B, H), gates, cs, W_hᵀ (4H, H), c0 → ∂z (T, B, 4H), ∂h0, ∂c0 (B, H), Σ ∂z (4H,)
 
 Inside a program the hidden units are split into ``H / block_h`` column chunks, so the recurrent matmul is a
 static grid of (block_b × block_h)·(block_h × block_h) tensor-core products whose operands are registers (h)
@@ -116,20 +116,22 @@ def _fwd_kernel(zx_ref, wh_ref, h0_ref, c0_ref, hs_ref, cs_ref, act_ref, *, nh, 
     jax.lax.fori_loop(0, T, body, (h, c))
 
 
-def _bwd_kernel(dhs_ref, act_ref, cs_ref, c0_ref, wt_ref, dz_ref, dh0_ref, dc0_ref, *, nh, mm):
+def _bwd_kernel(dhs_ref, act_ref, cs_ref, c0_ref, wt_ref, dz_ref, dh0_ref, dc0_ref, db_ref, *, nh, mm):
     """One batch tile, steps T−1 … 0. dhs_ref (T, bb, H) the loss gradient of every h_t, act_ref (T, bb, 4H),
-    cs_ref (T, bb, H), c0_ref (bb, H), wt_ref (4H, H) = W_hᵀ → dz_ref (T, bb, 4H), dh0/dc0 (bb, H)."""
+    cs_ref (T, bb, H), c0_ref (bb, H), wt_ref (4H, H) = W_hᵀ → dz_ref (T, bb, 4H), dh0/dc0 (bb, H), db_ref
+    (1, 4H): this tile's Σ_t Σ_b ∂z (the bias gradient's share, summed in float32 before ∂z is stored)."""
     T, H = dhs_ref.shape[0], c0_ref.shape[-1]
     n = H // nh
     cols = lambda k, j: pl.ds(k * H + j * nh, nh)
     f32 = jnp.float32
     zero = jnp.zeros((dhs_ref.shape[1], nh), f32)
+    zero_row = jnp.zeros((1, nh), f32)
 
     def body(s, carry):
-        dh_next, dc_next = carry
+        dh_next, dc_next, db = carry
         t = T - 1 - s
         tp = jnp.maximum(t - 1, 0)
-        dz_all, dc_new = [], []
+        dz_all, dc_new, db_new = [], [], []
         for j in range(n):
             hc = pl.ds(j * nh, nh)
             i, f, g, o = (act_ref[t, :, cols(k, j)].astype(f32) for k in range(4))
@@ -141,6 +143,7 @@ def _bwd_kernel(dhs_ref, act_ref, cs_ref, c0_ref, wt_ref, dz_ref, dh0_ref, dc0_r
             dz = (dc * g * i * (1.0 - i), dc * cp * f * (1.0 - f), dc * i * (1.0 - g * g), dh * tc * o * (1.0 - o))
             for k in range(4):
                 dz_ref[t, :, cols(k, j)] = dz[k].astype(dz_ref.dtype)
+                db_new.append(db[4 * j + k] + jnp.sum(dz[k], axis=0, keepdims=True))
             dz_all.append([x if mm is None else x.astype(mm) for x in dz])
             dc_new.append(dc * f)
         dh_new = []
@@ -150,13 +153,16 @@ def _bwd_kernel(dhs_ref, act_ref, cs_ref, c0_ref, wt_ref, dz_ref, dh0_ref, dc0_r
                 for k in range(4):
                     acc = acc + _dot(dz_all[j][k], wt_ref[cols(k, j), pl.ds(m * nh, nh)], mm)
             dh_new.append(acc)
-        return tuple(dh_new), tuple(dc_new)
+        return tuple(dh_new), tuple(dc_new), tuple(db_new)
 
-    init = (tuple(zero for _ in range(n)), tuple(zero for _ in range(n)))
-    dh, dc = jax.lax.fori_loop(0, T, body, init)
+    init = (tuple(zero for _ in range(n)), tuple(zero for _ in range(n)), tuple(zero_row for _ in range(4 * n)))
+    dh, dc, db = jax.lax.fori_loop(0, T, body, init)
     for m in range(n):
         dh0_ref[:, pl.ds(m * nh, nh)] = dh[m].astype(dh0_ref.dtype)
         dc0_ref[:, pl.ds(m * nh, nh)] = dc[m].astype(dc0_ref.dtype)
+    for j in range(n):
+        for k in range(4):
+            db_ref[:, cols(k, j)] = db[4 * j + k]
 
 
 def _compiler_params(num_warps: int | None):
@@ -209,18 +215,20 @@ def _bwd_call(dhs, acts, cs, c0, w_h, mm, block_b, block_h, num_warps, interpret
     dhs, acts, cs, c0 = _pad_b(dhs, 1, Bp), _pad_b(acts, 1, Bp), _pad_b(cs, 1, Bp), _pad_b(c0, 0, Bp)
     dt = dhs.dtype
     w_t = w_h.T if mm is None else w_h.T.astype(mm)
-    dzs, dh0, dc0 = pl.pallas_call(
+    n_tiles = Bp // block_b
+    dzs, dh0, dc0, db = pl.pallas_call(
         functools.partial(_bwd_kernel, nh=block_h, mm=mm),
-        grid=(Bp // block_b,),
+        grid=(n_tiles,),
         in_specs=[seq(H), seq(G), seq(H), state, pl.BlockSpec((G, H), lambda b: (0, 0))],
-        out_specs=[seq(G), state, state],
+        out_specs=[seq(G), state, state, pl.BlockSpec((1, G), lambda b: (b, 0))],
         out_shape=[jax.ShapeDtypeStruct((T, Bp, G), dt if mm is None else jnp.dtype(mm)),
-                   jax.ShapeDtypeStruct((Bp, H), dt), jax.ShapeDtypeStruct((Bp, H), dt)],
+                   jax.ShapeDtypeStruct((Bp, H), dt), jax.ShapeDtypeStruct((Bp, H), dt),
+                   jax.ShapeDtypeStruct((n_tiles, G), jnp.float32)],
         compiler_params=_compiler_params(num_warps),
         interpret=interpret,
         name="lstm_fused_bwd",
     )(dhs, acts, cs, c0, w_t)
-    return dzs[:, :B], dh0[:B], dc0[:B]
+    return dzs[:, :B], dh0[:B], dc0[:B], db.sum(0)  # padded sequences have ∂z = 0
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(6, 7, 8, 9, 10, 11))
@@ -272,13 +280,13 @@ def _bwd(mm, block_b, block_h, num_warps, interpret, store, res, d_hs):
     w_x, w_h, xs, h0, c0, hs, cs, acts = res
     block_b, block_h, num_warps = _tiles(h0.shape[-1], mm, block_b, block_h, num_warps)
     dt = hs.dtype
-    dzs, dh0, dc0 = _bwd_call(d_hs.astype(dt), acts, cs, c0.astype(dt), w_h.astype(dt), mm,
-                              block_b, block_h, num_warps, interpret)
-    h_prev = jnp.concatenate([h0[None].astype(hs.dtype), hs[:-1]], axis=0)  # (T, B, H)
-    dw_x = _ein("tbd,tbk->dk", xs, dzs, mm)
-    dw_h = _ein("tbh,tbk->hk", h_prev, dzs, mm)
+    dzs, dh0, dc0, db = _bwd_call(d_hs.astype(dt), acts, cs, c0.astype(dt), w_h.astype(dt), mm,
+                                  block_b, block_h, num_warps, interpret)
+    # ∂W_x and ∂W_h as one contraction over T·B rows, so the stored ∂z is read once for both
+    xh = jnp.concatenate([xs.astype(dt), jnp.concatenate([h0[None].astype(dt), hs[:-1]], axis=0)], axis=-1)
+    dw = _ein("tbd,tbk->dk", xh, dzs, mm)  # (d + H, 4H)
+    dw_x, dw_h = dw[: xs.shape[-1]], dw[xs.shape[-1]:]
     d_xs = _ein("tbk,dk->tbd", dzs, w_x, mm)
-    db = jnp.sum(dzs, axis=(0, 1), dtype=jnp.float32)
     return (dw_x.astype(w_x.dtype), dw_h.astype(w_h.dtype), db.astype(w_x.dtype), d_xs.astype(xs.dtype),
             dh0.astype(h0.dtype), dc0.astype(c0.dtype))
 
