@@ -64,7 +64,12 @@ def main(argv=None):
                          "'duration' (the motion's duration up to the handover, which a causal controller does not "
                          "know; the default until 2026-12-22)")
     args = ap.parse_args(argv)
-    tau = None if args.tau == "duration" else float(args.tau)
+    try:
+        tau = None if args.tau == "duration" else float(args.tau)
+    except ValueError:
+        ap.error(f"--tau: a number of seconds or 'duration', got {args.tau!r}")
+    if tau is not None and not (np.isfinite(tau) and tau > 0):
+        ap.error(f"--tau must be a positive number of seconds, got {args.tau!r}")
     if not Path(args.data).exists():
         ap.error(f"--data: no such file or folder: {args.data}")
     info = machine_info()
