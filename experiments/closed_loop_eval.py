@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import machine_info  # noqa: E402
 
 from jaxho import control, robots, sim  # noqa: E402
-from jaxho.data import synthetic, targets as tg  # noqa: E402
+from jaxho.data import sensor as sensor_model, synthetic, targets as tg  # noqa: E402
 from jaxho.demo import CKPT, _models  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -145,6 +145,10 @@ def main(argv=None):
     ap.add_argument("--baseline-control", default=None,
                     help="another version of jaxho/control.py (e.g. `git show COMMIT:jaxho/control.py > f.py`): its "
                          "default controller's tick_params is timed interleaved with the others, as 'baseline'")
+    ap.add_argument("--sensor", default="default", choices=sensor_model.PRESETS,
+                    help="tracker model of the synthetic givers (jaxho.data.sensor.preset)")
+    ap.add_argument("--speed-gate", type=float, default=None,
+                    help="ControllerConfig.speed_gate (m/s; default its 0.02): above the tracker's speed at rest")
     ap.add_argument("--out", default=str(RESULTS / "closed_loop_eval.json"))
     args = ap.parse_args(argv)
     info = machine_info()
@@ -153,12 +157,15 @@ def main(argv=None):
     q0 = jnp.asarray(robot.q_home)
     _, model, _ = _models(CKPT / "synthetic_absrel_lstm")
     ccfg = control.ControllerConfig()
+    if args.speed_gate is not None:
+        ccfg = dataclasses.replace(ccfg, speed_gate=args.speed_gate)
     variants = [(dataclasses.replace(ccfg, reseed_ticks=r, settle=st), h) for r in (args.reseed_ticks or [ccfg.reseed_ticks])
                 for st in (args.settle or [ccfg.settle]) for h in args.hold]
     ccfg = variants[0][0]
     scfg = sim.SimConfig()
-    ds = synthetic.generate(jax.random.PRNGKey(args.seed), synthetic.SceneConfig(), args.n)
-    res = {"machine": info}
+    ds = synthetic.generate(jax.random.PRNGKey(args.seed), synthetic.SceneConfig(sensor=sensor_model.preset(args.sensor)),
+                            args.n)
+    res = {"machine": info, "sensor": args.sensor, "speed_gate": ccfg.speed_gate}
     lat_ctrl = control.Controller(robot, model, ccfg)
     mjx_ccfg = dataclasses.replace(ccfg, ik=dataclasses.replace(ccfg.ik, kinematics="mjx"))
     others = {_name(c).replace("=", "_").replace(",", "_"): control.Controller(robot, model, c)

@@ -24,6 +24,8 @@ import numpy as np
 from jaxho.shipped import CHECKPOINTS
 
 CKPT = CHECKPOINTS
+#: jaxho.data.sensor.PRESETS, repeated so that ``--help`` does not import JAX (a test keeps the two equal)
+SENSORS = ("default", "zed", "nuitrack")
 
 
 def _models(path):
@@ -117,12 +119,12 @@ def real_scene(task, motion: int, predictor, spot=None, tau: float | None = 1.5)
 
 
 def run(seed: int = 7, data: str | None = None, motion: int = 0, model_path: Path = CKPT / "synthetic_absrel_lstm",
-        out_dir: Path = Path("."), render: bool = True) -> dict:
+        out_dir: Path = Path("."), render: bool = True, sensor: str = "default") -> dict:
     import jax
     import jax.numpy as jnp
 
     from jaxho import control, robots, sim
-    from jaxho.data import synthetic, targets as tg
+    from jaxho.data import sensor as sensor_model, synthetic, targets as tg
 
     t_start = time.perf_counter()
     robot = robots.load("nextage")
@@ -132,14 +134,15 @@ def run(seed: int = 7, data: str | None = None, motion: int = 0, model_path: Pat
     # dispatch (eagerly, generate + targets + grasp + metrics took ~30 s of the demo on a 2-core CPU; generate and
     # the targets jit themselves)
     if data is None:
-        ds = synthetic.generate(jax.random.PRNGKey(seed), synthetic.SceneConfig(), 1)
+        scene = synthetic.SceneConfig(sensor=sensor_model.preset(sensor))
+        ds = synthetic.generate(jax.random.PRNGKey(seed), scene, 1)
         lm, L, R, t = ds.landmarks[0], ds.lengths[0], ds.R[0], ds.t[0]
         tau = (ds.lengths - 1) / ds.rate_hz
         y_true = tg.absolute_targets(tg.TargetConfig(), ds.final_hands, tau)[0]
         _, model, _ = _models(model_path)
         hands = np.asarray(ds.clean[0]).reshape(-1, 4, 3)[:, [1, 3]]
         box_width = float(ds.box_width[0])
-        source = f"synthetic motion (seed {seed})"
+        source = f"synthetic motion (seed {seed}" + ("" if sensor == "default" else f", {sensor} tracker") + ")"
     else:
         x, R, t, y_seq, y_true, hands, box_width = real_motion(data, motion, CKPT / "dynamic_handover_lstm")
         lm, L = jnp.asarray(x), jnp.asarray(len(x))
@@ -268,15 +271,20 @@ def main(argv=None) -> int:
     ap.add_argument("--model", default=str(CKPT / "synthetic_absrel_lstm"), help="synthetic abs/rel LSTM checkpoint")
     ap.add_argument("--out", default=".", help="output folder for the PNG/JSON")
     ap.add_argument("--no-render", action="store_true")
+    ap.add_argument("--sensor", default="default", choices=SENSORS,
+                    help="tracker model of the synthetic giver (jaxho.data.sensor.PRESETS)")
     args = ap.parse_args(argv)
     if args.data is not None and not Path(args.data).exists():
         ap.error(f"--data: no such file or folder: {args.data}")
     if not (Path(args.model) / "config.json").is_file():
         ap.error(f"--model: {args.model} is not a model folder (config.json + parameters, see jaxho.checkpoint)")
+    if args.data is not None and args.sensor != "default":
+        ap.error("--sensor picks the tracker model of the synthetic giver: real motions (--data) bring their own")
     if args.data is None and args.motion != 0:
         ap.error("--motion picks a motion of --data: pass --data too (without it the giver is synthetic, see --seed)")
     try:
-        res = run(args.seed, args.data, args.motion, Path(args.model), Path(args.out), render=not args.no_render)
+        res = run(args.seed, args.data, args.motion, Path(args.model), Path(args.out), render=not args.no_render,
+                  sensor=args.sensor)
     except ValueError as e:  # bad --data / --motion / --model content (CheckpointError is one)
         print(f"jaxho demo: error: {e}", file=sys.stderr)
         return 2

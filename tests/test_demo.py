@@ -54,7 +54,15 @@ def test_oracle_and_ours_succeed_and_ours_is_not_later_than_waiting(result):
 def test_bad_arguments_are_refused_before_any_work(tmp_path, capsys):
     for argv, match in ((["--motion", "3"], "--motion picks a motion of --data"),
                         (["--model", str(tmp_path)], "--model: "),
-                        (["--data", str(tmp_path / "missing.npz")], "--data: no such file")):
+                        (["--data", str(tmp_path / "missing.npz")], "--data: no such file"),
+                        (["--data", str(tmp_path), "--sensor", "zed"], "--sensor picks the tracker model"),
+                        (["--sensor", "kinect"], "invalid choice: 'kinect'")):
         with pytest.raises(SystemExit) as e:
             demo.main(argv + ["--out", str(tmp_path), "--no-render"])
         assert e.value.code == 2 and match in capsys.readouterr().err
+
+
+def test_sensor_choices_are_the_sensor_presets():
+    from jaxho.data import sensor
+
+    assert demo.SENSORS == sensor.PRESETS

@@ -167,6 +167,9 @@ def test_tilt_option():
     (dict(stop_speed=0.0), "stop_speed"), (dict(via_time=(0.0, 0.5)), "via_time"), (dict(sensor=1), "sensor"),
     (dict(max_len=56.0), "max_len"), (dict(capture_hz="15"), "capture_hz"), (dict(start_bearing=None), "start_bearing"),
     (dict(camera_aim=("a", 0.0, 1.0)), "camera_aim"), (dict(goal_x=(True, 1.0)), "goal_x"),
+    (dict(beta_max=30.0), "beta_max is an angle in radians"), (dict(tilt_max=1.6), "tilt_max"),
+    (dict(camera_roll=5.0), "camera_roll"), (dict(forearm_elevation=(-0.2, 20.0)), "forearm_elevation"),
+    (dict(start_bearing=4.0), "start_bearing"),
 ])
 def test_config_validation(kwargs, name):
     with pytest.raises(ValueError, match=name):

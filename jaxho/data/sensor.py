@@ -39,10 +39,14 @@ Structure of the model (all sizes in metres, rates per tracker frame):
 Event rates against sensor_noise.md (its figures in brackets): dropouts 0.002 starts per frame and arm of 1–7
 frames, about 0.6–1.0 % of frames per arm (NuiTrack's active arm: 0.4–1.2 %; its passive arm's 49–59 % are not
 modelled: both of the giver's arms are active here). Glitches 0.001 starts per frame and arm of 1–4 frames, about
-0.25–0.4 % of frames per arm, the same for both arms. That lies between the ZED's handing hand (0.1 %, 0.7 events
-per 1,000 frames) and its other hand (0.6 %); per-hand rates and the 5–6-frame tail of the glitch lengths (ZED: 1–6)
-are not modelled. It is a known simplification: changing it would change every synthetic dataset and the
-checkpoints trained on them.
+0.25–0.4 % of frames per arm, the same for both arms: between the ZED's handing hand (0.1 %, 0.7 events per
+1,000 frames) and its other hand (0.6 %). These defaults are a blend of the two trackers (NuiTrack's nearly frozen
+still hand, the ZED's line-of-sight anisotropy and glitches) and have generated every synthetic dataset and
+checkpoint of the project, so they stay as they are. Per-tracker presets, :meth:`SensorConfig.zed` and
+:meth:`SensorConfig.nuitrack`, match one tracker's rows each, including per-arm rates (``glitch_rate`` and
+``dropout_rate`` also take a (left arm, right arm) pair) and the ZED's 1–6-frame glitches of mean length 1.4
+(``glitch_decay``: P(length = k) ∝ decay^(k − low), 1 = uniform). ``experiments/calibrate_sensor.py`` measures
+all three against sensor_noise.md; :mod:`jaxho.data.tracker_stats` measures a tracker the same way.
 
 Landmark order of a frame (12-d, Eq. 1): see :data:`LANDMARK_ORDER`.
 """
@@ -55,16 +59,24 @@ import math
 import flax.struct
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxho._checks import check_field_types, is_number, tuple_fields
 
-__all__ = ["LANDMARK_ORDER", "HAND_RATIO", "SensorConfig", "Observation", "observe", "ar2_noise", "noise_scale",
-           "keypoint_speed", "hold_last_valid"]
+__all__ = ["LANDMARK_ORDER", "HAND_RATIO", "PRESETS", "SensorConfig", "preset", "Observation", "observe",
+           "ar2_noise", "noise_scale", "keypoint_speed", "hold_last_valid"]
 
 #: The 12-d landmark vector of one frame (Eq. 1): four 3-D points in this order.
 LANDMARK_ORDER = ("left_wrist", "left_hand", "right_wrist", "right_hand")
 #: Trackers place the hand point at wrist + HAND_RATIO · (wrist − elbow).
 HAND_RATIO = 0.2
+#: Upper bound on glitch and dropout jumps (m; the largest measured is 0.88 m).
+MAX_JUMP = 2.0
+#: Upper bound on the noise sizes (m, or m per m/s; measured trackers stay under 0.02).
+MAX_SIGMA = 0.5
+# Noise sizes of the presets (3-D std, m; gain per m/s), calibrated by experiments/calibrate_sensor.py.
+ZED_STILL, ZED_KNEE, ZED_GAIN = 0.0052, 0.0026, 0.018
+NUITRACK_KNEE, NUITRACK_MAX = 0.0065, 0.020
 
 
 def _check_range(name: str, rng: tuple[float, float], low: float = -math.inf, high: float = math.inf) -> None:
@@ -73,6 +85,17 @@ def _check_range(name: str, rng: tuple[float, float], low: float = -math.inf, hi
         raise ValueError(f"{name} must be a finite (low, high) pair with low <= high, got {rng!r}")
     if rng[0] < low or rng[1] > high:
         raise ValueError(f"{name} must lie within [{low}, {high}], got {rng!r}")
+
+
+def _check_rate(cfg, name: str) -> None:
+    """A probability per frame, or a (left arm, right arm) pair of them (a list or array is stored as a tuple)."""
+    v = getattr(cfg, name)
+    if isinstance(v, (list, np.ndarray)) and np.ndim(v) == 1:
+        v = tuple(np.asarray(v).tolist())
+        object.__setattr__(cfg, name, v)
+    values = v if isinstance(v, tuple) and len(v) == 2 else (v,)
+    if (isinstance(v, tuple) and len(v) != 2) or not all(is_number(r) and 0 <= r <= 1 for r in values):
+        raise ValueError(f"{name} must be a probability in [0, 1] or a (left arm, right arm) pair of them, got {v!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,10 +117,11 @@ class SensorConfig:
     white_sigma: float = 0.0002  #: 3-D std of the white per-frame floor
     elbow_coupling: float = 0.75  #: elbow noise = coupling · wrist noise + ...
     elbow_extra: float = 0.3  #: ... + independent noise of this relative size
-    glitch_rate: float = 0.001  #: glitch starts per frame and arm
-    glitch_frames: tuple[int, int] = (1, 4)  #: glitch length in frames (uniform, inclusive)
+    glitch_rate: float | tuple[float, float] = 0.001  #: glitch starts per frame: one rate, or (left arm, right arm)
+    glitch_frames: tuple[int, int] = (1, 4)  #: glitch length in frames (inclusive range)
+    glitch_decay: float = 1.0  #: P(glitch length = k) ∝ decay^(k − low) over glitch_frames; 1 = uniform
     glitch_jump: tuple[float, float] = (0.10, 0.34)  #: glitch displacement length
-    dropout_rate: float = 0.002  #: dropout starts per frame and arm
+    dropout_rate: float | tuple[float, float] = 0.002  #: dropout starts per frame: one rate, or (left, right arm)
     dropout_frames: tuple[int, int] = (1, 7)  #: dropout length in frames (uniform, inclusive)
     dropout_nan: bool = True  #: report lost arms as NaN (else simulate the tracker's jump)
     lost_jump: tuple[float, float] = (0.14, 0.80)  #: displacement while lost (dropout_nan=False)
@@ -113,6 +137,10 @@ class SensorConfig:
         for name in ("sigma_still", "sigma_knee", "sigma_gain", "white_sigma", "elbow_extra", "lost_hand_ratio"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"{name} must be a non-negative finite number, got {getattr(self, name)!r}")
+        for name in ("sigma_still", "sigma_knee", "sigma_gain", "sigma_max", "white_sigma"):
+            if getattr(self, name) > MAX_SIGMA:  # metres: a size in cm lands here
+                raise ValueError(f"{name} is a noise size in metres and must be <= {MAX_SIGMA}, "
+                                 f"got {getattr(self, name)!r}")
         if not 0 <= self.ar_radius < 1:
             raise ValueError(f"ar_radius must be in [0, 1), got {self.ar_radius!r}")
         if not 0 <= self.ar_angle <= math.pi:
@@ -122,17 +150,37 @@ class SensorConfig:
         if not math.isfinite(self.elbow_coupling):
             raise ValueError(f"elbow_coupling must be finite, got {self.elbow_coupling!r}")
         for name in ("glitch_rate", "dropout_rate"):
-            if not 0 <= getattr(self, name) <= 1:
-                raise ValueError(f"{name} must be a probability in [0, 1], got {getattr(self, name)!r}")
+            _check_rate(self, name)
+        if not (is_number(self.glitch_decay) and math.isfinite(self.glitch_decay) and self.glitch_decay > 0):
+            raise ValueError(f"glitch_decay must be a positive finite number, got {self.glitch_decay!r}")
         for name in ("glitch_frames", "dropout_frames"):
             rng = getattr(self, name)
             if (not isinstance(rng, (tuple, list)) or len(rng) != 2 or not all(is_number(v, integer=True) for v in rng)
                     or not 1 <= rng[0] <= rng[1]):
                 raise ValueError(f"{name} must be integers (low, high) with 1 <= low <= high, got {rng!r}")
-        _check_range("glitch_jump", self.glitch_jump, 0.0)
-        _check_range("lost_jump", self.lost_jump, 0.0)
+        for name in ("glitch_jump", "lost_jump"):  # metres: a jump in cm lands above the bound
+            _check_range(f"{name} (metres)", getattr(self, name), 0.0, MAX_JUMP)
         if self.empty_start_max < 0:
             raise ValueError(f"empty_start_max must be a non-negative integer, got {self.empty_start_max!r}")
+
+    @classmethod
+    def zed(cls, **changes) -> SensorConfig:
+        """The ZED2i body tracking of the dynamic-handover data (sensor_noise.md's ZED rows); ``changes`` override
+        fields. Still noise ≈ 0.25 cm (not NuiTrack's frozen hand), line-of-sight anisotropy, no NaN and no empty
+        frames, glitches of 1–6 frames (mean 1.4) on 0.1 % of the right (handing) hand's frames and 0.6 % of the
+        left's."""
+        zed = dict(sigma_still=ZED_STILL, sigma_knee=ZED_KNEE, sigma_gain=ZED_GAIN, depth_ratio=2.3,
+                   glitch_rate=(0.0042, 0.0007), glitch_frames=(1, 6), glitch_decay=0.3, dropout_rate=0.0,
+                   empty_start_max=0)
+        return cls(**{**zed, **changes})
+
+    @classmethod
+    def nuitrack(cls, **changes) -> SensorConfig:
+        """NuiTrack, the handover paper's tracker (sensor_noise.md's NuiTrack rows); ``changes`` override fields.
+        A nearly frozen still hand, noise about equal on all axes, no glitches; dropouts (confidence 0) on
+        0.4–1.2 % of an active arm's frames, reported as NaN (``dropout_nan=False``: the tracker's own jump)."""
+        nui = dict(sigma_knee=NUITRACK_KNEE, sigma_max=NUITRACK_MAX, depth_ratio=1.0, glitch_rate=0.0)
+        return cls(**{**nui, **changes})
 
     @property
     def ar_coefficients(self) -> tuple[float, float]:
@@ -145,6 +193,17 @@ class SensorConfig:
         a1, a2 = self.ar_coefficients
         gamma0 = (1 - a2) / ((1 + a2) * ((1 - a2) ** 2 - a1**2))
         return 1.0 / math.sqrt(gamma0)
+
+
+#: Named tracker models: the defaults (the project's synthetic data) and the per-tracker presets.
+PRESETS = ("default", "zed", "nuitrack")
+
+
+def preset(name: str, **changes) -> SensorConfig:
+    """The :data:`PRESETS` entry ``name`` as a :class:`SensorConfig`, with ``changes`` applied."""
+    if name not in PRESETS:
+        raise ValueError(f"name must be one of {PRESETS}, got {name!r}")
+    return SensorConfig(**changes) if name == "default" else getattr(SensorConfig, name)(**changes)
 
 
 @flax.struct.dataclass
@@ -214,15 +273,21 @@ def _anisotropic(z: jax.Array, sight: jax.Array, ratio: float) -> jax.Array:
     return z + (ratio - 1.0) * jnp.sum(z * sight, -1, keepdims=True) * sight
 
 
-def _events(u_start: jax.Array, u_len: jax.Array, rate: float, frames: tuple[int, int]):
-    """Random on/off events along axis 0 from uniforms u_start, u_len (T, ...).
+def _events(u_start: jax.Array, u_len: jax.Array, rate, frames: tuple[int, int], decay: float = 1.0):
+    """Random on/off events along axis 0 from uniforms u_start, u_len (T, ..., 2 arms).
 
-    An event starts with probability ``rate`` at a frame where none is running and lasts a uniform integer
-    number of frames in ``frames``. Returns (active (T, ...) bool, event id (T, ...) int32; 0 before the first).
+    An event starts with probability ``rate`` (one, or one per arm: a pair broadcast over the last axis) at a
+    frame where none is running and lasts k frames, k in ``frames`` with P(k) ∝ decay^(k − low) (1: uniform).
+    Returns (active (T, ..., 2) bool, event id (T, ..., 2) int32; 0 before the first).
     """
-    starts = u_start < rate
-    lengths = jnp.floor(frames[0] + u_len * (frames[1] - frames[0] + 1)).astype(jnp.int32)
-    lengths = jnp.minimum(lengths, frames[1])
+    starts = u_start < jnp.asarray(rate, u_start.dtype)
+    if decay == 1.0:
+        lengths = jnp.floor(frames[0] + u_len * (frames[1] - frames[0] + 1)).astype(jnp.int32)
+        lengths = jnp.minimum(lengths, frames[1])
+    else:
+        p = decay ** np.arange(frames[1] - frames[0] + 1, dtype=np.float64)
+        cdf = jnp.asarray(np.cumsum(p)[:-1] / p.sum(), u_len.dtype)  # inverse-CDF draw of the length
+        lengths = frames[0] + jnp.sum(u_len[..., None] >= cdf, axis=-1).astype(jnp.int32)
 
     def step(carry, inp):
         remaining, event = carry
@@ -294,7 +359,8 @@ def _observe(key, cfg: SensorConfig, wrists, elbows) -> Observation:
     e = elbows + n_e + white
 
     # Glitches: the whole arm displaced for a few frames (event ids index one jump per event).
-    glitch, g_id = _events(unif.take((n_steps, 2)), unif.take((n_steps, 2)), cfg.glitch_rate, cfg.glitch_frames)
+    glitch, g_id = _events(unif.take((n_steps, 2)), unif.take((n_steps, 2)), cfg.glitch_rate, cfg.glitch_frames,
+                          cfg.glitch_decay)
     g_jump = _jumps(gauss.take((n_steps, 2, 3)), unif.take((n_steps, 2)), cfg.glitch_jump)
     g_off = jnp.take_along_axis(g_jump, jnp.minimum(g_id, n_steps - 1)[..., None], axis=0)
     g_off = jnp.where(glitch[..., None], g_off, 0.0)  # (T, 2, 3)

@@ -47,6 +47,17 @@ __all__ = [
 ]
 
 
+#: Upper bounds of SceneConfig's ± angle ranges (radians) and why.
+ANGLE_LIMITS = (
+    ("start_bearing", math.pi, "a bearing"),
+    ("beta_max", math.pi / 2, "beyond ±π/2 the giver's hands swap sides"),
+    ("beta_start_spread", math.pi, "a yaw"),
+    ("tilt_max", math.pi / 2, "beyond ±π/2 the box turns over"),
+    ("forearm_spread", math.pi / 2, "a forearm yaw"),
+    ("camera_roll", math.pi, "a roll"),
+)
+
+
 @dataclasses.dataclass(frozen=True)
 class SceneConfig:
     """Scene, motion and recording parameters (static, hashable). Ranges are uniform (low, high).
@@ -106,9 +117,10 @@ class SceneConfig:
             _check_range(name, getattr(self, name), **pos)
             if getattr(self, name)[0] <= 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
-        for name in ("start_height", "goal_x", "goal_y", "goal_z", "via_vertical", "forearm_elevation",
-                     "camera_x", "camera_y", "camera_z"):
+        for name in ("start_height", "goal_x", "goal_y", "goal_z", "via_vertical", "camera_x", "camera_y",
+                     "camera_z"):
             _check_range(name, getattr(self, name))
+        _check_range("forearm_elevation", self.forearm_elevation, -math.pi / 2, math.pi / 2)
         for name in ("onset_delay", "bounce_amp", "wobble_amp"):
             _check_range(name, getattr(self, name), **pos)
         _check_range("via_time", self.via_time, 0.05, 0.95)
@@ -117,6 +129,10 @@ class SceneConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a non-negative finite number, got {v!r}")
+        for name, high, why in ANGLE_LIMITS:  # radians: a value in degrees lands here
+            if getattr(self, name) > high:
+                raise ValueError(f"{name} is an angle in radians and must be <= {high:.4f} ({why}), "
+                                 f"got {getattr(self, name)!r}")
         if not (math.isfinite(self.stop_speed) and self.stop_speed > 0):
             raise ValueError(f"stop_speed must be positive, got {self.stop_speed!r}")
         if (not isinstance(self.camera_aim, (tuple, list)) or len(self.camera_aim) != 3
