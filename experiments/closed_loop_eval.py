@@ -77,10 +77,12 @@ def tick_latency(ctrl, q0, ds, n=600, mjx_ctrl=None, others=None):
     return res
 
 
-def three_policies(ctrl, q0, scfg, duration, lm, L, R, t, y_t, y_w, bw, model_params, final=False, hold=False):
+def three_policies(ctrl, q0, scfg, duration, lm, L, R, t, y_t, y_w, bw, model_params, final=False, hold=False,
+                   tail=None):
     """One handover run three ways (ours, wait-then-move toward ``y_w``, oracle toward ``y_t``) in one vmap;
     ``hold``: ours and the oracle keep seeing the giver at rest after the stop (``Controller.run``; wait-then-move
-    needs only the last sample);
+    needs only the last sample); ``tail``: the tracker's samples of the resting giver after the stop
+    (``sim.rest_tail``; then the last of them is held);
     returns the :func:`jaxho.sim.metrics` dict with a leading axis of 3 (in :data:`NAMES` order), with
     ``final``: also each run's final joint command ``final_q`` and its final IK targets ``final_targets``
     (abs_pos, abs_quat, rel_pos, rel_quat)."""
@@ -95,7 +97,7 @@ def three_policies(ctrl, q0, scfg, duration, lm, L, R, t, y_t, y_w, bw, model_pa
             m.update(final_q=s.q, final_targets=ctrl.targets(s, s.rel_quat))
         return m
 
-    return jax.vmap(score)(sim.run_policies(ctrl, q0, lm, L, R, t, duration, model_params, y_w, y_t, hold))
+    return jax.vmap(score)(sim.run_policies(ctrl, q0, lm, L, R, t, duration, model_params, y_w, y_t, hold, tail))
 
 
 def summarise(m: dict) -> tuple[dict, dict]:
@@ -142,6 +144,9 @@ def main(argv=None):
     ap.add_argument("--hold", type=lambda v: [bool(int(x)) for x in v.split(",")], default=[True],
                     help="1: after the stop the giver stands still and the tracker keeps reporting (default); 0: no "
                          "samples after the stop (the runs before --settle existed); several values run side by side")
+    ap.add_argument("--rest-tail", action="store_true",
+                    help="after the stop the tracker goes on reporting the resting giver under --sensor (noise, "
+                         "glitches, dropouts: sim.rest_tail) instead of repeating the last sample")
     ap.add_argument("--baseline-control", default=None,
                     help="another version of jaxho/control.py (e.g. `git show COMMIT:jaxho/control.py > f.py`): its "
                          "default controller's tick_params is timed interleaved with the others, as 'baseline'")
@@ -165,7 +170,8 @@ def main(argv=None):
     scfg = sim.SimConfig()
     ds = synthetic.generate(jax.random.PRNGKey(args.seed), synthetic.SceneConfig(sensor=sensor_model.preset(args.sensor)),
                             args.n)
-    res = {"machine": info, "sensor": args.sensor, "speed_gate": ccfg.speed_gate}
+    res = {"machine": info, "sensor": args.sensor, "speed_gate": ccfg.speed_gate, "rest_tail": args.rest_tail}
+    args.sensor_cfg = sensor_model.preset(args.sensor)
     lat_ctrl = control.Controller(robot, model, ccfg)
     mjx_ccfg = dataclasses.replace(ccfg, ik=dataclasses.replace(ccfg.ik, kinematics="mjx"))
     others = {_name(c).replace("=", "_").replace(",", "_"): control.Controller(robot, model, c)
@@ -214,19 +220,28 @@ def load_module(path: str, name: str):
 
 def closed_loops(ctrl, q0, scfg, args, ds, y_true, tcfg, params, hold) -> dict:
     """The three policies on ``args.n`` handovers, ``args.chunk`` per compiled call: the summary and timing."""
-    @jax.jit
-    def chunk(lm, L, R, t, y_t, bw):
-        def one(lm, L, R, t, y_t, bw):
-            y_w = sim.wait_inputs(lm, L, R, t, tcfg, scfg.wait_tau)
-            return three_policies(ctrl, q0, scfg, args.duration, lm, L, R, t, y_t, y_w, bw, params, hold=hold)
+    n_tail = int(np.ceil(args.duration * 15))
 
-        return jax.vmap(one)(lm, L, R, t, y_t, bw)
+    @jax.jit
+    def chunk(lm, L, R, t, y_t, bw, clean, keys):
+        def one(lm, L, R, t, y_t, bw, clean, key):
+            y_w = sim.wait_inputs(lm, L, R, t, tcfg, scfg.wait_tau)
+            tail = None
+            if args.rest_tail:  # the resting pose of the last sample, tracked again (camera frame)
+                final = synthetic.to_camera_frame(clean[L - 1], R, t)
+                tail = sim.rest_tail(key, args.sensor_cfg, final, n_tail)
+            return three_policies(ctrl, q0, scfg, args.duration, lm, L, R, t, y_t, y_w, bw, params, hold=hold,
+                                  tail=tail)
+
+        return jax.vmap(one)(lm, L, R, t, y_t, bw, clean, keys)
 
     ms = []
     t0 = time.perf_counter()
     for i in range(0, args.n, args.chunk):
         sl = slice(i, min(args.n, i + args.chunk))
-        m = chunk(ds.landmarks[sl], ds.lengths[sl], ds.R[sl], ds.t[sl], y_true[sl], ds.box_width[sl])
+        keys = jax.random.split(jax.random.fold_in(jax.random.key(args.seed), 1), args.n)[sl]
+        m = chunk(ds.landmarks[sl], ds.lengths[sl], ds.R[sl], ds.t[sl], y_true[sl], ds.box_width[sl], ds.clean[sl],
+                  keys)
         ms.append(jax.tree_util.tree_map(np.asarray, m))
         done = sl.stop
         el = time.perf_counter() - t0

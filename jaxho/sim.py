@@ -145,30 +145,73 @@ def wait_landmarks(landmarks: Array, length: Array) -> Array:
     return jnp.where(i < length - 1, jnp.nan, last)
 
 
+def rest_tail(key: Array, sensor_cfg, final_clean: Array, n_samples: int, decimation: int = 2) -> Array:
+    """What the tracker reports after the stop while the giver stands still: ``n_samples`` camera-frame samples
+    (n_samples, 12) of the resting pose ``final_clean`` (12,) (noise-free camera-frame landmarks of the last
+    sample, :data:`jaxho.data.sensor.LANDMARK_ORDER`), tracked under ``sensor_cfg`` at its rate and every
+    ``decimation``-th frame kept (2: 30 → 15 Hz). The tracker's noise, glitches and dropouts as during the motion;
+    no empty first frames (the tracker is already running). The elbows follow from wrist and hand
+    (hand = wrist + HAND_RATIO · (wrist − elbow)). Pure and jittable (``sensor_cfg``, ``n_samples`` static)."""
+    from jaxho.data import sensor
+
+    if n_samples < 1 or decimation < 1:
+        raise ValueError(f"n_samples and decimation must be >= 1, got {n_samples!r}, {decimation!r}")
+    pts = jnp.asarray(final_clean).reshape(2, 2, 3)  # (arm, wrist/hand, 3)
+    wrists, hands = pts[:, 0], pts[:, 1]
+    elbows = wrists - (hands - wrists) / sensor.HAND_RATIO
+    n_frames = max(2, n_samples * decimation)
+    cfg = dataclasses.replace(sensor_cfg, empty_start_max=0)
+    obs = sensor.observe(key, cfg, jnp.broadcast_to(wrists, (n_frames, 2, 3)),
+                         jnp.broadcast_to(elbows, (n_frames, 2, 3)))
+    return obs.landmarks[::decimation][:n_samples]
+
+
+def with_tail(landmarks: Array, length: Array, tail: Array) -> tuple[Array, Array]:
+    """``landmarks`` (L, 12) whose samples from ``length`` on are ``tail`` (n, 12): the extended sequence
+    (L + n, 12) and its length ``length + n``."""
+    L, n = landmarks.shape[0], tail.shape[0]
+    idx = jnp.arange(L + n)
+    ext = jnp.concatenate([landmarks, jnp.zeros((n, landmarks.shape[1]), landmarks.dtype)])
+    in_tail = ((idx >= length) & (idx < length + n))[:, None]
+    return jnp.where(in_tail, tail[jnp.clip(idx - length, 0, n - 1)], ext), length + n
+
+
 POLICIES = ("ours", "wait-then-move", "oracle")
 
 
 def run_policies(ctrl: control.Controller, q0: Array, landmarks: Array, length: Array, R: Array, t: Array,
-                 duration: float, model_params, y_wait: Array, y_true: Array, hold=False) -> dict:
+                 duration: float, model_params, y_wait: Array, y_true: Array, hold=False,
+                 tail: Optional[Array] = None) -> dict:
     """One handover run the three ways of :data:`POLICIES` in one vmap: :meth:`Controller.run`'s outputs with a
     leading axis of 3. ``ctrl``'s model must be wrapped by :func:`with_constant` (``model_params``: its base
     model's). Ours: the predictor, gated; wait-then-move: starts at the giver's last sample toward ``y_wait``
     (gate open from its first sample); oracle: ``y_true`` from the start, gated, never settling (it keeps the true
     goal). ``hold`` (bool, may be traced): ours and the oracle keep seeing the giver at rest after the stop
-    (wait-then-move needs only its one sample)."""
+    (wait-then-move needs only its one sample). ``tail`` (n, 12), e.g. :func:`rest_tail`: ours and the oracle
+    see these samples after the stop (then, with ``hold``, the last finite one of them) instead of the last sample
+    repeated; the stop time stays ``length``'s."""
     cfg = ctrl.cfg
-    seqs = jnp.stack([landmarks, wait_landmarks(landmarks, length), landmarks])
+    wait = wait_landmarks(landmarks, length)
+    if tail is not None:
+        if jnp.ndim(tail) != 2 or jnp.shape(tail)[1] != landmarks.shape[1]:
+            raise ValueError(f"tail must have shape (n, {landmarks.shape[1]}), got {jnp.shape(tail)}")
+        landmarks, seen = with_tail(landmarks, length, jnp.asarray(tail, landmarks.dtype))
+        wait = jnp.concatenate([wait, jnp.broadcast_to(wait[-1], (tail.shape[0], wait.shape[1]))])
+    else:
+        seen = length
+    lengths = jnp.stack([seen, jnp.asarray(length, jnp.asarray(seen).dtype), seen])
+    seqs = jnp.stack([landmarks, wait, landmarks])
     consts = jnp.stack([jnp.zeros_like(y_true), y_wait, y_true])
     use = jnp.array([False, True, True])
     gates = jnp.array([cfg.speed_gate, -1.0, cfg.speed_gate])
     settles = jnp.array([True, True, False])
     holds = jnp.stack([jnp.asarray(hold), jnp.asarray(False), jnp.asarray(hold)])
 
-    def one(seq, y, u, g, st, h):
-        return ctrl.run(q0, seq, length, R, t, duration, speed_gate=g, model_params=(model_params, y, u), settle=st,
+    def one(seq, n, y, u, g, st, h):
+        return ctrl.run(q0, seq, n, R, t, duration, speed_gate=g, model_params=(model_params, y, u), settle=st,
                         hold=h)
 
-    return jax.vmap(one)(seqs, consts, use, gates, settles, holds)
+    return jax.vmap(one)(seqs, lengths, consts, use, gates, settles, holds)
 
 
 # ------------------------------------------------------------------------------------------------ MuJoCo scene
@@ -242,4 +285,4 @@ def replay(q: np.ndarray, hands: np.ndarray, hand_times: np.ndarray, ticks: np.n
 
 
 __all__ = ["SimConfig", "POLICIES", "constant_model", "grasp_poses", "simulate", "metrics", "wait_inputs",
-           "wait_landmarks", "run_policies", "scene", "replay", "with_constant"]
+           "wait_landmarks", "rest_tail", "with_tail", "run_policies", "scene", "replay", "with_constant"]

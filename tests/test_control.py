@@ -7,10 +7,13 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from jaxho import bimanual, control, ik, kinematics, robots, sim
-from jaxho.data import synthetic, targets as tg
+from jaxho.data import sensor, synthetic, targets as tg
 
 DURATION = 4.0
 OFF = 0.08  # m: the goal error of the wrong prediction in the settle runs
+GLITCH = 0.10  # m: a tracker glitch of the left arm on the last sample before the stop
+N_TAIL = 12  # tracked samples of the resting giver after the stop (sim.rest_tail)
+QUIET = sensor.SensorConfig(glitch_rate=0.0, dropout_rate=0.0)
 GRASP = jax.jit(sim.grasp_poses, static_argnums=0)  # one compiled call per controller, not op-by-op dispatch
 
 
@@ -29,11 +32,20 @@ def setup():
     # runs 2 and 3: motion 0 with a prediction whose goal is 8 cm off, settling on the resting hands on / off
     a = tg.decode_absolute(y_true[0])
     y_off = tg.encode_absolute(a.replace(dmp=a.dmp.replace(goal=a.dmp.goal + jnp.array([0.0, OFF, 0.0]))))
-    runs = [0, 1, 0, 0]
+    # runs 4 and 5: as run 2, with a 10 cm glitch of the left arm on the last sample; after the stop the last
+    # sample is held (4) or the tracker's samples of the resting giver arrive (5, sim.rest_tail)
+    L0 = int(ds.lengths[0])
+    glitched = lm[0].at[L0 - 1, :6].add(jnp.tile(jnp.array([GLITCH, 0.0, 0.0], lm.dtype), 2))
+    final_cam = synthetic.to_camera_frame(ds.clean[0, L0 - 1], ds.R[0], ds.t[0])
+    tail = sim.rest_tail(jax.random.key(11), QUIET, final_cam, N_TAIL)
+    tailed, L_tail = sim.with_tail(glitched, ds.lengths[0], tail)
+    runs = [0, 1, 0, 0, 0, 0]
     lm, L, R, t = (x[jnp.array(runs)] for x in (lm, ds.lengths, ds.R, ds.t))
-    ys = jnp.stack([y_true[0], y_true[1], y_off, y_off])
-    settle = jnp.array([True, True, True, False])
-    hold = jnp.array([False, True, True, True])  # after the stop: no samples (run 0), the resting giver (1-3)
+    lm = lm.at[4].set(glitched).at[5].set(tailed[: lm.shape[1]])
+    L = L.at[5].set(L_tail)
+    ys = jnp.stack([y_true[0], y_true[1], y_off, y_off, y_off, y_off])
+    settle = jnp.array([True, True, True, False, True, True])
+    hold = jnp.array([False, True, True, True, True, True])  # after the stop: no samples (run 0), the resting giver
 
     @jax.jit
     def loop(lm, L, R, t, y, st, h):
@@ -45,7 +57,7 @@ def setup():
 
     out = jax.block_until_ready(loop(lm, L, R, t, ys, settle, hold))
     s0 = ctrl.init(q0, ds.R[0], ds.t[0])  # one (eager, ~5 s) init shared by the tests that tick by hand
-    return dict(robot=robot, ds=ds, y=y_true, ctrl=ctrl, q0=q0, out=out, s0=s0)
+    return dict(robot=robot, ds=ds, y=y_true, ctrl=ctrl, q0=q0, out=out, s0=s0, tail=tail, final_cam=final_cam)
 
 
 def _run(out, b):
@@ -361,6 +373,39 @@ def test_settle_on_resting_hands_corrects_a_wrong_final_prediction(setup):
     assert not on["publishing"][-1] and _run(setup["out"], 0)["publishing"][-1]
     with pytest.raises(ValueError, match="settle"):
         control.ControllerConfig(settle=1)
+
+
+def test_rest_tail_recovers_from_a_glitch_on_the_last_sample(setup):
+    """A glitch on the last sample before the stop: held, it stays in the settled goal (half the 10 cm jump: the
+    goal is the hands' midpoint); when the tracker goes on reporting the resting giver (sim.rest_tail), the
+    settled goal comes back to the true one."""
+    true_goal = np.asarray(tg.decode_absolute(setup["y"][0]).dmp.goal)
+    held, tailed = _run(setup["out"], 4), _run(setup["out"], 5)
+    assert np.linalg.norm(held["goal"] - true_goal) > 0.5 * GLITCH - 0.02
+    assert np.linalg.norm(tailed["goal"] - true_goal) < 0.02
+    assert not tailed["publishing"][-1]  # the gate closed on the resting hands
+    _assert_rate_limits(np.asarray(setup["q0"]), tailed["q"], setup["ctrl"].cfg)
+
+
+def test_rest_tail_and_with_tail(setup):
+    tail, final = np.asarray(setup["tail"]), np.asarray(setup["final_cam"])
+    assert tail.shape == (N_TAIL, 12) and np.all(np.isfinite(tail))  # no empty first frames, no dropouts here
+    err = np.linalg.norm((tail - final).reshape(N_TAIL, 4, 3), axis=-1)
+    assert err.max() < 0.02 and err.mean() > 1e-5  # tracker noise at rest: small, not zero
+    lm, L = setup["ds"].landmarks[1], setup["ds"].lengths[1]
+    ext, n = sim.with_tail(lm, L, jnp.asarray(tail))
+    n0 = int(L)
+    assert ext.shape == (lm.shape[0] + N_TAIL, 12) and int(n) == n0 + N_TAIL
+    np.testing.assert_array_equal(np.asarray(ext[:n0]), np.asarray(lm[:n0]))
+    np.testing.assert_array_equal(np.asarray(ext[n0:n0 + N_TAIL]), tail)
+    # ZED preset: its glitches reach the tail too, and no sample is NaN
+    zed = np.asarray(sim.rest_tail(jax.random.key(0), sensor.SensorConfig.zed(glitch_rate=0.5), final, 8))
+    assert np.all(np.isfinite(zed)) and np.linalg.norm((zed - final).reshape(8, 4, 3), axis=-1).max() > 0.05
+    with pytest.raises(ValueError, match="n_samples"):
+        sim.rest_tail(jax.random.key(0), QUIET, final, 0)
+    with pytest.raises(ValueError, match="tail"):
+        sim.run_policies(setup["ctrl"], setup["q0"], lm, L, setup["ds"].R[1], setup["ds"].t[1], 1.0, None,
+                         setup["y"][1], setup["y"][1], tail=jnp.zeros((3, 6)))
 
 
 def test_wait_baseline_sees_only_the_last_sample(setup):
