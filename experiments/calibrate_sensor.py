@@ -78,18 +78,15 @@ def events(cfg: sensor.SensorConfig, n_frames: int, seed: int = 1) -> dict:
 
 
 def rest_gate_speed(cfg: sensor.SensorConfig, n_frames: int, seed: int = 2) -> dict:
-    """The controller's gate speed (hands low-passed at ControllerConfig.speed_smoothing, mean displacement of
-    the two hands per 15 Hz sample) on still arms tracked without events: what the gate sees at rest."""
+    """The controller's gate speed (``tracker_stats.gate_speed``) on still arms tracked without events at 15 Hz:
+    what the gate sees at rest, and the gate ``tracker_stats.suggest_speed_gate`` picks from it."""
     c = control.ControllerConfig()
     quiet = dataclasses.replace(cfg, glitch_rate=0.0, dropout_rate=0.0, empty_start_max=0)
-    step = round(quiet.rate_hz * c.sensor_dt)
-    hands = np.asarray(_still(quiet, n_frames, seed).landmarks)[::step][:, [3, 4, 5, 9, 10, 11]]
-    ema = hands.copy()
-    for i in range(1, len(ema)):
-        ema[i] = c.speed_smoothing * ema[i - 1] + (1 - c.speed_smoothing) * hands[i]
-    speed = np.linalg.norm(np.diff(ema, axis=0).reshape(-1, 2, 3), axis=-1).mean(-1) / c.sensor_dt
+    lm = np.asarray(_still(quiet, n_frames, seed).landmarks)[::round(quiet.rate_hz * c.sensor_dt)]
+    speed = tracker_stats.gate_speed(lm, c.speed_smoothing, c.sensor_dt)
     q = {f"p{p}": float(np.quantile(speed, p / 100)) for p in (50, 90, 99, 99.9)}
-    return {**q, "share_above_default_gate": float((speed > c.speed_gate).mean()), "default_gate": c.speed_gate}
+    return {**q, "share_above_default_gate": float((speed > c.speed_gate).mean()), "default_gate": c.speed_gate,
+            "suggested_gate": tracker_stats.suggest_speed_gate(lm, c.speed_smoothing, c.sensor_dt)}
 
 
 def main(argv=None) -> int:
@@ -121,7 +118,7 @@ def main(argv=None) -> int:
                   f"NaN {m['percent_frames']:.3f} % of frames")
         print(f"    gate speed at rest (m/s): median {gate['p50']:.4f}, p99 {gate['p99']:.4f}, p99.9 {gate['p99.9']:.4f}; "
               f"{gate['share_above_default_gate']:.1%} of rest samples above the default gate "
-              f"({gate['default_gate']} m/s)")
+              f"({gate['default_gate']} m/s); suggested gate {gate['suggested_gate']:.3f} m/s")
         if name in MEASURED_EVENTS:
             print(f"    measured: {MEASURED_EVENTS[name]}")
     result["wall_s"] = time.perf_counter() - t0

@@ -408,6 +408,34 @@ def test_rest_tail_and_with_tail(setup):
                          setup["y"][1], setup["y"][1], tail=jnp.zeros((3, 6)))
 
 
+def test_tracker_stats_gate_speed_is_the_controllers(setup):
+    """jaxho.data.tracker_stats.gate_speed (NumPy, for choosing speed_gate from a recording) computes the speed
+    the controller's gate sees, dropouts included."""
+    from jaxho.data import tracker_stats
+
+    ctrl, s0 = setup["ctrl"], setup["s0"]
+    rng = np.random.default_rng(0)
+    x = np.cumsum(rng.normal(0, 0.01, (40, 12)), axis=0) + np.tile([0.4, 0.2, 1.0], 4)
+    x[[5, 6, 20]] = np.nan  # dropouts: held
+    x[12, 4] = np.nan
+
+    @jax.jit
+    def speeds(xs):
+        def body(s, x):
+            s, _ = ctrl._sense(s, x, jnp.asarray(True))
+            return s, s.speed
+        return jax.lax.scan(body, s0, xs)[1]
+
+    ref = np.asarray(speeds(jnp.asarray(x, s0.hands_ema.dtype)))
+    got = tracker_stats.gate_speed(x, ctrl.cfg.speed_smoothing, ctrl.cfg.sensor_dt)
+    np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-6)
+    still = np.tile(x[0], (300, 1)) + rng.normal(0, 0.002, (300, 12))
+    gate = tracker_stats.suggest_speed_gate(still)
+    assert gate >= 0.02 and np.mean(tracker_stats.gate_speed(still) > gate) < 0.002
+    with pytest.raises(ValueError, match="landmarks"):
+        tracker_stats.gate_speed(np.zeros((5, 6)))
+
+
 def test_wait_baseline_sees_only_the_last_sample(setup):
     """sim.wait_landmarks / wait_inputs (the wait-then-move policy of sim.run_policies): the giver appears only at
     its last sample, held afterwards, and the target follows the hands of that sample alone."""

@@ -8,13 +8,17 @@ to a reference (or simulate clean paths and track them), then compare :func:`jit
   in cm, per speed class of the keypoint's own speed averaged over 0.5 s: still < 2, slow 2–10, mid 10–50,
   fast ≥ 50 cm/s (:data:`SPEED_CLASSES`).
 * **Events** (glitches, dropouts): share of frames, events per 1,000 frames and their length range.
+* **Gate speed**: the speed the controller's gate sees (:class:`jaxho.control.ControllerConfig`'s
+  ``speed_gate``, ``speed_smoothing``). Record the tracker watching a person at rest and set the gate above it
+  (:func:`suggest_speed_gate`): a gate below the tracker's rest noise keeps re-opening after the hands stop.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["SPEED_CLASSES", "sg_residual", "smoothed_speed", "jitter_by_speed", "event_stats"]
+__all__ = ["SPEED_CLASSES", "sg_residual", "smoothed_speed", "jitter_by_speed", "event_stats", "gate_speed",
+           "suggest_speed_gate"]
 
 #: Speed classes of sensor_noise.md, m/s: name → [low, high).
 SPEED_CLASSES = {"still": (0.0, 0.02), "slow": (0.02, 0.10), "mid": (0.10, 0.50), "fast": (0.50, np.inf)}
@@ -103,3 +107,44 @@ def event_stats(active: np.ndarray) -> dict[str, float]:
             "min_length": float(lengths.min()) if len(lengths) else 0.0,
             "mean_length": float(lengths.mean()) if len(lengths) else 0.0,
             "max_length": float(lengths.max()) if len(lengths) else 0.0}
+
+
+def gate_speed(landmarks: np.ndarray, smoothing: float = 0.6, sensor_dt: float = 1.0 / 15.0) -> np.ndarray:
+    """The controller's gate speed (m/s) after each sample of a recording ``landmarks`` (T, 12) at the controller's
+    sample period ``sensor_dt`` (:data:`jaxho.data.sensor.LANDMARK_ORDER`), as ``jaxho.control`` computes it: both
+    hand points low-passed with factor ``smoothing`` (``ControllerConfig.speed_smoothing``), the mean of the two
+    hands' displacement per sample over ``sensor_dt``; (T,). A sample with any NaN is skipped (the low-pass holds,
+    the speed repeats); 0 until the second finite sample."""
+    x = np.asarray(landmarks, np.float64)
+    if x.ndim != 2 or x.shape[1] != 12 or x.shape[0] < 2:
+        raise ValueError(f"landmarks must have shape (T >= 2, 12), got {x.shape}")
+    if not 0 <= smoothing < 1:
+        raise ValueError(f"smoothing must be in [0, 1), got {smoothing!r}")
+    if not sensor_dt > 0:
+        raise ValueError(f"sensor_dt must be positive, got {sensor_dt!r}")
+    hands = x[:, [3, 4, 5, 9, 10, 11]]
+    valid = np.all(np.isfinite(x), axis=1)
+    out = np.zeros(len(x))
+    ema, speed = None, 0.0
+    for i in range(len(x)):
+        if valid[i]:
+            if ema is None:
+                ema = hands[i]
+            else:
+                new = smoothing * ema + (1 - smoothing) * hands[i]
+                speed = float(np.linalg.norm((new - ema).reshape(2, 3), axis=-1).mean() / sensor_dt)
+                ema = new
+        out[i] = speed
+    return out
+
+
+def suggest_speed_gate(rest_landmarks: np.ndarray, smoothing: float = 0.6, sensor_dt: float = 1.0 / 15.0,
+                       quantile: float = 0.999, margin: float = 1.2) -> float:
+    """A ``ControllerConfig.speed_gate`` (m/s) for a tracker: ``margin`` × the ``quantile`` of the gate speed
+    (:func:`gate_speed`) on ``rest_landmarks`` (T, 12), a recording of a person holding still (a few hundred
+    samples or more), and never below 0.02 m/s (the handover paper's gate)."""
+    valid = np.all(np.isfinite(np.asarray(rest_landmarks, np.float64)), axis=-1)
+    speed = gate_speed(rest_landmarks, smoothing, sensor_dt)[1:][valid[1:]]
+    if valid.sum() < 2:
+        raise ValueError("rest_landmarks: fewer than two finite samples")
+    return max(0.02, float(margin * np.quantile(speed, quantile)))
