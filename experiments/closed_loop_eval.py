@@ -39,7 +39,7 @@ def tick_latency(ctrl, q0, ds, n=600, mjx_ctrl=None, others=None):
     """Median / p99 of one jitted control tick (prediction + switch + integration + IK), batch 1, this device:
     the real-time form ``Controller.tick_params`` (model parameters outside the state) and, for reference, the
     plain ``Controller.tick`` (state with the parameters) and ``Controller.tick_packed`` (the state without them
-    packed into flat buffers), interleaved in one run; with ``mjx_ctrl`` (the same
+    packed into flat buffers; also with those buffers donated), interleaved in one run; with ``mjx_ctrl`` (the same
     controller with ``IKConfig(kinematics="mjx")``) also its ``tick_params``, and ``tick_params`` of each of
     ``others`` ({name: controller}), interleaved."""
     def real_time(c, s):
@@ -49,7 +49,10 @@ def tick_latency(ctrl, q0, ds, n=600, mjx_ctrl=None, others=None):
     s = ctrl.init(q0, ds.R[0], ds.t[0])
     params, packed = ctrl.pack(s)
     fns = {"tick_params": real_time(ctrl, s), "tick": (jax.jit(ctrl.tick), lambda st, *a: (st, *a), s),
-           "tick_packed": (jax.jit(ctrl.tick_packed), lambda st, *a: (params, st, *a), packed)}
+           "tick_packed": (jax.jit(ctrl.tick_packed), lambda st, *a: (params, st, *a), packed),
+           # the same with the state buffers donated (the caller always replaces its state with the returned one)
+           "tick_packed_donated": (jax.jit(ctrl.tick_packed, donate_argnums=1), lambda st, *a: (params, st, *a),
+                                   jax.tree_util.tree_map(jnp.copy, packed))}
     if mjx_ctrl is not None:
         fns["tick_params_mjx"] = real_time(mjx_ctrl, mjx_ctrl.init(q0, ds.R[0], ds.t[0]))
     for name, c in (others or {}).items():
@@ -69,7 +72,7 @@ def tick_latency(ctrl, q0, ds, n=600, mjx_ctrl=None, others=None):
         v = np.array(v[50:]) * 1e3
         out[name] = {"median_ms": float(np.median(v)), "p99_ms": float(np.percentile(v, 99)), "n": len(v)}
     res = {**out["tick_params"], "ik_kinematics": ctrl.cfg.ik.kinematics, "plain_tick": out["tick"],
-           "tick_packed": out["tick_packed"]}
+           "tick_packed": out["tick_packed"], "tick_packed_donated": out["tick_packed_donated"]}
     if "tick_params_mjx" in out:
         res["tick_params_mjx_kinematics"] = out["tick_params_mjx"]
     for name in others or {}:
