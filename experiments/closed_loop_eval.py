@@ -147,6 +147,8 @@ def main(argv=None):
     ap.add_argument("--hold", type=lambda v: [bool(int(x)) for x in v.split(",")], default=[True],
                     help="1: after the stop the giver stands still and the tracker keeps reporting (default); 0: no "
                          "samples after the stop (the runs before --settle existed); several values run side by side")
+    ap.add_argument("--speed-reopen", type=float, default=None,
+                    help="ControllerConfig.speed_reopen (m/s; default 0): hysteresis of the gate after the start")
     ap.add_argument("--rest-tail", action="store_true",
                     help="after the stop the tracker goes on reporting the resting giver under --sensor (noise, "
                          "glitches, dropouts: sim.rest_tail) instead of repeating the last sample")
@@ -167,13 +169,16 @@ def main(argv=None):
     ccfg = control.ControllerConfig()
     if args.speed_gate is not None:
         ccfg = dataclasses.replace(ccfg, speed_gate=args.speed_gate)
+    if args.speed_reopen is not None:
+        ccfg = dataclasses.replace(ccfg, speed_reopen=args.speed_reopen)
     variants = [(dataclasses.replace(ccfg, reseed_ticks=r, settle=st), h) for r in (args.reseed_ticks or [ccfg.reseed_ticks])
                 for st in (args.settle or [ccfg.settle]) for h in args.hold]
     ccfg = variants[0][0]
     scfg = sim.SimConfig()
     ds = synthetic.generate(jax.random.PRNGKey(args.seed), synthetic.SceneConfig(sensor=sensor_model.preset(args.sensor)),
                             args.n)
-    res = {"machine": info, "sensor": args.sensor, "speed_gate": ccfg.speed_gate, "rest_tail": args.rest_tail}
+    res = {"machine": info, "sensor": args.sensor, "speed_gate": ccfg.speed_gate, "speed_reopen": ccfg.speed_reopen,
+           "rest_tail": args.rest_tail}
     args.sensor_cfg = sensor_model.preset(args.sensor)
     lat_ctrl = control.Controller(robot, model, ccfg)
     mjx_ccfg = dataclasses.replace(ccfg, ik=dataclasses.replace(ccfg.ik, kinematics="mjx"))

@@ -59,6 +59,12 @@ def main(argv=None):
     ap.add_argument("--reseed-ticks", type=lambda v: [int(x) for x in v.split(",")],
                     default=[control.ControllerConfig().reseed_ticks],
                     help="ControllerConfig.reseed_ticks values run side by side (each with every margin), e.g. 0,10")
+    ap.add_argument("--speed-gates", type=lambda v: [float(x) for x in v.split(",")],
+                    default=[control.ControllerConfig().speed_gate],
+                    help="ControllerConfig.speed_gate values (m/s) run side by side (each with every other setting)")
+    ap.add_argument("--speed-reopens", type=lambda v: [float(x) for x in v.split(",")],
+                    default=[control.ControllerConfig().speed_reopen],
+                    help="ControllerConfig.speed_reopen values (m/s) run side by side (each with every other setting)")
     ap.add_argument("--tau", default=str(sim.SimConfig().wait_tau),
                     help="τ (s) of the plans toward the predicted and the true goal (default: wait-then-move's), or "
                          "'duration' (the motion's duration up to the handover, which a causal controller does not "
@@ -105,7 +111,8 @@ def main(argv=None):
            "predictor": args.predictor, "tau": args.tau, "in_sample": trained_on_every_motion(pr), "by_limit_margin": {},
            "by_config": {}}
     cast = lambda *arrays: [a if a.dtype.kind == "i" else a.astype(f) for a in arrays]  # noqa: E731
-    configs = [dict(limit_margin=m, reseed_ticks=r) for r in args.reseed_ticks for m in args.limit_margins]
+    configs = [dict(limit_margin=m, reseed_ticks=r, speed_gate=g, speed_reopen=o) for o in args.speed_reopens
+               for g in args.speed_gates for r in args.reseed_ticks for m in args.limit_margins]
     for i_m, kw in enumerate(configs):  # side by side in one run
         ctrl = control.Controller(robot, model, control.ControllerConfig(**kw))
         name = ",".join(f"{k}={v}" for k, v in kw.items())
@@ -119,7 +126,8 @@ def main(argv=None):
             r["diagnosis"] = diagnose(ctrl, q0, m, [int(v) for v in val])
             print("diagnosis:", json.dumps({k: v for k, v in r["diagnosis"].items() if k != "motions"}), flush=True)
         res["by_config"][name] = r
-        if kw["reseed_ticks"] == args.reseed_ticks[0]:
+        if (kw["reseed_ticks"], kw["speed_gate"], kw["speed_reopen"]) == (args.reseed_ticks[0], args.speed_gates[0],
+                                                                          args.speed_reopens[0]):
             res["by_limit_margin"][str(kw["limit_margin"])] = r
         if i_m == 0:
             res.update(r)  # the first margin's results also at the top level (the layout of earlier runs)

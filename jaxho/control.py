@@ -7,7 +7,7 @@ One pure step function per control tick::
 1. a new 15 Hz sample is taken into the robot frame (Eq. 1: c = Rᵀ l − Rᵀ t); NaN samples (tracker dropouts)
    are held out: the last good sample is used instead;
 2. a speed gate on the (low-passed) hand speed starts publishing predictions above ``speed_gate`` (0.02 m/s)
-   and stops below it;
+   and stops below it (``speed_reopen``: once closed after the start, it re-opens only above that speed);
 3. the streaming predictor turns every sample into D_a parameters (absolute position DMP, β, s);
 4. every published prediction switches the running DMPs (Eqs. 8-9 and the positional formula): absolute
    position, absolute orientation (goal yaw(β) ∗ q_grip), relative position (goal (0, −s, 0) in the object's yaw
@@ -62,7 +62,10 @@ class ControllerConfig:
     """Static controller settings.
 
     control_dt: control period (s); sensor_dt: landmark period (s, 15 Hz); speed_gate: publish threshold on the
-    hand speed (m/s); speed_smoothing: EMA factor of the hand positions used for the gate (0 = raw);
+    hand speed (m/s); speed_reopen: hysteresis (m/s): once the motion has started and the gate has closed, it
+    opens again only above max(gate, speed_reopen) (0: at the gate itself; set it above a noisy tracker's
+    speed at rest, :func:`jaxho.data.tracker_stats.suggest_speed_gate`, so that its noise cannot re-open a gate
+    closed on resting hands); speed_smoothing: EMA factor of the hand positions used for the gate (0 = raw);
     ik_iters: warm-started IK iterations per tick; v_max (rad/s), a_max (rad/s²): joint limits;
     tau_range, s_range: clamps on predicted τ and s; goal_low/goal_high: workspace box for predicted goals;
     limit_margin: joint commands stay this far (rad) inside the joint limits (0: up to the limits). A limit can
@@ -88,6 +91,7 @@ class ControllerConfig:
     control_dt: float = 0.01
     sensor_dt: float = 1.0 / 15.0
     speed_gate: float = 0.02
+    speed_reopen: float = 0.0
     speed_smoothing: float = 0.6
     ik_iters: int = 2
     v_max: float = 2.0
@@ -129,6 +133,9 @@ class ControllerConfig:
             raise ValueError(f"ik_iters must be an int >= 1, got {self.ik_iters!r}")
         if not np.isfinite(self.speed_gate):
             raise ValueError(f"speed_gate must be a finite number (m/s; < 0 opens at once), got {self.speed_gate!r}")
+        if not (isinstance(self.speed_reopen, (int, float, np.number)) and np.isfinite(self.speed_reopen)
+                and self.speed_reopen >= 0):
+            raise ValueError(f"speed_reopen must be a finite number >= 0 (m/s), got {self.speed_reopen!r}")
         if not (np.isfinite(self.beta_max) and self.beta_max >= 0):
             raise ValueError(f"beta_max must be a finite number >= 0, got {self.beta_max!r}")
         for name, n in (("tau_range", 2), ("s_range", 2), ("goal_low", 3), ("goal_high", 3)):
@@ -372,7 +379,9 @@ class Controller:
         ema = jnp.where(s.have_good, a * s.hands_ema + (1 - a) * hands, hands)
         disp = jnp.linalg.norm((ema - s.hands_ema).reshape(2, 3), axis=-1).mean()
         speed = jnp.where(valid & s.have_good, disp / cfg.sensor_dt, jnp.where(valid, 0.0, s.speed))
-        publishing = jnp.where(valid, speed > s.gate, s.publishing)
+        closed = s.started & ~s.publishing  # closed after the start: re-open only above the hysteresis level
+        threshold = jnp.where(closed, jnp.maximum(s.gate, cfg.speed_reopen), s.gate) if cfg.speed_reopen else s.gate
+        publishing = jnp.where(valid, speed > threshold, s.publishing)
         take = has & (valid | s.have_good)  # before any good sample there is nothing to feed (held sample otherwise)
         carry, y = self.model.step_fn(s.model_params, s.carry, x)
         sel = lambda new, old: jax.tree_util.tree_map(lambda n, o: jnp.where(take, n, o), new, old)

@@ -4,8 +4,9 @@ A synthetic giver (built-in seed) walks toward the Nextage holding a box; the sh
 (``checkpoints/synthetic_absrel_lstm``) predicts the receiving trajectory after every 15 Hz sample; the
 controller switches its DMPs at every prediction and drives both arms through the dual-arm IK. The same motion
 is also run with the two baselines (wait-then-move, oracle). After the giver stops, the tracker goes on reporting
-the resting giver (:func:`jaxho.sim.rest_tail`), and the speed gate is set above the tracker's rest noise
-(:func:`jaxho.data.tracker_stats.suggest_speed_gate`; ``--sensor`` picks the tracker model). Prints the metrics, writes a Fig. 5-style PNG and,
+the resting giver (:func:`jaxho.sim.rest_tail`), and the speed gate, once closed on the resting hands, re-opens
+only above the tracker's rest noise (``ControllerConfig.speed_reopen`` from
+:func:`jaxho.data.tracker_stats.suggest_speed_gate`; ``--sensor`` picks the tracker model). Prints the metrics, writes a Fig. 5-style PNG and,
 where a GL backend exists (``MUJOCO_GL=egl`` or ``osmesa``), a strip of rendered frames.
 
 ``--data PATH --motion N`` replays a real giver motion of the dynamic-handover dataset instead: the scene is
@@ -147,30 +148,32 @@ def run(seed: int = 7, data: str | None = None, motion: int = 0, model_path: Pat
         hands = np.asarray(ds.clean[0]).reshape(-1, 4, 3)[:, [1, 3]]
         box_width = float(ds.box_width[0])
         source = f"synthetic motion (seed {seed}" + ("" if sensor == "default" else f", {sensor} tracker") + ")"
-        # after the stop the tracker goes on reporting the resting giver; the gate is set above its rest noise
+        # after the stop the tracker goes on reporting the resting giver; once closed on the resting hands, the
+        # gate re-opens only above the tracker's rest noise (ControllerConfig.speed_reopen)
         final_cam = synthetic.to_camera_frame(ds.clean[0, int(L) - 1], R, t)
         rest = jax.jit(sim.rest_tail, static_argnums=(1, 3))
         n_tail = int(np.ceil((int(L) - 1) / 15.0 + scfg.tail) * 15) + 1
         tail = rest(jax.random.PRNGKey(seed + 1), scene.sensor, final_cam, n_tail)
         quiet = dataclasses.replace(scene.sensor, glitch_rate=0.0, dropout_rate=0.0)
-        gate = suggest_speed_gate(np.asarray(rest(jax.random.PRNGKey(seed + 2), quiet, final_cam, 900)))
+        reopen = suggest_speed_gate(np.asarray(rest(jax.random.PRNGKey(seed + 2), quiet, final_cam, 900)))
     else:
         x, R, t, y_seq, y_true, hands, box_width = real_motion(data, motion, CKPT / "dynamic_handover_lstm")
         lm, L = jnp.asarray(x), jnp.asarray(len(x))
         R, t, y_true = jnp.asarray(R), jnp.asarray(t), jnp.asarray(y_true)
         model = precomputed_model(y_seq)
         source = f"real motion {motion} of {data}"
-        tail, gate = None, control.ControllerConfig().speed_gate
+        tail, reopen = None, control.ControllerConfig().speed_reopen
     n_samples = int(L)
     t_stop = (n_samples - 1) / 15.0
     duration = t_stop + scfg.tail
-    ccfg = control.ControllerConfig(speed_gate=gate)
+    ccfg = control.ControllerConfig(speed_reopen=reopen)
     tcfg = tg.TargetConfig()
     names = sim.POLICIES
     ctrl = control.Controller(robot, sim.with_constant(model), ccfg)
     y_wait = jax.jit(sim.wait_inputs, static_argnums=(4, 5))(lm, L, R, t, tcfg, scfg.wait_tau)
     print(f"jaxho demo: {source}, {n_samples} samples at 15 Hz, control at {1 / ccfg.control_dt:.0f} Hz; "
-          f"speed gate {ccfg.speed_gate:.3f} m/s{' (above the tracker at rest)' if data is None else ''}; "
+          f"speed gate {ccfg.speed_gate:.3f} m/s (re-opening above "
+          f"{max(ccfg.speed_gate, ccfg.speed_reopen):.3f}{', the tracker at rest' if data is None else ''}); "
           f"ours, wait-then-move and oracle in one vmapped closed loop (compiling ...)", flush=True)
     t0 = time.perf_counter()
 

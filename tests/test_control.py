@@ -436,6 +436,42 @@ def test_tracker_stats_gate_speed_is_the_controllers(setup):
         tracker_stats.gate_speed(np.zeros((5, 6)))
 
 
+def test_speed_reopen_keeps_a_closed_gate_closed_under_rest_noise(setup):
+    """ControllerConfig.speed_reopen: after the start, a gate closed on resting hands re-opens only above the
+    hysteresis level, so rest noise between the two levels no longer flickers it; a real move still re-opens it.
+    Without it (the default) the same noise re-opens the gate."""
+    import dataclasses
+
+    ctrl, s0 = setup["ctrl"], setup["s0"]
+    rng = np.random.default_rng(1)
+    rest = np.tile([0.4, 0.2, 1.0], 4)
+    quiet = rest + rng.normal(0, 1e-4, (6, 12))  # gate speed far below 0.02: the gate closes
+    noisy = rest + rng.normal(0, 0.004, (20, 12))  # ~0.03-0.06 m/s: between the gate and the hysteresis level
+    move = rest + np.linspace(0, 0.3, 5)[:, None] * np.tile([1.0, 0, 0], 4)  # 0.3 m in 5 samples: a real move
+    xs = jnp.asarray(np.concatenate([quiet, noisy, move]), s0.hands_ema.dtype)
+    start = s0.replace(started=jnp.asarray(True), publishing=jnp.asarray(True))
+
+    def gate(c):
+        @jax.jit
+        def run(xs):
+            def body(s, x):
+                s, _ = c._sense(s, x, jnp.asarray(True))
+                return s, (s.publishing, s.speed)
+            return jax.lax.scan(body, start, xs)[1]
+        return [np.asarray(a) for a in run(xs)]
+
+    pub0, speed = gate(ctrl)
+    hyst = control.Controller(setup["robot"], ctrl.model, dataclasses.replace(ctrl.cfg, speed_reopen=0.08))
+    pub1, _ = gate(hyst)
+    q, n = slice(2, 6), slice(6, 26)
+    assert not pub0[q].any() and not pub1[q].any()  # both closed on the quiet rest
+    assert speed[n].max() < 0.08 and (speed[n] > 0.02).any(), speed[n]  # the noise lies between the levels
+    assert pub0[n].any() and not pub1[n].any()  # the noise re-opens the plain gate only
+    assert pub1[-1] and pub0[-1]  # a real move re-opens both
+    with pytest.raises(ValueError, match="speed_reopen"):
+        control.ControllerConfig(speed_reopen=-0.1)
+
+
 def test_wait_baseline_sees_only_the_last_sample(setup):
     """sim.wait_landmarks / wait_inputs (the wait-then-move policy of sim.run_policies): the giver appears only at
     its last sample, held afterwards, and the target follows the hands of that sample alone."""

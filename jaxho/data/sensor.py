@@ -169,8 +169,8 @@ class SensorConfig:
         fields. Still noise ≈ 0.25 cm (not NuiTrack's frozen hand), line-of-sight anisotropy, no NaN and no empty
         frames, glitches of 1–6 frames (mean 1.4) on 0.1 % of the right (handing) hand's frames and 0.6 % of the
         left's. Its still noise moves resting hands at about 0.03 m/s (p99.9 0.07) as the controller's gate
-        measures them: with a ZED, raise ``ControllerConfig.speed_gate`` from 0.02 to 0.05–0.09 m/s
-        (:func:`jaxho.data.tracker_stats.suggest_speed_gate`)."""
+        measures them: with a ZED, set ``ControllerConfig.speed_reopen`` to about 0.08 m/s
+        (:func:`jaxho.data.tracker_stats.suggest_speed_gate`), or the gate keeps re-opening on resting hands."""
         zed = dict(sigma_still=ZED_STILL, sigma_knee=ZED_KNEE, sigma_gain=ZED_GAIN, depth_ratio=2.3,
                    glitch_rate=(0.0042, 0.0007), glitch_frames=(1, 6), glitch_decay=0.3, dropout_rate=0.0,
                    empty_start_max=0)

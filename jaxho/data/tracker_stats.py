@@ -9,8 +9,10 @@ to a reference (or simulate clean paths and track them), then compare :func:`jit
   fast ≥ 50 cm/s (:data:`SPEED_CLASSES`).
 * **Events** (glitches, dropouts): share of frames, events per 1,000 frames and their length range.
 * **Gate speed**: the speed the controller's gate sees (:class:`jaxho.control.ControllerConfig`'s
-  ``speed_gate``, ``speed_smoothing``). Record the tracker watching a person at rest and set the gate above it
-  (:func:`suggest_speed_gate`): a gate below the tracker's rest noise keeps re-opening after the hands stop.
+  ``speed_gate``, ``speed_smoothing``). A gate below the tracker's rest noise keeps re-opening after the hands
+  stop. Record the tracker watching a person at rest and take :func:`suggest_speed_gate` as
+  ``ControllerConfig.speed_reopen`` (the level a gate closed on resting hands must exceed to re-open; measured
+  in BENCHMARKS.md "Tracker models" to cost less than raising ``speed_gate`` itself).
 """
 
 from __future__ import annotations
@@ -140,7 +142,8 @@ def gate_speed(landmarks: np.ndarray, smoothing: float = 0.6, sensor_dt: float =
 
 def suggest_speed_gate(rest_landmarks: np.ndarray, smoothing: float = 0.6, sensor_dt: float = 1.0 / 15.0,
                        quantile: float = 0.999, margin: float = 1.2) -> float:
-    """A ``ControllerConfig.speed_gate`` (m/s) for a tracker: ``margin`` × the ``quantile`` of the gate speed
+    """A gate level (m/s) above a tracker's rest noise, for ``ControllerConfig.speed_reopen`` (or ``speed_gate``):
+    ``margin`` × the ``quantile`` of the gate speed
     (:func:`gate_speed`) on ``rest_landmarks`` (T, 12), a recording of a person holding still (a few hundred
     samples or more), and never below 0.02 m/s (the handover paper's gate)."""
     valid = np.all(np.isfinite(np.asarray(rest_landmarks, np.float64)), axis=-1)
