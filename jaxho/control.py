@@ -133,8 +133,8 @@ class ControllerConfig:
             raise ValueError(f"ik_iters must be an int >= 1, got {self.ik_iters!r}")
         if not np.isfinite(self.speed_gate):
             raise ValueError(f"speed_gate must be a finite number (m/s; < 0 opens at once), got {self.speed_gate!r}")
-        if not (isinstance(self.speed_reopen, (int, float, np.number)) and np.isfinite(self.speed_reopen)
-                and self.speed_reopen >= 0):
+        if not (isinstance(self.speed_reopen, (int, float, np.number)) and not isinstance(self.speed_reopen, bool)
+                and np.isfinite(self.speed_reopen) and self.speed_reopen >= 0):
             raise ValueError(f"speed_reopen must be a finite number >= 0 (m/s), got {self.speed_reopen!r}")
         if not (np.isfinite(self.beta_max) and self.beta_max >= 0):
             raise ValueError(f"beta_max must be a finite number >= 0, got {self.beta_max!r}")

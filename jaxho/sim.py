@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxho import bimanual, control, quat
+from jaxho._checks import is_concrete
 from jaxho.data import targets as tg
 
 Array = jnp.ndarray
@@ -191,6 +192,8 @@ def run_policies(ctrl: control.Controller, q0: Array, landmarks: Array, length: 
     see these samples after the stop (then, with ``hold``, the last finite one of them) instead of the last sample
     repeated; the stop time stays ``length``'s."""
     cfg = ctrl.cfg
+    if is_concrete(length) and not 0 <= int(length) <= landmarks.shape[0]:
+        raise ValueError(f"length must lie in [0, landmarks.shape[0] = {landmarks.shape[0]}], got {int(length)}")
     wait = wait_landmarks(landmarks, length)
     if tail is not None:
         if jnp.ndim(tail) != 2 or jnp.shape(tail)[1] != landmarks.shape[1]:

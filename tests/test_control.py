@@ -406,6 +406,9 @@ def test_rest_tail_and_with_tail(setup):
     with pytest.raises(ValueError, match="tail"):
         sim.run_policies(setup["ctrl"], setup["q0"], lm, L, setup["ds"].R[1], setup["ds"].t[1], 1.0, None,
                          setup["y"][1], setup["y"][1], tail=jnp.zeros((3, 6)))
+    with pytest.raises(ValueError, match="length must lie in"):
+        sim.run_policies(setup["ctrl"], setup["q0"], lm, lm.shape[0] + 1, setup["ds"].R[1], setup["ds"].t[1], 1.0,
+                         None, setup["y"][1], setup["y"][1])
 
 
 def test_tracker_stats_gate_speed_is_the_controllers(setup):
@@ -468,8 +471,9 @@ def test_speed_reopen_keeps_a_closed_gate_closed_under_rest_noise(setup):
     assert speed[n].max() < 0.08 and (speed[n] > 0.02).any(), speed[n]  # the noise lies between the levels
     assert pub0[n].any() and not pub1[n].any()  # the noise re-opens the plain gate only
     assert pub1[-1] and pub0[-1]  # a real move re-opens both
-    with pytest.raises(ValueError, match="speed_reopen"):
-        control.ControllerConfig(speed_reopen=-0.1)
+    for bad in (-0.1, True, float("nan"), "0.08"):
+        with pytest.raises(ValueError, match="speed_reopen"):
+            control.ControllerConfig(speed_reopen=bad)
 
 
 def test_wait_baseline_sees_only_the_last_sample(setup):
