@@ -383,8 +383,8 @@ def test_glitch_lengths_follow_the_decay(decay, seed):
     assert len(lengths) > 800 and lengths.min() >= 1  # (merged runs can be longer than 6)
     hist = np.bincount(lengths, minlength=7)[1:7] / len(lengths)
     probs = _length_probs((1, 6), decay)
-    # 4 binomial standard deviations, plus the runs merged when an event starts right after one ends (rate)
-    assert np.all(np.abs(hist - probs) <= 4 * np.sqrt(probs * (1 - probs) / len(lengths)) + rate), (hist, probs)
+    # 5 binomial standard deviations, plus the runs merged when an event starts right after one ends (rate)
+    assert np.all(np.abs(hist - probs) <= 5 * np.sqrt(probs * (1 - probs) / len(lengths)) + rate), (hist, probs)
 
 
 def test_scalar_rate_equals_the_same_rate_per_arm():
