@@ -175,11 +175,10 @@ def main(argv=None):
                 for st in (args.settle or [ccfg.settle]) for h in args.hold]
     ccfg = variants[0][0]
     scfg = sim.SimConfig()
-    ds = synthetic.generate(jax.random.PRNGKey(args.seed), synthetic.SceneConfig(sensor=sensor_model.preset(args.sensor)),
-                            args.n)
+    args.sensor_cfg = sensor_model.preset(args.sensor)  # the givers' tracker, also of the rest tails
+    ds = synthetic.generate(jax.random.PRNGKey(args.seed), synthetic.SceneConfig(sensor=args.sensor_cfg), args.n)
     res = {"machine": info, "sensor": args.sensor, "speed_gate": ccfg.speed_gate, "speed_reopen": ccfg.speed_reopen,
            "rest_tail": args.rest_tail}
-    args.sensor_cfg = sensor_model.preset(args.sensor)
     lat_ctrl = control.Controller(robot, model, ccfg)
     mjx_ccfg = dataclasses.replace(ccfg, ik=dataclasses.replace(ccfg.ik, kinematics="mjx"))
     others = {_name(c).replace("=", "_").replace(",", "_"): control.Controller(robot, model, c)
@@ -244,12 +243,12 @@ def closed_loops(ctrl, q0, scfg, args, ds, y_true, tcfg, params, hold) -> dict:
         return jax.vmap(one)(lm, L, R, t, y_t, bw, clean, keys)
 
     ms = []
+    keys = jax.random.split(jax.random.fold_in(jax.random.key(args.seed), 1), args.n)  # one per handover's tail
     t0 = time.perf_counter()
     for i in range(0, args.n, args.chunk):
         sl = slice(i, min(args.n, i + args.chunk))
-        keys = jax.random.split(jax.random.fold_in(jax.random.key(args.seed), 1), args.n)[sl]
         m = chunk(ds.landmarks[sl], ds.lengths[sl], ds.R[sl], ds.t[sl], y_true[sl], ds.box_width[sl], ds.clean[sl],
-                  keys)
+                  keys[sl])
         ms.append(jax.tree_util.tree_map(np.asarray, m))
         done = sl.stop
         el = time.perf_counter() - t0

@@ -57,13 +57,14 @@ def is_number(v, integer: bool = False) -> bool:
 
 
 def tuple_fields(cfg) -> None:
-    """Fields of a frozen config dataclass annotated ``tuple[...]`` that hold a list or a 1-d NumPy array are
-    stored as tuples of Python scalars instead, so the config stays hashable (a jit static argument) and
-    compares equal to the same config written with tuples."""
+    """Fields of a frozen config dataclass whose annotation admits a tuple (``tuple[...]``, also in a union such as
+    ``float | tuple[float, float]``) and that hold a list or a 1-d NumPy array are stored as tuples of Python
+    scalars instead, so the config stays hashable (a jit static argument) and compares equal to the same config
+    written with tuples."""
     for f in dataclasses.fields(cfg):
         kind = f.type if isinstance(f.type, str) else str(f.type)
         v = getattr(cfg, f.name)
-        if kind.startswith("tuple") and (isinstance(v, list) or (isinstance(v, np.ndarray) and v.ndim == 1)):
+        if "tuple" in kind and (isinstance(v, list) or (isinstance(v, np.ndarray) and v.ndim == 1)):
             object.__setattr__(cfg, f.name, tuple(np.asarray(v).tolist() if isinstance(v, np.ndarray) else v))
 
 

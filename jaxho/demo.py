@@ -148,24 +148,25 @@ def run(seed: int = 7, data: str | None = None, motion: int = 0, model_path: Pat
         hands = np.asarray(ds.clean[0]).reshape(-1, 4, 3)[:, [1, 3]]
         box_width = float(ds.box_width[0])
         source = f"synthetic motion (seed {seed}" + ("" if sensor == "default" else f", {sensor} tracker") + ")"
-        # after the stop the tracker goes on reporting the resting giver; once closed on the resting hands, the
-        # gate re-opens only above the tracker's rest noise (ControllerConfig.speed_reopen)
-        final_cam = synthetic.to_camera_frame(ds.clean[0, int(L) - 1], R, t)
-        rest = jax.jit(sim.rest_tail, static_argnums=(1, 3))
-        n_tail = int(np.ceil((int(L) - 1) / 15.0 + scfg.tail) * 15) + 1
-        tail = rest(jax.random.PRNGKey(seed + 1), scene.sensor, final_cam, n_tail)
-        quiet = dataclasses.replace(scene.sensor, glitch_rate=0.0, dropout_rate=0.0)
-        reopen = suggest_speed_gate(np.asarray(rest(jax.random.PRNGKey(seed + 2), quiet, final_cam, 900)))
     else:
         x, R, t, y_seq, y_true, hands, box_width = real_motion(data, motion, CKPT / "dynamic_handover_lstm")
         lm, L = jnp.asarray(x), jnp.asarray(len(x))
         R, t, y_true = jnp.asarray(R), jnp.asarray(t), jnp.asarray(y_true)
         model = precomputed_model(y_seq)
         source = f"real motion {motion} of {data}"
-        tail, reopen = None, control.ControllerConfig().speed_reopen
     n_samples = int(L)
     t_stop = (n_samples - 1) / 15.0
     duration = t_stop + scfg.tail
+    tail, reopen = None, control.ControllerConfig().speed_reopen
+    if data is None:
+        # after the stop the tracker goes on reporting the resting giver (samples for the simulated time, rounded
+        # up to whole seconds); once closed on the resting hands, the gate re-opens only above the tracker's rest
+        # noise
+        final_cam = synthetic.to_camera_frame(ds.clean[0, n_samples - 1], R, t)
+        rest = jax.jit(sim.rest_tail, static_argnums=(1, 3))
+        tail = rest(jax.random.PRNGKey(seed + 1), scene.sensor, final_cam, int(np.ceil(duration)) * 15 + 1)
+        quiet = dataclasses.replace(scene.sensor, glitch_rate=0.0, dropout_rate=0.0)
+        reopen = suggest_speed_gate(np.asarray(rest(jax.random.PRNGKey(seed + 2), quiet, final_cam, 900)))
     ccfg = control.ControllerConfig(speed_reopen=reopen)
     tcfg = tg.TargetConfig()
     names = sim.POLICIES

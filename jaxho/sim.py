@@ -27,7 +27,7 @@ import numpy as np
 
 from jaxho import bimanual, control, quat
 from jaxho._checks import is_concrete
-from jaxho.data import targets as tg
+from jaxho.data import sensor, targets as tg
 
 Array = jnp.ndarray
 
@@ -153,8 +153,6 @@ def rest_tail(key: Array, sensor_cfg, final_clean: Array, n_samples: int, decima
     ``decimation``-th frame kept (2: 30 → 15 Hz). The tracker's noise, glitches and dropouts as during the motion;
     no empty first frames (the tracker is already running). The elbows follow from wrist and hand
     (hand = wrist + HAND_RATIO · (wrist − elbow)). Pure and jittable (``sensor_cfg``, ``n_samples`` static)."""
-    from jaxho.data import sensor
-
     if n_samples < 1 or decimation < 1:
         raise ValueError(f"n_samples and decimation must be >= 1, got {n_samples!r}, {decimation!r}")
     pts = jnp.asarray(final_clean).reshape(2, 2, 3)  # (arm, wrist/hand, 3)

@@ -88,11 +88,9 @@ def _check_range(name: str, rng: tuple[float, float], low: float = -math.inf, hi
 
 
 def _check_rate(cfg, name: str) -> None:
-    """A probability per frame, or a (left arm, right arm) pair of them (a list or array is stored as a tuple)."""
+    """A probability per frame, or a (left arm, right arm) pair of them (a list or array is already a tuple:
+    :func:`jaxho._checks.tuple_fields`)."""
     v = getattr(cfg, name)
-    if isinstance(v, (list, np.ndarray)) and np.ndim(v) == 1:
-        v = tuple(np.asarray(v).tolist())
-        object.__setattr__(cfg, name, v)
     values = v if isinstance(v, tuple) and len(v) == 2 else (v,)
     if (isinstance(v, tuple) and len(v) != 2) or not all(is_number(r) and 0 <= r <= 1 for r in values):
         raise ValueError(f"{name} must be a probability in [0, 1] or a (left arm, right arm) pair of them, got {v!r}")
