@@ -4,7 +4,9 @@ tile sizes against the XLA scan of ``lstm_layer`` (hoisted schedule) and PyTorch
     python experiments/bench_lstm_fused.py --batch 4096 --configs 16x64x4 32x64x4 --out results.json
 
 First checks the kernel against ``lstm_layer`` on the device (values and all six gradients, f32 and bf16).
-A config ``BxHxW`` is block_b × block_h × num_warps (W 0: the default tiles' warps). Failing configs are recorded with
+A config ``BxHxW`` is block_b × block_h × num_warps (W 0: the default tiles' warps); ``BxHxWxSxU`` also sets the
+kernels' software-pipelining depth S (``lstm_fused.NUM_STAGES``) and the time steps per loop iteration U
+(``lstm_fused.TIME_UNROLL``). Failing configs are recorded with
 their error and skipped. Medians over ``--rounds`` interleaved rounds; compile time kept apart.
 """
 
@@ -44,6 +46,7 @@ def main(argv=None):
     import jax
     import jax.numpy as jnp
 
+    from jaxho.models import lstm_fused as LF
     from jaxho.models.lstm import lstm_layer
     from jaxho.models.lstm_fused import lstm_layer_fused
 
@@ -83,16 +86,21 @@ def main(argv=None):
         for dname in args.dtypes:
             mm = "bfloat16" if dname == "bf16" else None
             runs = {"xla_hoist_u5": grad_fn(lambda *x: lstm_layer(*x, 5, mm, True))}
+            knobs = {}  # run name -> (NUM_STAGES, TIME_UNROLL), set while it compiles (read at trace time)
             for c in args.configs:
-                bb, bh, nw = (int(v) for v in c.split("x"))
+                bb, bh, nw, *rest = (int(v) for v in c.split("x"))
+                stages, unroll = (rest + [LF.NUM_STAGES, LF.TIME_UNROLL][len(rest):])[:2]
                 for store in args.stores:
                     st = None if store == "auto" else store
                     name = f"fused_{c}" + ("" if store == "auto" else f"_store_{store}")
+                    knobs[name] = (stages, unroll)
                     runs[name] = grad_fn(lambda *x, bb=bb, bh=bh, nw=nw, st=st:
                                          lstm_layer_fused(*x, mm, bb, bh, nw or None, args.interpret, st))
             fns = {}
             for name, f in runs.items():
                 key = f"B{B}_{dname}_{name}"
+                saved = LF.NUM_STAGES, LF.TIME_UNROLL
+                LF.NUM_STAGES, LF.TIME_UNROLL = knobs.get(name, saved)
                 try:
                     t0 = time.perf_counter()
                     jax.block_until_ready(f(a, ct))
@@ -102,6 +110,8 @@ def main(argv=None):
                 except Exception as e:  # noqa: BLE001
                     out["errors"][key] = traceback.format_exc()[-3000:]
                     print("FAILED", key, type(e).__name__, str(e)[:300], flush=True)
+                finally:
+                    LF.NUM_STAGES, LF.TIME_UNROLL = saved
             if not args.no_torch:
                 fns.update(torch_fns(B, T, H, dname))
             times = {k: [] for k in fns}

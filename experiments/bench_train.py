@@ -136,9 +136,17 @@ def check_variant(variant: str) -> None:
     ok = variant in ("flax_rnn", "torch_f32", "torch_bf16") or (
         parts[0] == "jaxho" and len(parts) in (2, 3) and parts[1] in ("f32", "bf16", "bf16all")
         and (len(parts) == 2 or parts[2] in ("hoist", "perstep", "wave", "layers", "fused", "fused32", "fused128",
-                                             "fusedold")))
+                                             "fusedold") or _knobs(parts[2]) is not None))
     if not ok:
         raise ValueError(f"--variants: unknown variant {variant!r}")
+
+
+def _knobs(sched: str):
+    """(NUM_STAGES, TIME_UNROLL) of the fused kernel for a schedule name ``fuseds<S>u<U>``, else None."""
+    import re
+
+    m = re.fullmatch(r"fuseds(\d+)u(\d+)", sched)
+    return None if m is None else (int(m[1]), int(m[2]))
 
 
 def jax_train_step(variant: str, batch: dict, unroll: int):
@@ -153,7 +161,8 @@ def jax_train_step(variant: str, batch: dict, unroll: int):
     # jaxho_{f32|bf16|bf16all}[_{hoist|perstep|wave|layers|fused|fused32|fused128|fusedold}]: default is per
     # backend; the last three are the fused kernel with other settings than its defaults, for side-by-sides of
     # those choices: float32 storage of its gates and input projections (the default stores them in bf16 with
-    # bf16 matmuls), the 16x128x4 tiles (default at H 256: 16x256x8), and both (the defaults until 2026-12-22)
+    # bf16 matmuls), the 16x128x4 tiles (default at H 256: 16x256x8), and both (the defaults until 2026-12-22);
+    # fuseds<S>u<U>: the default kernel with Triton pipelining depth S and U time steps per loop iteration
     patch = {"fused32": dict(store="float32"), "fused128": dict(block_h=128, num_warps=4),
              "fusedold": dict(store="float32", block_h=128, num_warps=4)}.get(variant.split("_")[-1])
     if variant.startswith("jaxho_"):
@@ -194,8 +203,18 @@ def jax_train_step(variant: str, batch: dict, unroll: int):
         jax.block_until_ready(m["loss"])
         return float(m["loss"])
 
+    knobs = _knobs(variant.split("_")[-1])
     t0 = time.perf_counter()
-    if patch:  # the layers look the kernel up when traced: trace this variant's step with those settings
+    if knobs:  # read when the kernels are traced
+        from jaxho.models import lstm_fused
+
+        saved = lstm_fused.NUM_STAGES, lstm_fused.TIME_UNROLL
+        lstm_fused.NUM_STAGES, lstm_fused.TIME_UNROLL = knobs
+        try:
+            run()
+        finally:
+            lstm_fused.NUM_STAGES, lstm_fused.TIME_UNROLL = saved
+    elif patch:  # the layers look the kernel up when traced: trace this variant's step with those settings
         import functools
 
         from jaxho.models import lstm_fused

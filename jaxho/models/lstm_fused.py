@@ -58,6 +58,11 @@ def _pow2(n: int) -> bool:
 BLOCK_B = 16
 TILES_256 = (BLOCK_B, 256, 8)
 TILES_128 = (BLOCK_B, 128, 4)
+#: Triton software-pipelining depth of both kernels, and how many time steps one iteration of their loops runs
+#: (the steps are unrolled by hand: Pallas' Triton lowering takes no ``unroll``). Module constants read at trace
+#: time; ``experiments/bench_lstm_fused.py`` sweeps them.
+NUM_STAGES = 1
+TIME_UNROLL = 1
 
 
 def default_tiles(H: int, mm: str | None = None) -> tuple[int, int, int]:
@@ -78,6 +83,21 @@ def _check(H: int, block_b: int, block_h: int) -> None:
         raise ValueError(f"block_b must be a power of two >= 16, got {block_b}")
     if not supports(H, block_h):
         raise ValueError(f"block_h must be a power of two >= 16 that divides the hidden width {H}, got {block_h}")
+
+
+def _time_loop(T: int, body, init):
+    """``fori_loop(0, T, body, init)`` with :data:`TIME_UNROLL` steps per iteration (T need not divide)."""
+    u = max(1, min(TIME_UNROLL, T))
+
+    def block(k, carry):
+        for r in range(u):
+            carry = body(k * u + r, carry)
+        return carry
+
+    carry = jax.lax.fori_loop(0, T // u, block, init)
+    for t in range(T - T % u, T):
+        carry = body(t, carry)
+    return carry
 
 
 def _fwd_kernel(zx_ref, wh_ref, h0_ref, c0_ref, hs_ref, cs_ref, act_ref, *, nh, mm):
@@ -113,7 +133,7 @@ def _fwd_kernel(zx_ref, wh_ref, h0_ref, c0_ref, hs_ref, cs_ref, act_ref, *, nh, 
             c_new.append(cj)
         return tuple(h_new), tuple(c_new)
 
-    jax.lax.fori_loop(0, T, body, (h, c))
+    _time_loop(T, body, (h, c))
 
 
 def _bwd_kernel(dhs_ref, act_ref, cs_ref, c0_ref, wt_ref, dz_ref, dh0_ref, dc0_ref, db_ref, *, nh, mm):
@@ -156,7 +176,7 @@ def _bwd_kernel(dhs_ref, act_ref, cs_ref, c0_ref, wt_ref, dz_ref, dh0_ref, dc0_r
         return tuple(dh_new), tuple(dc_new), tuple(db_new)
 
     init = (tuple(zero for _ in range(n)), tuple(zero for _ in range(n)), tuple(zero_row for _ in range(4 * n)))
-    dh, dc, db = jax.lax.fori_loop(0, T, body, init)
+    dh, dc, db = _time_loop(T, body, init)
     for m in range(n):
         dh0_ref[:, pl.ds(m * nh, nh)] = dh[m].astype(dh0_ref.dtype)
         dc0_ref[:, pl.ds(m * nh, nh)] = dc[m].astype(dc0_ref.dtype)
@@ -171,7 +191,7 @@ def _compiler_params(num_warps: int | None):
     the cross-platform lowering test)."""
     from jax.experimental.pallas import triton as pltriton
 
-    return pltriton.CompilerParams(num_warps=num_warps, num_stages=1)
+    return pltriton.CompilerParams(num_warps=num_warps, num_stages=NUM_STAGES)
 
 
 def _pad_b(x: jax.Array, axis: int, Bp: int) -> jax.Array:
