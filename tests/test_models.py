@@ -270,6 +270,26 @@ def test_fused_kernel_matches_lstm_layer(mm, store, lstm, x):
                                atol=(1e-2 * float(jnp.abs(y_ref).max())) if bf16_store else 1e-5)
 
 
+def test_fused_kernel_time_unroll(monkeypatch):
+    """Steps unrolled by hand (lstm_fused.TIME_UNROLL, a benchmark knob): 2 steps per iteration over 5 steps (two
+    iterations and a remainder step) give the one-step loop's values and gradients."""
+    from jaxho.models import lstm_fused
+
+    k = jax.random.split(jax.random.key(12), 7)
+    Tn, Bn, H = 5, 16, 16
+    args = (jax.random.normal(k[0], (H, 4 * H)) * 0.3, jax.random.normal(k[1], (H, 4 * H)) * 0.3,
+            jax.random.normal(k[2], (4 * H,)) * 0.3, jax.random.normal(k[3], (Tn, Bn, H)),
+            jax.random.normal(k[4], (Bn, H)) * 0.5, jax.random.normal(k[5], (Bn, H)) * 0.5)
+    ct = jax.random.normal(k[6], (Tn, Bn, H))
+    f = lambda *a: jnp.sum(lstm_fused.lstm_layer_fused(*a, None, 16, 16, None, True) * ct)
+    l1, g1 = jax.value_and_grad(f, range(6))(*args)
+    monkeypatch.setattr(lstm_fused, "TIME_UNROLL", 2)
+    l2, g2 = jax.value_and_grad(f, range(6))(*args)
+    np.testing.assert_allclose(l2, l1, rtol=1e-6)
+    for a, b_ in zip(g2, g1):
+        np.testing.assert_allclose(a, b_, atol=1e-6 * float(jnp.abs(b_).max()) + 1e-7)
+
+
 @pytest.mark.parametrize("x64", [False, True], ids=["float32", "x64"])
 def test_fused_kernel_lowers_to_triton_for_cuda(x64):
     """The Pallas kernels, not interpreted, lower to Triton IR for a CUDA GPU on any machine (cross-platform
