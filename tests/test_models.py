@@ -247,8 +247,10 @@ def test_fused_kernel_matches_lstm_layer(mm, store, lstm, x):
     from jaxho.models import lstm_fused
 
     res = jax.eval_shape(lambda *a: lstm_fused._fwd(*a, mm, 16, 16, None, True, store)[1], *args)
-    assert res[5].dtype == jnp.float32  # h, the layer's output, stays in the compute dtype
-    assert res[6].dtype == res[7].dtype == (jnp.bfloat16 if bf16_store else jnp.float32)  # cell states, gates
+    dt = jnp.result_type(*args)  # the compute dtype: float64 under x64
+    assert res[5].dtype == dt  # h, the layer's output, stays in the compute dtype
+    stored = jnp.bfloat16 if bf16_store else (dt if store is None else jnp.dtype(store))
+    assert res[6].dtype == res[7].dtype == stored  # cell states, gates
     tol = 1e-2 if bf16_store else 1e-5  # bf16 keeps 8 significant bits: 2^-8 = 4e-3 relative per rounding
     np.testing.assert_allclose(l_fused, l_ref, rtol=tol, atol=1e-4)
     for a, b_ in zip(g_fused, g_ref):
