@@ -24,6 +24,8 @@ Pipeline (all of it stored in the checkpoint's ``config.json``, so :func:`load_p
    calibrated shrinkage of that output toward the prior point ``center``, strongest early in the motion,
    output = c + w · (point − c) with w = σ(a + b · z) and z a causal quantity (the distance the right hand
    has moved since the first sample, or the elapsed time). Applied identically in batch and streaming.
+6. **No handing hand yet**: until the right hand (keypoint 15) has had one finite sample, the output is the
+   prior point ``center`` (the network would see only the ``fill`` pose there).
 
 Checkpoint folder: ``config.json`` (``{"format": ..., "model": <jaxho.models config>, "n_members": K,
 "features": {...}}``, optionally ``"correction": {...}``) and ``params.npz`` (every leaf of the stacked
@@ -51,6 +53,7 @@ from jaxho.models import transformer as _transformer
 FORMAT = "jaxho-handover-predictor-v1"
 INPUT_DIM = 12
 RIGHT_HAND = slice(9, 12)  # keypoint 15 within the 12-vector
+_HAND_KP = 3  # its index among the four keypoints
 DT = 1.0 / 15.0
 #: A keypoint lost by the tracker continues at its last velocity for this many frames, then holds (0.2 s at
 #: 15 Hz). On the real handovers with injected dropouts, 1 and 3 tie, and both beat holding at once and 6
@@ -499,7 +502,9 @@ def _predict_all(module, params, fc: FeatureConfig, corr: Correction | None, x):
     res = jax.vmap(lambda p: _member_apply(module, p, feats))(params)  # (K, T, n_out)
     hand = xf[:, RIGHT_HAND]
     point = decode(fc, hand, res).mean(0)
-    return apply_correction(corr, fc, point, hand, hand[0], jnp.arange(x.shape[0]))
+    out = apply_correction(corr, fc, point, hand, hand[0], jnp.arange(x.shape[0]))
+    seen = jnp.cumsum(jnp.all(jnp.isfinite(x[:, RIGHT_HAND]), axis=-1)) > 0  # the handing hand seen so far
+    return jnp.where(seen[:, None], out, jnp.asarray(fc.center, out.dtype))
 
 
 class PredictorStream:
@@ -575,6 +580,8 @@ class PredictorStream:
             self._cache, res = _tf_step(self._module, self._p.params, self._cache, feat)
         out = np.asarray(_decode_mean(fc, self._p.correction, jnp.asarray(x[RIGHT_HAND]), res,
                                       jnp.asarray(self._first[RIGHT_HAND]), self._t - 1), np.float64)
+        if not self._seen[_HAND_KP]:  # as _predict_all: the prior point until the handing hand has been seen
+            out = np.asarray(fc.center, np.float32).astype(np.float64)
         if self._carry is not None:  # the next step's recurrent half, dispatched now, done before the next sample
             self._carry = _lstm_prime(self._module, self._p.params, self._carry)
         return out

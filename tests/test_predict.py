@@ -131,6 +131,21 @@ def test_nan_dropouts_give_finite_predictions(tiny):
     np.testing.assert_allclose(tiny.predict_all(held), tiny.predict_all(rep), atol=1e-5)
 
 
+def test_prior_point_until_the_handing_hand_is_seen(tiny):
+    """No finite sample of the right hand (keypoint 15) yet: the prediction is the prior point ``center``, in
+    batch and streaming alike; from its first sample on, the network's."""
+    c = np.asarray(tiny.features.center, np.float32)
+    np.testing.assert_allclose(tiny(np.full((4, 12), np.nan)), c, atol=1e-7)
+    x = motion(12, seed=6)
+    x[:3, 9:12] = np.nan  # the other keypoints are seen from frame 0
+    x[1, 9] = 0.5  # one coordinate alone is not a sample
+    y = tiny.predict_all(x)
+    np.testing.assert_allclose(y[:3], np.broadcast_to(c, (3, 3)), atol=1e-7)
+    assert np.min(np.linalg.norm(y[3:] - c, axis=1)) > 1e-4
+    s = tiny.stream()
+    np.testing.assert_allclose(np.stack([s.update(v) for v in x]), y, atol=2e-5)
+
+
 def test_fill_dropouts_extrapolates_then_holds():
     fill = np.arange(12, dtype=np.float32)
     x = np.full((9, 12), np.nan, np.float32)
