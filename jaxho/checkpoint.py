@@ -145,12 +145,13 @@ def load_model(path: str | os.PathLike) -> tuple[Any, Any, dict]:
     meta = read_config(path)
     try:
         cfg = models.normalize_config(meta["model"])
-    except ValueError as e:
-        raise CheckpointError(f"{path / _CONFIG}: invalid model config: {e}") from e
+        abstract = abstract_params(cfg)
+    except (KeyError, TypeError, ValueError) as e:
+        raise CheckpointError(f"{path / _CONFIG}: invalid model config: {type(e).__name__}: {e}") from e
     f = path / _PARAMS
     if not f.is_file():
         raise CheckpointError(f"no {_PARAMS} in model directory {str(path)!r}")
-    params = read_params(f, abstract_params(cfg), meta.get("params_sha256") or None, path / _CONFIG)
+    params = read_params(f, abstract, meta.get("params_sha256") or None, path / _CONFIG)
     return models.build(cfg), params, meta
 
 

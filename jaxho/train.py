@@ -34,7 +34,7 @@ import optax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from jaxho import models
-from jaxho._checks import read_npz
+from jaxho._checks import check_field_types, is_number, read_npz
 from jaxho.checkpoint import CheckpointError, load_model, open_manager, restore_latest, save_model
 
 __all__ = [
@@ -50,6 +50,7 @@ __all__ = [
     "init_state",
     "make_train_step",
     "make_eval_step",
+    "dataset_eval",
     "sample_batch",
     "fit",
     "save_model",
@@ -95,6 +96,14 @@ class TrainConfig:
     eval_every: int = 0
 
     def __post_init__(self):
+        if self.grad_clip is not None and not is_number(self.grad_clip):
+            raise ValueError(f"grad_clip must be a real number or None, got {self.grad_clip!r}")
+        check_field_types(self)
+        for name in ("lr", "final_lr_factor", "weight_decay") + (("grad_clip",) if self.grad_clip is not None else ()):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} must be finite, got {getattr(self, name)}")
+        if not self.final_lr_factor >= 0:
+            raise ValueError(f"final_lr_factor must be >= 0, got {self.final_lr_factor}")
         if not (self.lr > 0 and math.isfinite(self.lr)):
             raise ValueError(f"lr must be positive and finite, got {self.lr}")
         if self.schedule not in SCHEDULES:
@@ -105,6 +114,8 @@ class TrainConfig:
         for name in ("warmup_steps", "checkpoint_every", "eval_every", "seed"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if int(self.seed) >= 2**63:
+            raise ValueError(f"seed must be < 2**63, got {self.seed}")
         if self.weight_decay < 0:
             raise ValueError(f"weight_decay must be >= 0, got {self.weight_decay}")
         if self.grad_clip is not None and self.grad_clip < 0:
@@ -416,6 +427,36 @@ def make_eval_step(model, loss_fn: LossFn | None = None, *, mesh: Mesh | None = 
 # ----------------------------------------------------------------------------------------------------------
 
 
+def dataset_eval(model_config: dict, data: Mapping[str, Any], batch_size: int, loss_fn: LossFn | None = None, *,
+                 mesh: Mesh | None = None, name: str = "data") -> Callable[[Any], dict]:
+    """``eval_fn(params) -> {"loss": ..., ...}`` for :func:`fit`: the metrics of :func:`make_eval_step` over all
+    of ``data`` (arrays as for ``fit``), in chunks of ``batch_size`` (the last one trimmed to a multiple of the
+    device count), averaged with the chunk sizes as weights. ``name`` labels errors."""
+    mcfg = models.normalize_config(model_config)
+    try:
+        arrays = _validate_data(data, mcfg["n_in"], mcfg["n_out"])
+    except ValueError as e:
+        raise ValueError(f"{name}: {e}") from e
+    mesh = mesh or data_mesh()
+    step = make_eval_step(models.build(mcfg), loss_fn, mesh=mesh)
+    n, nd = len(arrays["x"]), mesh.devices.size
+    chunks = [(i, min(i + batch_size, n)) for i in range(0, n, batch_size)]
+    chunks = [(a, a + (b - a) // nd * nd) for a, b in chunks if (b - a) >= nd]
+    if not chunks:
+        raise ValueError(f"{name}: {n} sequences, fewer than the {nd} devices")
+
+    def eval_fn(params) -> dict:
+        total, out = 0, {}
+        for a, b in chunks:
+            _, m = step(params, {k: v[a:b] for k, v in arrays.items()})
+            for k, v in jax.device_get(m).items():
+                out[k] = out.get(k, 0.0) + float(v) * (b - a)
+            total += b - a
+        return {k: v / total for k, v in out.items()}
+
+    return eval_fn
+
+
 def sample_batch(data: Mapping[str, np.ndarray], batch_size: int, seed: int, step: int) -> dict:
     """Minibatch ``step`` of an epoch-wise shuffle of ``data`` (dict of (N, ...) arrays), a pure function
     of (seed, step): a resumed run draws exactly the batches an uninterrupted one would."""
@@ -492,10 +533,11 @@ def _truncate_log(path: Path, after_step: int) -> None:
     keep = []
     for line in path.read_text().splitlines():
         try:
-            if json.loads(line).get("step", 0) <= after_step:
-                keep.append(line)
+            rec = json.loads(line)
         except json.JSONDecodeError:  # a line cut by the kill
             continue
+        if isinstance(rec, dict) and rec.get("step", 0) <= after_step:  # anything else is not a metric line
+            keep.append(line)
     path.write_text("".join(l + "\n" for l in keep))
 
 
@@ -503,9 +545,11 @@ def _last_loss(path: Path) -> float | None:
     """The loss of the last metric line (a resumed run that had nothing left to train keeps its final loss)."""
     for line in reversed(path.read_text().splitlines() if path.exists() else []):
         try:
-            return json.loads(line).get("loss")
+            rec = json.loads(line)
         except json.JSONDecodeError:
             continue
+        if isinstance(rec, dict):
+            return rec.get("loss")
     return None
 
 
@@ -551,11 +595,17 @@ def fit(
             old = json.loads(cfg_path.read_text())
         except json.JSONDecodeError as e:
             raise CheckpointError(f"corrupt {cfg_path}: {e}") from e
+        if not isinstance(old, dict):
+            raise CheckpointError(f"corrupt {cfg_path}: expected a JSON object, got {type(old).__name__}")
         if old.get("model") != mcfg:
             raise CheckpointError(
                 f"{run_dir} holds a run of another model: stored {old.get('model')}, requested {mcfg}; "
                 "use another run_dir or resume=False"
             )
+    manager = open_manager(run_dir / "checkpoints", cfg.keep_checkpoints)
+    if not resume and manager.latest_step() is not None:  # before anything in run_dir changes
+        manager.close()
+        raise CheckpointError(f"{run_dir / 'checkpoints'} already holds checkpoints; pass resume=True or clear it")
     cfg_path.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
 
     model = models.build(mcfg)
@@ -563,7 +613,6 @@ def fit(
     schedule = make_schedule(cfg)
     mesh = mesh or data_mesh()
     state = init_state(model, optimizer, jax.random.key(cfg.seed), mcfg["n_in"], mesh, params=init_params)
-    manager = open_manager(run_dir / "checkpoints", cfg.keep_checkpoints)
     start = 0
     if resume:
         restored_step, state = restore_latest(manager, state)
@@ -574,8 +623,6 @@ def fit(
                 print(f"jaxho.train: {run_dir} is already at step {start} (steps={cfg.steps}): nothing to train; "
                       "raise steps to go on", file=sys.stderr)
             _truncate_log(log_path, start)
-    elif manager.latest_step() is not None:
-        raise CheckpointError(f"{run_dir / 'checkpoints'} already holds checkpoints; pass resume=True or clear it")
     if start == 0 and log_path.exists():
         log_path.unlink()
 
@@ -605,7 +652,7 @@ def fit(
                 state, metrics = train_step(state, batch_fn(step))
                 done = step + 1
                 last = done == cfg.steps
-                if done % cfg.log_every == 0 or last or done == start + 1:
+                if done % cfg.log_every == 0 or last or done == 1:  # a resumed run logs what an uninterrupted one did
                     m = {k: float(v) for k, v in jax.device_get(metrics).items()}
                     now = time.perf_counter()
                     rec = {"step": done, **m, "lr": float(schedule(step)), "time": time.time(),
@@ -680,6 +727,8 @@ def build_parser() -> argparse.ArgumentParser:
         else:
             typ = float if str(f.type).startswith("float") else int
             p.add_argument(flag, dest=f.name, default=None, type=typ, help=f"TrainConfig.{f.name} (default {f.default})")
+    p.add_argument("--val-data", default=None,
+                   help="npz like --data: its loss is logged as val_loss every --eval-every steps and at the end")
     p.add_argument("--no-resume", action="store_true", help="fail instead of resuming existing checkpoints")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     return p
@@ -704,11 +753,22 @@ def main(argv: list[str] | None = None) -> int:
         mcfg = {"kind": args.model, **_json_arg(args.model_config)}
         mcfg.setdefault("n_in", int(arrays["x"].shape[-1]))
         mcfg.setdefault("n_out", int(arrays["y"].shape[-1]))
-        state, hist = fit(mcfg, cfg, arrays, args.out, loss_fn=make_loss(alpha), resume=not args.no_resume,
-                          progress=not args.quiet)
-    except (ValueError, FileNotFoundError, KeyError) as e:
+        loss_fn = make_loss(alpha)
+        if cfg.eval_every and args.val_data is None:
+            raise ValueError("--eval-every needs --val-data (the sequences to evaluate on)")
+        eval_fn = None
+        if args.val_data is not None:
+            val = read_npz(args.val_data, "--val-data")
+            val.pop("alpha", None)
+            eval_fn = dataset_eval(mcfg, val, cfg.batch_size, loss_fn, name="--val-data")
+        state, hist = fit(mcfg, cfg, arrays, args.out, loss_fn=loss_fn, eval_fn=eval_fn,
+                          resume=not args.no_resume, progress=not args.quiet)
+    except (ValueError, OSError, KeyError) as e:
         print(f"jaxho train: error: {e}", file=sys.stderr)
         return 2
+    except FloatingPointError as e:  # the loss diverged (lr too high?); the log and checkpoints stay
+        print(f"jaxho train: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         return 130
     print(json.dumps({"run_dir": str(args.out), "step": int(state.step),

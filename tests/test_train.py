@@ -103,6 +103,12 @@ def test_train_config_validation_and_round_trip():
     for bad in ({"lr": -1.0}, {"schedule": "step"}, {"batch_size": 0}, {"checkpoint_every": -1}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             train.TrainConfig(**bad)
+    for bad in ({"lr": "0.1"}, {"grad_clip": float("nan")}, {"grad_clip": "1"}, {"final_lr_factor": float("nan")},
+                {"final_lr_factor": -0.1}, {"weight_decay": float("inf")}, {"seed": 2**70}, {"steps": 2.5},
+                {"log_every": True}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            train.TrainConfig(**bad)
+    assert train.TrainConfig(grad_clip=None).grad_clip is None
     with pytest.raises(ValueError, match="unknown"):
         train.TrainConfig.from_dict({"learning_rate": 1.0})
     sched = train.make_schedule(train.TrainConfig(lr=1.0, steps=100, warmup_steps=10))
@@ -234,8 +240,8 @@ def test_fit_resume_is_exact_and_logs(tmp_path):
     for a, b in zip(jax.tree.leaves(full.params), jax.tree.leaves(resumed.params)):
         np.testing.assert_array_equal(a, b)
     steps = [json.loads(l)["step"] for l in (part / "metrics.jsonl").read_text().splitlines()]
-    assert steps == [1, 3, 6, 7, 9, 12]  # lines after the checkpoint were replaced by the resumed run's
-    assert [h["step"] for h in hist] == [1, 3, 6, 9, 12]
+    assert steps == [h["step"] for h in hist] == [1, 3, 6, 9, 12]  # the lines of an uninterrupted run: those
+    # after the checkpoint were replaced by the resumed run's
     saved = json.loads((part / "config.json").read_text())
     assert saved["model"] == models.normalize_config(MCFG) and saved["train"] == cfg.to_dict()
     module, params, meta = load_model(part / "model")
@@ -287,6 +293,73 @@ def test_ctrl_c_saves_a_checkpoint_and_a_finished_run_keeps_its_result(tmp_path,
     np.savez(raw, x=data["x"])
     assert train.main(["--data", str(raw), "--out", str(tmp_path / "cli"), "--quiet"]) == 2
     assert "has no array 'y'" in capsys.readouterr().err
+
+
+def test_refused_or_damaged_run_directories(tmp_path, capsys):
+    """A refused run (resume=False over checkpoints) leaves the run directory as it was, so the first run still
+    resumes; a config.json or metric line that is not a JSON object gives a CheckpointError naming the file or
+    is skipped; the CLI answers bad values with one message (exit 2), a diverging loss with exit 1."""
+    data = _data()
+    cfg = train.TrainConfig(lr=1e-2, steps=4, batch_size=8, checkpoint_every=2, log_every=2, warmup_steps=1)
+    run = tmp_path / "run"
+    train.fit(MCFG, cfg, data, run, progress=False)
+    before = (run / "config.json").read_text()
+    with pytest.raises(CheckpointError, match="already holds checkpoints"):
+        train.fit(dict(MCFG, hidden=16), cfg, data, run, resume=False, progress=False)
+    assert (run / "config.json").read_text() == before
+    longer = train.TrainConfig(**dict(cfg.to_dict(), steps=6))
+    with open(run / "metrics.jsonl", "a") as f:
+        f.write("7\n[1]\n")  # not metric lines: dropped on resume
+    state, hist = train.fit(MCFG, longer, data, run, progress=False)
+    assert int(state.step) == 6 and [h["step"] for h in hist] == [6]
+    lines = [json.loads(l) for l in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in lines] == [1, 2, 4, 6]
+    (run / "config.json").write_text("[1, 2]")
+    with pytest.raises(CheckpointError, match="config.json.*JSON object"):
+        train.fit(MCFG, longer, data, run, progress=False)
+    # a saved model whose config is not a valid model config
+    meta = json.loads((run / "model" / "config.json").read_text())
+    for key, bad in (("hidden", "abc"), ("mlp", 5), ("n_layers", "2")):
+        (run / "model" / "config.json").write_text(json.dumps(dict(meta, model=dict(meta["model"], **{key: bad}))))
+        with pytest.raises(CheckpointError, match=f"invalid model config.*{key}"):
+            load_model(run / "model")
+    # the CLI
+    raw = tmp_path / "d.npz"
+    np.savez(raw, **data)
+    (tmp_path / "file").write_text("")
+    base = ["--data", str(raw), "--quiet", "--steps", "2", "--batch-size", "8"]
+    for extra, msg in ((["--out", str(tmp_path / "file")], "file"),
+                       (["--out", str(tmp_path / "c1"), "--train-config", '{"lr": "0.1"}'], "lr"),
+                       (["--out", str(tmp_path / "c2"), "--grad-clip", "nan"], "grad_clip"),
+                       (["--out", str(tmp_path / "c3"), "--model-config", '{"hidden": -3}'], "hidden"),
+                       (["--out", str(tmp_path / "c4"), "--eval-every", "1"], "--val-data")):
+        assert train.main(base + extra) == 2, extra
+        assert msg in capsys.readouterr().err
+    assert train.main(base + ["--out", str(tmp_path / "c5"), "--lr", "1e30", "--warmup-steps", "0", "--steps", "3"]) == 1
+    assert "loss became" in capsys.readouterr().err
+
+
+def test_cli_val_data_is_evaluated(tmp_path, capsys):
+    """--val-data: its loss over all its sequences is logged as val_loss every --eval-every steps and at the
+    end, and equals the eval step's loss on the whole set under the final parameters."""
+    data, val = _data(), _data(seed=1, n=12)
+    np.savez(tmp_path / "d.npz", **data)
+    np.savez(tmp_path / "v.npz", **val)
+    run = tmp_path / "run"
+    assert train.main(["--data", str(tmp_path / "d.npz"), "--val-data", str(tmp_path / "v.npz"), "--out", str(run),
+                       "--quiet", "--steps", "4", "--batch-size", "8", "--log-every", "1", "--eval-every", "2",
+                       "--model-config", json.dumps({"hidden": 8, "n_layers": 1, "mlp": [8]})]) == 0
+    recs = [json.loads(l) for l in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in recs if "val_loss" in r] == [2, 4]
+    module, params, _ = load_model(run / "model")
+    _, m = train.make_eval_step(module, train.make_loss())(params, {k: jnp.asarray(v) for k, v in val.items()})
+    np.testing.assert_allclose(recs[-1]["val_loss"], float(m["loss"]), rtol=2e-3)
+    step = train.make_eval_step(module, train.make_loss())
+    halves = [float(step(params, {k: jnp.asarray(v[a:a + 6]) for k, v in val.items()})[1]["loss"]) for a in (0, 6)]
+    np.testing.assert_allclose(train.dataset_eval(MCFG, val, 6, train.make_loss())(params)["loss"],
+                               np.mean(halves), rtol=1e-5)  # two chunks of 6, weighted by size
+    with pytest.raises(ValueError, match="--val-data"):
+        train.dataset_eval(MCFG, dict(val, y=val["y"][:, :3]), 4, name="--val-data")
 
 
 def test_corrupt_and_mismatched_training_checkpoint(tmp_path):
@@ -373,5 +446,5 @@ def test_kill_and_resume_training_process(tmp_path):
     assert f"resuming {run} from step {saved}" in res.stderr
     assert json.loads(res.stdout.strip().splitlines()[-1])["step"] == steps
     logged = [json.loads(l)["step"] for l in (run / "metrics.jsonl").read_text().splitlines()]
-    assert logged == sorted(set(logged)) and logged[-1] == steps and saved + 1 in logged
+    assert logged == [1] + list(range(50, steps + 1, 50))  # what an uninterrupted run logs
     assert load_model(run / "model")[2]["extra"]["steps"] == steps

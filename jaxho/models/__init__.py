@@ -12,6 +12,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from jaxho._checks import is_number
 from jaxho.models.lstm import ACTIVATIONS, LSTMCarry, LSTMNet, lstm_layer, lstm_stack
 from jaxho.models.transformer import TransformerNet, sinusoidal_encoding
 
@@ -60,7 +61,18 @@ def normalize_config(config: dict) -> dict:
         raise ValueError(f"config has unknown keys for kind {kind!r}: {unknown}; allowed: {sorted(allowed)}")
     out = {"kind": kind, "n_in": config["n_in"], "n_out": config["n_out"], **DEFAULTS[kind]}
     out.update({k: v for k, v in config.items() if k in DEFAULTS[kind]})
-    out["mlp"] = [int(w) for w in out["mlp"]]
+    positive = ("hidden", "n_layers") if kind == "lstm" else ("d_model", "n_layers", "n_heads", "ff_dim")
+    pos_int = lambda v: is_number(v, integer=True) and int(v) >= 1  # noqa: E731
+    for key in positive:
+        if not pos_int(out[key]):
+            raise ValueError(f"config[{key!r}] must be a positive int, got {out[key]!r}")
+        out[key] = int(out[key])
+    mlp = out["mlp"]
+    if not isinstance(mlp, (list, tuple)) or not all(pos_int(w) for w in mlp):
+        raise ValueError(f"config['mlp'] must be a list of positive ints (hidden widths), got {mlp!r}")
+    out["mlp"] = [int(w) for w in mlp]
+    if not is_number(out["dropout"]):
+        raise ValueError(f"config['dropout'] must be a number in [0, 1), got {out['dropout']!r}")
     if out["activation"] not in ACTIVATIONS:
         raise ValueError(f"config['activation'] must be one of {sorted(ACTIVATIONS)}, got {out['activation']!r}")
     if out["dtype"] not in _DTYPES:
