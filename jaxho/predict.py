@@ -6,7 +6,7 @@ wrist, right hand; see :mod:`jaxho.data.real`), 15 Hz, world frame, metres — t
 
 Pipeline (all of it stored in the checkpoint's ``config.json``, so :func:`load_predictor` needs nothing else):
 
-1. **Dropouts** (NaN or inf): each keypoint continues at its last velocity for up to ``EXTRAPOLATE_FRAMES``
+1. **Dropouts** (NaN, inf, or a coordinate beyond ``MAX_COORD`` metres, which no body keypoint has): each keypoint continues at its last velocity for up to ``EXTRAPOLATE_FRAMES``
    frames, then holds (:func:`fill_dropouts`); a keypoint never seen yet takes its training-set mean at frame 0
    (``fill``). Causal, so batch and streaming agree; a sequence without dropouts is unchanged by it.
 2. **Features** per frame t (:func:`frame_features`): positions relative to a scene centre; velocities over
@@ -47,13 +47,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxho import models as _models
-from jaxho._checks import read_npz
+from jaxho._checks import is_number, read_npz
 from jaxho.models import transformer as _transformer
 
 FORMAT = "jaxho-handover-predictor-v1"
 INPUT_DIM = 12
 RIGHT_HAND = slice(9, 12)  # keypoint 15 within the 12-vector
 _HAND_KP = 3  # its index among the four keypoints
+MAX_COORD = 100.0  # metres: a keypoint with a coordinate this far from the world origin is a tracker fault (dropout)
 DT = 1.0 / 15.0
 #: A keypoint lost by the tracker continues at its last velocity for this many frames, then holds (0.2 s at
 #: 15 Hz). On the real handovers with injected dropouts, 1 and 3 tie, and both beat holding at once and 6
@@ -61,7 +62,14 @@ DT = 1.0 / 15.0
 EXTRAPOLATE_FRAMES = 3
 
 
-def _int_field(d: dict, key: str, default: int) -> int:
+def _real_field(d: dict, key: str, default: float | None) -> float:
+    v = d.get(key, default)
+    if not is_number(v):
+        raise ValueError(f"config features: {key} must be a number, got {v!r}")
+    return float(v)
+
+
+def _int_field(d: dict, key: str, default: int | None) -> int:
     v = d.get(key, default)
     if isinstance(v, bool) or not isinstance(v, int):
         raise ValueError(f"config features: {key} must be an integer, got {v!r}")
@@ -143,13 +151,13 @@ class FeatureConfig:
             fill=arr("fill", INPUT_DIM),
             feat_mean=arr("feat_mean"),
             feat_std=arr("feat_std"),
-            target_scale=float(d["target_scale"]),
-            vel_lag=int(d["vel_lag"]),
-            time_scale=float(d.get("time_scale", 1.0)),
+            target_scale=_real_field(d, "target_scale", None),
+            vel_lag=_int_field(d, "vel_lag", None),
+            time_scale=_real_field(d, "time_scale", 1.0),
             feat_mask=None if d.get("feat_mask") is None else arr("feat_mask"),
             head=str(d.get("head", "hand")),
             hand_offset=None if d.get("hand_offset") is None else arr("hand_offset", 3),
-            feature_set=int(d.get("feature_set", 1)),
+            feature_set=_int_field(d, "feature_set", 1),
             extrapolate_frames=_int_field(d, "extrapolate_frames", EXTRAPOLATE_FRAMES),
         )
         if fc.feature_set not in (1, 2):
@@ -227,7 +235,7 @@ def fill_dropouts(x: jax.Array, fill: jax.Array, extrapolate_frames: int = EXTRA
     between them (zero after only one). Finite samples pass unchanged.
     """
     kp = x.reshape(x.shape[0], 4, 3)
-    ok = jnp.all(jnp.isfinite(kp), axis=-1)  # (T, 4)
+    ok = jnp.all(jnp.abs(kp) < MAX_COORD, axis=-1)  # (T, 4); False for NaN and inf as well
     kp = jnp.where(ok[..., None], kp, 0.0)
     dt = kp.dtype
 
@@ -503,7 +511,7 @@ def _predict_all(module, params, fc: FeatureConfig, corr: Correction | None, x):
     hand = xf[:, RIGHT_HAND]
     point = decode(fc, hand, res).mean(0)
     out = apply_correction(corr, fc, point, hand, hand[0], jnp.arange(x.shape[0]))
-    seen = jnp.cumsum(jnp.all(jnp.isfinite(x[:, RIGHT_HAND]), axis=-1)) > 0  # the handing hand seen so far
+    seen = jnp.cumsum(jnp.all(jnp.abs(x[:, RIGHT_HAND]) < MAX_COORD, axis=-1)) > 0  # the handing hand seen so far
     return jnp.where(seen[:, None], out, jnp.asarray(fc.center, out.dtype))
 
 
@@ -545,7 +553,8 @@ class PredictorStream:
         if s.shape != (INPUT_DIM,):
             raise ValueError(f"sample must be ({INPUT_DIM},), got {np.shape(sample)}")
         kp = s.reshape(4, 3)
-        good = np.all(np.isfinite(kp), axis=-1)
+        with np.errstate(invalid="ignore"):
+            good = np.all(np.abs(kp) < MAX_COORD, axis=-1)  # as fill_dropouts
         kp = np.where(good[:, None], kp, np.float32(0.0))
         ahead = np.minimum(self._since, np.float32(self._p.features.extrapolate_frames))
         lost = self._last + self._vel * ahead[:, None]
@@ -643,7 +652,12 @@ def load_predictor(path: str | Path) -> HandoverPredictor:
     missing = [k for k in ("model", "features", "n_members") if k not in cfg]
     if missing:
         raise ValueError(f"path: {cfg_path} lacks keys {missing}")
-    model_config = _models.normalize_config(_portable(cfg["model"]))
+    try:
+        model_config = _models.normalize_config(_portable(cfg["model"]))
+    except ValueError as e:
+        raise ValueError(f"path: {cfg_path}: model: {e}") from e
+    if not isinstance(cfg.get("info", {}), dict):
+        raise ValueError(f"path: {cfg_path}: info must be a JSON object, got {type(cfg['info']).__name__}")
     try:
         features = FeatureConfig.from_json(cfg["features"])
     except ValueError as e:

@@ -89,6 +89,13 @@ def main(argv: list[str] | None = None) -> int:
         if out is not None and not Path(out).resolve().parent.is_dir():
             print(f"jaxho score: {flag} {out}: folder {Path(out).resolve().parent} does not exist", file=sys.stderr)
             return 2
+        if out is not None and Path(out).is_dir():
+            print(f"jaxho score: {flag} {out} is a folder; give a file name", file=sys.stderr)
+            return 2
+    if args.plot is not None and args.plot.suffix.lower() not in PLOT_SUFFIXES:
+        print(f"jaxho score: --plot {args.plot}: the name must end in one of {', '.join(PLOT_SUFFIXES)}",
+              file=sys.stderr)
+        return 2
     from jaxho import predict as P  # jax only once the arguments are good
 
     try:
@@ -98,6 +105,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.split == "val":
         task = task.subset(real.split_indices(task.names, salt=args.salt)[1])
+    if len(task) == 0:
+        print(f"jaxho score: no motions to score in {args.data} (--split {args.split})", file=sys.stderr)
+        return 2
     print(f"{len(task)} motions from {args.data} ({args.split})", flush=True)
     rows = baselines(task)
     base_names = set(rows)
@@ -117,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
 
         name = Path(path).name if Path(path).name not in rows else str(path)  # two folders of one name: full paths
         rows[name] = errors_by_share(pred, task, progress)
-        trained = pred.info.get("trained_on")
+        trained = pred.info.get("trained_on") if isinstance(pred.info, dict) else None
         if trained:
             print(f"  note: {Path(path).name} was trained on {trained}; any of those motions scored here is in sample",
                   flush=True)
@@ -130,12 +140,23 @@ def main(argv: list[str] | None = None) -> int:
         out = {"data": str(args.data), "split": args.split, "n_motions": len(task), "fractions": list(real.FRACTIONS),
                "mean_m": {k: e.mean(1).tolist() for k, e in rows.items()},
                "median_m": {k: np.median(e, 1).tolist() for k, e in rows.items()}}
-        args.json.write_text(json.dumps(out, indent=1))
+        try:
+            args.json.write_text(json.dumps(out, indent=1))
+        except OSError as e:
+            print(f"jaxho score: --json {args.json}: {e}", file=sys.stderr)
+            return 2
         print(f"wrote {args.json}")
     if args.plot:
-        _plot(rows, base_names, args.plot, f"{len(task)} motions ({args.split})")
+        try:
+            _plot(rows, base_names, args.plot, f"{len(task)} motions ({args.split})")
+        except OSError as e:
+            print(f"jaxho score: --plot {args.plot}: {e}", file=sys.stderr)
+            return 2
         print(f"wrote {args.plot}")
     return 0
+
+
+PLOT_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")  # formats matplotlib's Agg backend writes
 
 
 def _plot(rows: dict[str, np.ndarray], base_names: set[str], path: Path, title: str) -> None:

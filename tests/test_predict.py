@@ -146,6 +146,21 @@ def test_prior_point_until_the_handing_hand_is_seen(tiny):
     np.testing.assert_allclose(np.stack([s.update(v) for v in x]), y, atol=2e-5)
 
 
+def test_far_coordinates_are_dropouts(tiny):
+    """A finite coordinate beyond MAX_COORD (float32 overflow in the features otherwise) is a dropout: the
+    predictions stay finite, earlier rows unchanged (causal), and equal to the same sample given as NaN."""
+    x = motion(14, seed=8)
+    far, lost = x.copy(), x.copy()
+    far[9, 9] = 1e19
+    lost[9, 9:12] = np.nan
+    y = tiny.predict_all(far)
+    assert np.all(np.isfinite(y))
+    np.testing.assert_allclose(y, tiny.predict_all(lost), atol=1e-6)
+    np.testing.assert_allclose(y[:9], tiny.predict_all(x)[:9], atol=1e-6)
+    s = tiny.stream()
+    np.testing.assert_allclose(np.stack([s.update(v) for v in far]), y, atol=2e-5)
+
+
 def test_fill_dropouts_extrapolates_then_holds():
     fill = np.arange(12, dtype=np.float32)
     x = np.full((9, 12), np.nan, np.float32)
@@ -273,6 +288,10 @@ def test_inconsistent_checkpoints_are_refused_by_name(tmp_path):
         (variant("nan_params", params=nan_params), "NaN or inf parameters"),
         (variant("trunc", params=lambda f: f.write_bytes(f.read_bytes()[:200])), "cannot read"),
         (variant("hidden", lambda c: c["model"].update(hidden=16)), r"do not match the model config; first differences: .*\("),
+        (variant("hidden_str", lambda c: c["model"].update(hidden="x")), r"config.json: model: .*hidden"),
+        (variant("lag_list", lambda c: c["features"].update(vel_lag=[2])), "vel_lag must be an integer"),
+        (variant("scale_str", lambda c: c["features"].update(target_scale="0.1")), "target_scale must be a number"),
+        (variant("info_list", lambda c: c.update(info=[1])), "info must be a JSON object"),
     ]
     for path, match in cases:
         with pytest.raises(ValueError, match=match):
@@ -422,3 +441,11 @@ def test_score_command(tmp_path, capsys):
     for flag in ("--json", "--plot"):  # refused before the scoring, not after it
         assert score.main(["--data", str(folder), "--checkpoint", str(ckpt), flag, str(tmp_path / "no" / "x")]) == 2
         assert f"{flag} " in capsys.readouterr().err
+        assert score.main(["--data", str(folder), "--checkpoint", str(ckpt), flag, str(tmp_path)]) == 2
+        assert "is a folder" in capsys.readouterr().err
+    assert score.main(["--data", str(folder), "--checkpoint", str(ckpt), "--plot", str(tmp_path / "p.foo")]) == 2
+    assert "must end in" in capsys.readouterr().err
+    val = real.split_indices(task.names)[1]
+    assert len(val) == 0  # these 3 names have no validation motion: nothing to score is an error, not NaN
+    assert score.main(["--data", str(folder), "--checkpoint", str(ckpt), "--split", "val"]) == 2
+    assert "no motions" in capsys.readouterr().err
