@@ -33,7 +33,7 @@ import numpy as np
 from flax import struct
 
 from jaxho import bimanual, dmp, ik, kinematics, packing, quat
-from jaxho._checks import check_finite, is_concrete
+from jaxho._checks import check_field_types, check_finite, is_concrete, is_number
 from jaxho.data import targets as tg
 
 Array = jnp.ndarray
@@ -113,6 +113,11 @@ class ControllerConfig:
     targets: tg.TargetConfig = tg.TargetConfig()
 
     def __post_init__(self):
+        check_field_types(self)  # a bool or a string where a number belongs is refused by name
+        for name in ("tau_range", "s_range", "goal_low", "goal_high"):
+            v = getattr(self, name)
+            if any(isinstance(e, (bool, np.bool_)) or not is_number(e) for e in np.ravel(np.asarray(v, object))):
+                raise ValueError(f"{name} must hold real numbers, got {v!r}")
         for name in ("control_dt", "sensor_dt", "v_max", "a_max", "reseed_dist", "reseed_tol"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
@@ -329,7 +334,7 @@ class Controller:
         so does ``settle`` (default ``cfg.settle``; a False here turns it off for this run, a True cannot turn on
         what the configuration leaves out)."""
         cfg = self.cfg
-        q0 = jnp.asarray(q0)
+        q0 = jnp.asarray(q0, jnp.result_type(float))  # the state's dtype: that of the plan templates
         if q0.shape != (self.robot.mj_model.nq,):
             raise ValueError(f"q0 must have shape ({self.robot.mj_model.nq},), got {q0.shape}")
         for name, v, shape in (("R", R, (3, 3)), ("t", t, (3,)), ("speed_gate", speed_gate, ())):
@@ -337,6 +342,8 @@ class Controller:
                 continue
             if jnp.shape(v) != shape:
                 raise ValueError(f"{name} must have shape {shape}, got {jnp.shape(v)}")
+            if is_concrete(v) and np.asarray(v).dtype == bool:
+                raise ValueError(f"{name} must hold numbers, got a bool")
             check_finite(name, v)
         q_grip, _, ap, rp = self.reference(q0)
         dtype = q0.dtype
@@ -569,6 +576,11 @@ class Controller:
         abs_pos (n, 3), publishing (n,), n_switches (n,), and the final state.
         """
         cfg = self.cfg
+        if not (is_number(duration) and np.isfinite(duration) and duration >= cfg.control_dt):
+            raise ValueError(f"duration must be a finite number of seconds >= control_dt = {cfg.control_dt}, "
+                             f"got {duration!r}")
+        if is_concrete(length) and not is_number(length, integer=True):
+            raise ValueError(f"length must be an integer number of samples, got {length!r}")
         n = int(round(duration / cfg.control_dt))
         if jnp.ndim(landmarks) != 2 or jnp.shape(landmarks)[1] != 12:
             raise ValueError(f"landmarks must have shape (L, 12), got {jnp.shape(landmarks)}")

@@ -145,7 +145,8 @@ def run(seed: int = 7, data: str | None = None, motion: int = 0, model_path: Pat
         tau = (ds.lengths - 1) / ds.rate_hz
         y_true = tg.absolute_targets(tg.TargetConfig(), ds.final_hands, tau)[0]
         _, model, _ = _models(model_path)
-        hands = np.asarray(ds.clean[0]).reshape(-1, 4, 3)[:, [1, 3]]
+        hands = np.asarray(ds.clean[0]).reshape(-1, 4, 3)[: int(L), [1, 3]]  # past the stop clean is 0-padded;
+        # the replay holds the last sample instead
         box_width = float(ds.box_width[0])
         source = f"synthetic motion (seed {seed}" + ("" if sensor == "default" else f", {sensor} tracker") + ")"
     else:

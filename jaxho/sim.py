@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxho import bimanual, control, quat
-from jaxho._checks import is_concrete
+from jaxho._checks import is_concrete, is_number
 from jaxho.data import sensor, targets as tg
 
 Array = jnp.ndarray
@@ -102,7 +102,8 @@ def metrics(cfg: SimConfig, out: dict, grasp: Array, t_stop: Array, box_width: A
     # ready: from the first tick after which the grippers stay within tolerance
     stays = jnp.flip(jnp.cumprod(jnp.flip(ok).astype(jnp.int32))).astype(bool)  # ok from here to the end
     t_ready = jnp.min(jnp.where(stays, t, jnp.inf))
-    k_stop = jnp.clip(jnp.searchsorted(t, t_stop), 0, t.shape[0] - 1)
+    # the first tick at or after the stop; half a tick of slack, as float32 ticks k·dt fall just short of it
+    k_stop = jnp.clip(jnp.searchsorted(t, t_stop - 0.5 * dt), 0, t.shape[0] - 1)
     width = jnp.linalg.norm(ee[:, 0, :3] - ee[:, 1, :3], axis=-1)
     mid = 0.5 * (ee[:, 0, :3] + ee[:, 1, :3])
     near = jnp.linalg.norm(mid - 0.5 * (grasp[0, :3] + grasp[1, :3]), axis=-1) < cfg.near_box
@@ -153,8 +154,12 @@ def rest_tail(key: Array, sensor_cfg, final_clean: Array, n_samples: int, decima
     ``decimation``-th frame kept (2: 30 → 15 Hz). The tracker's noise, glitches and dropouts as during the motion;
     no empty first frames (the tracker is already running). The elbows follow from wrist and hand
     (hand = wrist + HAND_RATIO · (wrist − elbow)). Pure and jittable (``sensor_cfg``, ``n_samples`` static)."""
-    if n_samples < 1 or decimation < 1:
-        raise ValueError(f"n_samples and decimation must be >= 1, got {n_samples!r}, {decimation!r}")
+    for name, v in (("n_samples", n_samples), ("decimation", decimation)):
+        if not (is_number(v, integer=True) and v >= 1):
+            raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+    if jnp.shape(final_clean) != (12,):
+        raise ValueError(f"final_clean must have shape (12,), got {jnp.shape(final_clean)}")
+    n_samples, decimation = int(n_samples), int(decimation)
     pts = jnp.asarray(final_clean).reshape(2, 2, 3)  # (arm, wrist/hand, 3)
     wrists, hands = pts[:, 0], pts[:, 1]
     elbows = wrists - (hands - wrists) / sensor.HAND_RATIO
@@ -168,7 +173,12 @@ def rest_tail(key: Array, sensor_cfg, final_clean: Array, n_samples: int, decima
 def with_tail(landmarks: Array, length: Array, tail: Array) -> tuple[Array, Array]:
     """``landmarks`` (L, 12) whose samples from ``length`` on are ``tail`` (n, 12): the extended sequence
     (L + n, 12) and its length ``length + n``."""
+    if jnp.ndim(landmarks) != 2 or jnp.ndim(tail) != 2 or jnp.shape(tail)[1] != jnp.shape(landmarks)[1]:
+        raise ValueError(f"landmarks (L, d) and tail (n, d) must be 2-d of one width, got {jnp.shape(landmarks)} "
+                         f"and {jnp.shape(tail)}")
     L, n = landmarks.shape[0], tail.shape[0]
+    if n == 0:
+        return landmarks, length
     idx = jnp.arange(L + n)
     ext = jnp.concatenate([landmarks, jnp.zeros((n, landmarks.shape[1]), landmarks.dtype)])
     in_tail = ((idx >= length) & (idx < length + n))[:, None]

@@ -145,9 +145,28 @@ def test_python_step_with_none_and_bad_sample(setup):
             ctrl.step(s0, bad, 0.01)
     for kw, match in ((dict(ik_iters=0), "ik_iters"), (dict(tau_range=(4.0, 0.4)), "tau_range"),
                       (dict(s_range=(0.8, 0.15)), "s_range"), (dict(goal_low=(1.0, 0.0, 2.0)), "goal_low"),
-                      (dict(beta_max=-1.0), "beta_max"), (dict(speed_gate=float("nan")), "speed_gate")):
+                      (dict(beta_max=-1.0), "beta_max"), (dict(speed_gate=float("nan")), "speed_gate"),
+                      (dict(ik_iters=True), "ik_iters"), (dict(reseed_ticks=True), "reseed_ticks"),
+                      (dict(control_dt=True), "control_dt"), (dict(v_max=True), "v_max"),
+                      (dict(speed_gate=True), "speed_gate"), (dict(control_dt=None), "control_dt"),
+                      (dict(control_dt="0.01"), "control_dt"), (dict(speed_smoothing="0.5"), "speed_smoothing"),
+                      (dict(tau_range=(True, 2.0)), "tau_range"), (dict(goal_low=("a", 0.0, 1.0)), "goal_low")):
         with pytest.raises(ValueError, match=match):
             control.ControllerConfig(**kw)
+    # run(): the duration and length are checked by name before anything compiles
+    for kw, match in ((dict(duration=-1.0), "duration"), (dict(duration=0.0), "duration"),
+                      (dict(duration=0.004), "duration"), (dict(duration=float("nan")), "duration"),
+                      (dict(duration=float("inf")), "duration"), (dict(duration=True), "duration"),
+                      (dict(length=3.7), "length"), (dict(length=True), "length")):
+        args = dict(duration=DURATION, length=ds.lengths[0]) | kw
+        with pytest.raises(ValueError, match=match):
+            ctrl.run(q0, ds.landmarks[0], args["length"], ds.R[0], ds.t[0], args["duration"])
+    # init(): integer q0, R, t are taken as floats of the default dtype (the plans' dtype)
+    s_int = ctrl.init([0] * q0.shape[0], np.eye(3, dtype=int), [0, 0, 1])
+    assert s_int.q.dtype == s_int.tcam.dtype == s_int.gate.dtype == jnp.result_type(float)
+    np.testing.assert_allclose(float(s_int.gate), control.ControllerConfig().speed_gate, rtol=1e-6)
+    with pytest.raises(ValueError, match="speed_gate"):
+        ctrl.init(q0, ds.R[0], ds.t[0], speed_gate=True)
 
     # step() is tick() with the sample's presence made static: a None becomes an all-NaN sample, has=False
     seen = []
@@ -315,6 +334,23 @@ def test_metrics_on_a_perfect_and_a_late_run():
         assert bool(m["clear"])
 
 
+def test_metrics_take_the_tick_of_the_stop():
+    """pos_err_stop is the error at the first tick at or after t_stop, also when float32 ticks k·dt fall a hair
+    short of it (t = 20 · 0.01 < float32(0.2) = 3/15): the same tick in float32 and float64."""
+    n, dt = 80, 0.01
+    grasp = np.array([[0.4, 0.2, 1.0, 1, 0, 0, 0], [0.4, -0.2, 1.0, 1, 0, 0, 0]], np.float32)
+    ee = np.broadcast_to(grasp, (n, 2, 7)).copy()
+    ee[:, :, 0] += 1e-3 * np.arange(n)[:, None]  # 1 mm further each tick
+    for dtype in (np.float32, jnp.result_type(float)):  # float64 too under x64
+        dtype = np.dtype(dtype).type
+        out = {"ee": jnp.asarray(ee.astype(dtype)), "t": jnp.asarray(np.arange(n, dtype=dtype) * dtype(dt)),
+               "q": jnp.zeros((n, 15)), "n_switches": jnp.zeros(n, jnp.int32)}
+        for m_stop in (3, 4, 9):
+            m = sim.metrics(sim.SimConfig(), out, jnp.asarray(grasp), jnp.asarray(m_stop / 15.0, dtype), 0.3, dt)
+            k = int(np.ceil(m_stop / 15.0 / dt - 1e-9))
+            np.testing.assert_allclose(np.asarray(m["pos_err_stop"]), 1e-3 * k, atol=1e-6)
+
+
 @pytest.mark.parametrize("n", [0, 3])
 def test_metrics_need_four_ticks(n):
     """An empty (or 3-tick) run has no jerk: a clear error instead of a reduction over an empty array."""
@@ -401,8 +437,15 @@ def test_rest_tail_and_with_tail(setup):
     # ZED preset: its glitches reach the tail too, and no sample is NaN
     zed = np.asarray(sim.rest_tail(jax.random.key(0), sensor.SensorConfig.zed(glitch_rate=0.5), final, 8))
     assert np.all(np.isfinite(zed)) and np.linalg.norm((zed - final).reshape(8, 4, 3), axis=-1).max() > 0.05
-    with pytest.raises(ValueError, match="n_samples"):
-        sim.rest_tail(jax.random.key(0), QUIET, final, 0)
+    for bad in (0, True, 2.5):
+        with pytest.raises(ValueError, match="n_samples"):
+            sim.rest_tail(jax.random.key(0), QUIET, final, bad)
+    with pytest.raises(ValueError, match="final_clean"):
+        sim.rest_tail(jax.random.key(0), QUIET, final[:9], 4)
+    same, n_same = sim.with_tail(lm, L, jnp.zeros((0, 12)))  # an empty tail changes nothing
+    assert same is lm and int(n_same) == n0
+    with pytest.raises(ValueError, match="tail"):
+        sim.with_tail(lm, L, jnp.zeros((3, 6)))
     with pytest.raises(ValueError, match="tail"):
         sim.run_policies(setup["ctrl"], setup["q0"], lm, L, setup["ds"].R[1], setup["ds"].t[1], 1.0, None,
                          setup["y"][1], setup["y"][1], tail=jnp.zeros((3, 6)))

@@ -14,11 +14,32 @@ import pytest
 from jaxho import control, demo, sim
 
 
+REPLAYED = {}  # what the demo handed to the MuJoCo replay (contacts only: no GL backend selected)
+
+
 @pytest.fixture(scope="module")
 def result(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    assert demo.main(["--out", str(out), "--no-render"]) == 0
+    replay = sim.replay
+
+    def spy(q, hands, hand_times, ticks, box_width, **kw):
+        REPLAYED.update(q=np.asarray(q), hands=np.asarray(hands), hand_times=np.asarray(hand_times))
+        return replay(q, hands, hand_times, ticks, box_width, **kw)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.delenv("MUJOCO_GL", raising=False)
+        mp.setattr(sim, "replay", spy)
+        assert demo.main(["--out", str(out)]) == 0
     return out, json.loads((out / "handover_demo.json").read_text())
+
+
+def test_replay_gets_the_observed_hands_only(result):
+    """The MuJoCo replay gets the giver's hands of the observed samples (it holds the last one after the stop),
+    not the zero padding of the synthetic batch past its length: no hand at the origin."""
+    hands = REPLAYED["hands"]
+    assert hands.ndim == 3 and hands.shape[1:] == (2, 3) and len(hands) == len(REPLAYED["hand_times"])
+    assert np.all(np.linalg.norm(hands, axis=-1) > 0.1)
+    assert len(hands) * (1 / 15) < REPLAYED["q"].shape[0] * 0.01  # the run goes on past the last sample
 
 
 def test_writes_the_plot_and_the_results(result):

@@ -293,6 +293,14 @@ def test_observe_validates_shapes():
         sensor.observe(jax.random.key(0), QUIET, jnp.zeros((5, 3)), jnp.zeros((5, 3)))
     with pytest.raises(ValueError, match="elbows"):
         sensor.observe(jax.random.key(0), QUIET, jnp.zeros((5, 2, 3)), jnp.zeros((4, 2, 3)))
+    obs = sensor.observe(jax.random.key(0), QUIET, np.zeros((5, 2, 3)).tolist(), np.zeros((5, 2, 3)).tolist())
+    assert obs.landmarks.shape == (5, 12)  # nested lists are arrays
+    for x, valid, match in ((jnp.zeros((5, 13)), None, "x must"), (jnp.zeros(12), None, "x must"),
+                            (jnp.zeros((5, 12)), jnp.ones(6, bool), "valid")):
+        with pytest.raises(ValueError, match=match):
+            sensor.hold_last_valid(x, valid)
+    with pytest.raises(ValueError, match="rate_hz"):
+        sensor.keypoint_speed(jnp.zeros((5, 3)), 0.0)
 
 
 def test_ar2_noise_unit_variance():
@@ -452,3 +460,24 @@ def test_tracker_stats_validate_inputs():
         tracker_stats.smoothed_speed(np.zeros((20, 4, 3)), 30.0)
     with pytest.raises(ValueError, match="active"):
         tracker_stats.event_stats(np.zeros((2, 0), bool))
+    with pytest.raises(ValueError, match="active"):
+        tracker_stats.event_stats(np.zeros((0, 10), bool))
+    for rate in (0.0, -30.0, float("nan"), True):
+        with pytest.raises(ValueError, match="rate_hz"):
+            tracker_stats.smoothed_speed(np.zeros((1, 20, 1, 3)), rate)
+    rest = np.random.default_rng(0).normal(size=(100, 12)) * 1e-3
+    for kw, match in ((dict(margin=float("nan")), "margin"), (dict(margin=-5.0), "margin"),
+                      (dict(sensor_dt=float("inf")), "sensor_dt"), (dict(sensor_dt=True), "sensor_dt"),
+                      (dict(quantile=2.0), "quantile")):
+        with pytest.raises(ValueError, match=match):
+            tracker_stats.suggest_speed_gate(rest, **kw)
+
+
+def test_smoothed_speed_is_exact_on_a_steady_path_up_to_the_ends():
+    """A constant 0.2 m/s path reads 0.2 m/s at every frame: the moving average is over the frames that exist
+    (zero padding read 0.107 at the first frame); a window longer than the recording is cut to it."""
+    T = 40
+    path = np.zeros((2, T, 1, 3))
+    path[..., 0] = 0.2 * np.arange(T)[None, :, None] / 30.0
+    np.testing.assert_allclose(tracker_stats.smoothed_speed(path, 30.0), 0.2, rtol=1e-9)
+    np.testing.assert_allclose(tracker_stats.smoothed_speed(path[:, :5], 30.0, average_s=2.0), 0.2, rtol=1e-9)

@@ -61,7 +61,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxho._checks import check_field_types, is_number, tuple_fields
+from jaxho._checks import check_field_types, is_concrete, is_number, tuple_fields
 
 __all__ = ["LANDMARK_ORDER", "HAND_RATIO", "PRESETS", "SensorConfig", "preset", "Observation", "observe",
            "ar2_noise", "noise_scale", "keypoint_speed", "hold_last_valid"]
@@ -313,6 +313,8 @@ def keypoint_speed(x: jax.Array, rate_hz: float) -> jax.Array:
     """Speed (m/s) of a clean keypoint path x (T >= 2, ..., 3) by central differences, (T, ...)."""
     if jnp.ndim(x) < 2 or jnp.shape(x)[0] < 2:
         raise ValueError(f"x must have shape (T >= 2, ..., 3), got {jnp.shape(x)}")
+    if is_concrete(rate_hz) and not (np.isfinite(rate_hz) and rate_hz > 0):
+        raise ValueError(f"rate_hz must be a finite number > 0, got {rate_hz!r}")
     v = jnp.gradient(x, 1.0 / rate_hz, axis=0)
     return jnp.linalg.norm(v, axis=-1)
 
@@ -330,6 +332,7 @@ def observe(key: jax.Array, cfg: SensorConfig, wrists: jax.Array, elbows: jax.Ar
     Returns:
       :class:`Observation` with landmarks (T, 12) in :data:`LANDMARK_ORDER`.
     """
+    wrists, elbows = jnp.asarray(wrists), jnp.asarray(elbows)
     if wrists.ndim != 3 or wrists.shape[1:] != (2, 3):
         raise ValueError(f"wrists must have shape (T, 2, 3), got {wrists.shape}")
     if wrists.shape[0] < 2:
@@ -400,7 +403,14 @@ def hold_last_valid(x: jax.Array, valid: jax.Array | None = None) -> jax.Array:
     Returns:
       (T, 12) with no NaN inside ``valid`` (unless a point is never observed: then it stays NaN).
     """
+    x = jnp.asarray(x)
+    if x.ndim != 2 or x.shape[1] % 3:
+        raise ValueError(f"x must have shape (T, k·3), got {x.shape}")
     n_steps, dim = x.shape
+    if valid is not None:
+        valid = jnp.asarray(valid)
+        if valid.shape != (n_steps,):
+            raise ValueError(f"valid must have shape ({n_steps},), got {valid.shape}")
     pts = x.reshape(n_steps, dim // 3, 3)
     ok = jnp.all(jnp.isfinite(pts), axis=-1)  # (T, k)
     if valid is not None:

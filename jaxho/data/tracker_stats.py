@@ -19,6 +19,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from jaxho._checks import is_number
+
+
+def _positive(name: str, v) -> float:
+    if not (is_number(v) and np.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+    return float(v)
+
 __all__ = ["SPEED_CLASSES", "sg_residual", "smoothed_speed", "jitter_by_speed", "event_stats", "gate_speed",
            "suggest_speed_gate"]
 
@@ -52,10 +60,13 @@ def smoothed_speed(clean: np.ndarray, rate_hz: float, average_s: float = 0.5) ->
     clean = np.asarray(clean, np.float64)
     if clean.ndim != 4 or clean.shape[-1] != 3 or clean.shape[1] < 2:
         raise ValueError(f"clean must have shape (n, T >= 2, k, 3), got {clean.shape}")
+    rate_hz, average_s = _positive("rate_hz", rate_hz), _positive("average_s", average_s)
     speed = np.linalg.norm(np.gradient(clean, 1.0 / rate_hz, axis=1), axis=-1)
-    width = max(1, round(average_s * rate_hz))
-    kernel = np.ones(width) / width
-    return np.apply_along_axis(lambda a: np.convolve(a, kernel, mode="same"), 1, speed)
+    width = min(max(1, round(average_s * rate_hz)), clean.shape[1])
+    kernel = np.ones(width)
+    # the mean over the frames of the window that exist (a zero-padded average reads low at the ends)
+    count = np.convolve(np.ones(clean.shape[1]), kernel, mode="same")
+    return np.apply_along_axis(lambda a: np.convolve(a, kernel, mode="same"), 1, speed) / count[:, None]
 
 
 def jitter_by_speed(clean: np.ndarray, tracked: np.ndarray, rate_hz: float = 30.0, window: int = 13,
@@ -98,8 +109,8 @@ def event_stats(active: np.ndarray) -> dict[str, float]:
     events touching the ends of a recording count with the length seen.
     """
     a = np.atleast_2d(np.asarray(active, bool))
-    if a.ndim != 2 or a.shape[1] == 0:
-        raise ValueError(f"active must have shape (T,) or (n, T) with T >= 1, got {np.shape(active)}")
+    if a.ndim != 2 or a.shape[1] == 0 or a.shape[0] == 0:
+        raise ValueError(f"active must have shape (T,) or (n >= 1, T) with T >= 1, got {np.shape(active)}")
     padded = np.pad(a.astype(np.int8), ((0, 0), (1, 1)))
     d = np.diff(padded, axis=1)
     starts, ends = np.nonzero(d == 1), np.nonzero(d == -1)
@@ -120,10 +131,9 @@ def gate_speed(landmarks: np.ndarray, smoothing: float = 0.6, sensor_dt: float =
     x = np.asarray(landmarks, np.float64)
     if x.ndim != 2 or x.shape[1] != 12 or x.shape[0] < 2:
         raise ValueError(f"landmarks must have shape (T >= 2, 12), got {x.shape}")
-    if not 0 <= smoothing < 1:
+    if not (is_number(smoothing) and 0 <= smoothing < 1):
         raise ValueError(f"smoothing must be in [0, 1), got {smoothing!r}")
-    if not sensor_dt > 0:
-        raise ValueError(f"sensor_dt must be positive, got {sensor_dt!r}")
+    _positive("sensor_dt", sensor_dt)
     hands = x[:, [3, 4, 5, 9, 10, 11]]
     valid = np.all(np.isfinite(x), axis=1)
     out = np.zeros(len(x))
@@ -146,6 +156,9 @@ def suggest_speed_gate(rest_landmarks: np.ndarray, smoothing: float = 0.6, senso
     ``margin`` × the ``quantile`` of the gate speed
     (:func:`gate_speed`) on ``rest_landmarks`` (T, 12), a recording of a person holding still (a few hundred
     samples or more), and never below 0.02 m/s (the handover paper's gate)."""
+    if not (is_number(quantile) and 0 <= quantile <= 1):
+        raise ValueError(f"quantile must be in [0, 1], got {quantile!r}")
+    _positive("margin", margin)
     valid = np.all(np.isfinite(np.asarray(rest_landmarks, np.float64)), axis=-1)
     speed = gate_speed(rest_landmarks, smoothing, sensor_dt)[1:][valid[1:]]
     if valid.sum() < 2:
