@@ -198,3 +198,9 @@ def test_float64_mode():
         assert ds64.R.dtype == jnp.float64
         L = int(ds64.lengths[0])
         assert np.all(np.isfinite(np.asarray(ds64.clean[0, :L])))
+    # one seed, one scene in either mode: the random draws are float32 in both (a dataset differs by rounding)
+    ds32 = _gen(jax.random.key(0), CFG, 2)
+    np.testing.assert_array_equal(np.asarray(ds64.lengths), np.asarray(ds32.lengths))
+    l32, l64 = np.asarray(ds32.landmarks, np.float64), np.asarray(ds64.landmarks)
+    np.testing.assert_array_equal(np.isnan(l64), np.isnan(l32))  # the same dropouts
+    np.testing.assert_allclose(np.nan_to_num(l64), np.nan_to_num(l32), atol=1e-4)

@@ -258,7 +258,7 @@ def ar2_noise(key: jax.Array, cfg: SensorConfig, shape: tuple[int, ...], n_steps
 
     Started from a burn-in long enough (ρ^burn < 1e-6) to forget the zero initial state.
     """
-    e = jax.random.normal(key, (n_steps + _burn_in(cfg), *shape))
+    e = jax.random.normal(key, (n_steps + _burn_in(cfg), *shape), jnp.float32).astype(jnp.result_type(float))
     return _ar2_filter(cfg, e)
 
 
@@ -347,8 +347,10 @@ def _observe(key, cfg: SensorConfig, wrists, elbows) -> Observation:
     dtype = wrists.dtype
     burn = _burn_in(cfg)
     k_normal, k_uniform = jax.random.split(key)
-    gauss = _Draws(jax.random.normal(k_normal, (2 * (n_steps + burn) * 6 + 3 * n_steps * 6,), dtype))
-    unif = _Draws(jax.random.uniform(k_uniform, (6 * n_steps * 2 + 1,), dtype))
+    # drawn in float32 whatever the dtype: one key gives one noise path with jax_enable_x64 on or off
+    n_gauss, n_unif = 2 * (n_steps + burn) * 6 + 3 * n_steps * 6, 6 * n_steps * 2 + 1
+    gauss = _Draws(jax.random.normal(k_normal, (n_gauss,), jnp.float32).astype(dtype))
+    unif = _Draws(jax.random.uniform(k_uniform, (n_unif,), jnp.float32).astype(dtype))
 
     # Smooth, speed-dependent, anisotropic noise; elbow partly coupled to the wrist.
     speed = keypoint_speed(wrists, cfg.rate_hz)[..., None]  # (T, 2, 1)

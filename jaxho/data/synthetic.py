@@ -292,7 +292,8 @@ class _Sampler:
     """Uniform draws from one flat PRNG call (one call compiles far faster than dozens of small ones)."""
 
     def __init__(self, key: jax.Array, size: int, dtype):
-        self.u, self.pos = jax.random.uniform(key, (size,), dtype), 0
+        # drawn in float32 whatever the dtype: one seed gives one scene with jax_enable_x64 on or off
+        self.u, self.pos = jax.random.uniform(key, (size,), jnp.float32).astype(dtype), 0
 
     def unit(self, shape: tuple[int, ...] = ()) -> jax.Array:
         size = math.prod(shape)
