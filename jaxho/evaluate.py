@@ -29,7 +29,7 @@ import numpy as np
 
 from jaxho import dmp as dmp_lib
 from jaxho import trajectory
-from jaxho._checks import check_finite, is_concrete
+from jaxho._checks import check_field_types, check_finite, is_concrete
 from jaxho.data import targets as targets_lib
 from jaxho.data.batching import SHARES, share_lengths
 
@@ -52,6 +52,7 @@ class EvalConfig:
     min_tau: float = flax.struct.field(pytree_node=False, default=0.1)
 
     def __post_init__(self):
+        check_field_types(self)
         if not (math.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"dt must be positive, got {self.dt!r}")
         if int(self.n_steps) != self.n_steps or self.n_steps < 1:

@@ -161,6 +161,13 @@ def test_epoch_batches_is_a_permutation():
     assert not np.array_equal(idx, other)
     with pytest.raises(ValueError, match="batch_size"):
         B.epoch_batches(jax.random.key(0), 10, 11)
+    for n, bs, match in ((float("nan"), 2, "n must"), (10, True, "batch_size"), (10, 2.5, "batch_size")):
+        with pytest.raises(ValueError, match=match):
+            B.epoch_batches(jax.random.key(0), n, bs)
+    with pytest.raises(ValueError, match="shares"):
+        B.share_lengths(np.array([5]), (float("nan"),))
+    with pytest.raises(ValueError, match="midpoint"):
+        B.FrameWeightConfig(midpoint="a")
 
 
 def test_weighted_loss_over_prefixes_equals_eq14():

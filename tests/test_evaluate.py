@@ -176,5 +176,9 @@ def test_bad_input(data):
         ev.prefix_outputs(jnp.zeros((3, 4, 2)), jnp.array([1, 2, 5]))
     with pytest.raises(ValueError, match="dt"):
         ev.EvalConfig(dt=0.0)
+    with pytest.raises(ValueError, match="dt"):
+        ev.EvalConfig(dt="0.1")
+    with pytest.raises(ValueError, match="n_steps"):
+        ev.EvalConfig(n_steps=float("nan"))
     with pytest.raises(ValueError, match="errs"):
         ev.mean_by_share({"goal": np.zeros(3)})

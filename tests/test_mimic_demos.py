@@ -102,6 +102,25 @@ def test_collect_config_validates():
         CFG.replace(traj_len=4).validate()
     with pytest.raises(ValueError, match="lfd_lag"):
         CFG.replace(lfd_lag=(0.3, 0.1)).validate()
+    for kw in (dict(lfd_follow_tau=0.0), dict(lfd_copy_tau=-0.01), dict(lfdr_tau=float("nan")),
+               dict(stroke_fraction=(0.5,)), dict(stroke_fraction=(0.5, 2.0, 1.0))):
+        with pytest.raises(ValueError, match=next(iter(kw))):
+            CFG.replace(**kw).validate()
+    from jaxho.mimic import retarget, train
+
+    for kw in (dict(n_iters=0), dict(n_iters=-1), dict(n_init_iters=1.5), dict(max_step=float("nan"))):
+        with pytest.raises(ValueError, match=next(iter(kw))):
+            retarget.RetargetConfig(**kw)
+    for kw in (dict(clip=-1.0), dict(lr=float("inf")), dict(lr_end=-0.1)):
+        with pytest.raises(ValueError, match=next(iter(kw))):
+            train.TrainConfig(**kw).validate()
+    # single_stroke: the last sample, at (n − 1)·dt, must reach the end of the stroke; dt is checked by name
+    with pytest.raises(ValueError, match="does not cover"):
+        motions.single_stroke(start=1.0, duration=3.0, dt=0.1, n_samples=40)
+    assert motions.single_stroke(start=1.0, duration=3.0, dt=0.1, n_samples=41)[0].shape[0] == 41
+    for dt in (0.0, float("nan"), True):
+        with pytest.raises(ValueError, match="dt"):
+            motions.single_stroke(dt=dt)
     assert demos.n_traj(demos.CollectConfig()) * 320 >= 55_000
 
 

@@ -78,6 +78,11 @@ def test_make_body_validates():
             human.make_body(bad)
     with pytest.raises(ValueError, match="base"):
         human.make_body(1.7, base=(0.0, 1.0))
+    with pytest.raises(ValueError, match="stature"):
+        human.make_body(True)
+    for bad in ("0", np.zeros(2), float("inf")):
+        with pytest.raises(ValueError, match="base_yaw"):
+            human.make_body(1.7, base_yaw=bad)
 
 
 def test_float64():
@@ -161,5 +166,8 @@ def test_tracking_validates():
         tracking.track(jax.random.PRNGKey(0), b, jnp.zeros((5, 20)), tracking.NoiseConfig(), 0.0)
     with pytest.raises(ValueError, match="k must"):
         tracking.NoiseConfig().scaled(-1.0)
+    for kw in (dict(tau=0.0), dict(tau=-1.0), dict(white_pos=float("nan")), dict(drift_rot=True)):
+        with pytest.raises(ValueError, match=next(iter(kw))):
+            tracking.NoiseConfig(**kw)
     with pytest.raises(ValueError, match="28"):
         tracking.split_input(jnp.zeros((3, 27)))

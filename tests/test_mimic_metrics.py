@@ -84,3 +84,10 @@ def test_task_metrics_on_a_known_path():
     assert np.isnan(still["St"]) and still["Td"] == 0.0
     with pytest.raises(ValueError, match="dt"):
         metrics.task_metrics(p, 0.0)
+    # a stop threshold above every speed of the mission: it ends where it starts, no IndexError
+    slow = np.stack([0.1 * t, np.zeros_like(t), np.zeros_like(t)], -1)
+    m = metrics.task_metrics(slow, dt, v_start=0.05, v_stop=0.2)
+    assert m["Tt"] == 0.0 and m["St"] == m["Et"] and m["Td"] == 0.0
+    for kw in (dict(v_start=float("nan")), dict(v_stop=-1.0), dict(min_duration=True)):
+        with pytest.raises(ValueError, match=next(iter(kw))):
+            metrics.task_metrics(p, dt, **kw)

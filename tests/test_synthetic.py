@@ -87,6 +87,12 @@ def test_extrinsics_are_rotations_and_camera_sees_giver(ds):
     for R in ds.R:
         np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-5)
         assert np.linalg.det(R) > 0.999
+    for aim in ([0.0, 0.0, 1.0], [0.0, 0.0, 3.0]):  # looking straight down / up: no horizon, still a rotation
+        R, t = synthetic.camera_pose(jnp.array([0.0, 0.0, 2.0]), jnp.array(aim), 0.3)
+        R, t = np.asarray(R), np.asarray(t)
+        assert np.all(np.isfinite(R)) and np.all(np.isfinite(t))
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-6)
+        assert np.linalg.det(R) > 0.999 and np.sign(R[2, 2]) == np.sign(aim[2] - 2.0)
     valid = np.arange(CFG.max_len)[None] < ds.lengths[:, None]
     depth = ds.landmarks.reshape(N, -1, 4, 3)[..., 2][valid]
     assert np.nanmin(depth) > 0.2  # in front of the camera

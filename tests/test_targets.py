@@ -258,6 +258,23 @@ def test_validation():
         T.absolute_targets(CFG, np.zeros((3, 2, 3)), np.array([1.0, np.inf, 1.0]))
     with pytest.raises(ValueError, match="final_hands contains NaN"):
         T.separate_targets(CFG, np.full((3, 2, 3), np.nan), np.ones(3))
+    for kw in (dict(approach_offset="x"), dict(n_fit=float("nan")), dict(n_fit=True), dict(alpha_s="1")):
+        with pytest.raises(ValueError, match=next(iter(kw))):
+            T.TargetConfig(**kw)
+    with pytest.raises(ValueError, match="distance"):
+        T.RobotInit(distance="0.3")
+    with pytest.raises(ValueError, match="abs_pos"):
+        T.RobotInit(abs_pos=("0.3", 0.0, 1.0))
+    r = T.RobotInit(abs_pos=[0.3, 0.0, 1.0])  # a list is stored as a tuple: hashable, equal to the default
+    assert r == T.ROBOT_INIT and hash(r) == hash(T.ROBOT_INIT)
+    with pytest.raises(ValueError, match="values"):
+        T.statistics(jnp.arange(5.0))
+    with pytest.raises(ValueError, match="mask"):
+        T.statistics(jnp.zeros((5, 2)), jnp.ones(4, bool))
+    # a Python float tau, as documented (tau ()), gives the array tau's DMP
+    a = T.minimum_jerk_dmp(CFG, jnp.zeros(3), jnp.ones(3), 1.5)
+    b = T.minimum_jerk_dmp(CFG, jnp.zeros(3), jnp.ones(3), jnp.asarray(1.5))
+    np.testing.assert_allclose(np.asarray(a.weights), np.asarray(b.weights), atol=1e-6)
 
 
 def test_float64_mode():

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxho._checks import is_concrete
+from jaxho._checks import check_field_types, is_concrete, is_number
 from jaxho.data.sensor import hold_last_valid
 
 #: Shares of observed motion (percent) used for evaluation.
@@ -47,6 +47,7 @@ class FrameWeightConfig:
     normalize: bool = True
 
     def __post_init__(self):
+        check_field_types(self)
         if not math.isfinite(self.midpoint):
             raise ValueError(f"midpoint must be finite, got {self.midpoint!r}")
         if not (math.isfinite(self.steepness) and self.steepness >= 0):
@@ -235,7 +236,7 @@ def share_lengths(lengths: jax.Array, shares: tuple[int, ...] = SHARES) -> jax.A
     """
     lengths = _lengths(lengths)
     for s in shares:
-        if int(s) != s or not 0 < s <= 100:
+        if not is_number(s) or not np.isfinite(s) or int(s) != s or not 0 < s <= 100:
             raise ValueError(f"shares must be integer percentages in (0, 100], got {shares!r}")
     lengths = lengths.astype(jnp.promote_types(lengths.dtype, jnp.int32))  # int8 · 100 would overflow
     p = jnp.asarray(shares, lengths.dtype)
@@ -266,9 +267,9 @@ def epoch_batches(key: jax.Array, n: int, batch_size: int) -> jax.Array:
 
     The last n mod batch_size rows of the permutation are dropped (they change every epoch).
     """
-    if int(n) != n or n < 1:
+    if not is_number(n, integer=True) or n < 1:
         raise ValueError(f"n must be a positive int, got {n!r}")
-    if int(batch_size) != batch_size or not 1 <= batch_size <= n:
+    if not is_number(batch_size, integer=True) or not 1 <= batch_size <= n:
         raise ValueError(f"batch_size must be an int in [1, n={n}], got {batch_size!r}")
     nb = n // batch_size
     return jax.random.permutation(key, n)[: nb * batch_size].reshape(nb, batch_size).astype(jnp.int32)

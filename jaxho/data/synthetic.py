@@ -271,13 +271,16 @@ def to_camera_frame(points: jax.Array, R: jax.Array, t: jax.Array) -> jax.Array:
 def camera_pose(position: jax.Array, aim: jax.Array, roll: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Extrinsics (R, t) of a camera at robot-frame ``position`` (3,) looking at ``aim`` (3,), rolled by ``roll``.
 
-    Rows of R are the camera axes (x right, y down, z optical axis) in the robot frame; t = −R position.
+    Rows of R are the camera axes (x right, y down, z optical axis) in the robot frame; t = −R position. A camera
+    looking straight up or down (no horizon to level x on) takes x along the robot's −y, then the roll.
     """
     z = aim - position
     z = z / jnp.linalg.norm(z)
     up = jnp.array([0.0, 0.0, 1.0], z.dtype)
     x = jnp.cross(z, up)
-    x = x / jnp.linalg.norm(x)
+    n = jnp.linalg.norm(x)
+    vertical = n < 1e-6
+    x = jnp.where(vertical, jnp.array([0.0, -1.0, 0.0], z.dtype), x / jnp.where(vertical, 1.0, n))
     y = jnp.cross(z, x)
     c, s = jnp.cos(roll), jnp.sin(roll)
     x, y = c * x + s * y, -s * x + c * y

@@ -40,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxho import dmp, quat, trajectory
-from jaxho._checks import check_finite, check_last, is_concrete
+from jaxho._checks import check_field_types, check_finite, check_last, is_concrete, is_number, tuple_fields
 
 __all__ = [
     "RobotInit", "ROBOT_INIT", "TargetConfig", "Layout", "absolute_layout", "separate_layout",
@@ -70,6 +70,11 @@ class RobotInit:
     abs_quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
 
     def __post_init__(self):
+        tuple_fields(self)  # lists become tuples: the config stays hashable (a jit static argument)
+        check_field_types(self)
+        for name in ("abs_pos", "abs_quat"):
+            if not all(is_number(v) for v in np.ravel(np.asarray(getattr(self, name), object))):
+                raise ValueError(f"{name} must hold real numbers, got {getattr(self, name)!r}")
         if len(self.abs_pos) != 3 or not all(math.isfinite(v) for v in self.abs_pos):
             raise ValueError(f"abs_pos must be 3 finite numbers, got {self.abs_pos!r}")
         if not (math.isfinite(self.distance) and self.distance > 0):
@@ -120,10 +125,11 @@ class TargetConfig:
             raise ValueError(f"dmp must be a DMPConfig, got {type(self.dmp).__name__}")
         if not isinstance(self.robot, RobotInit):
             raise ValueError(f"robot must be a RobotInit, got {type(self.robot).__name__}")
+        check_field_types(self)  # a string or bool where a number belongs is refused by name
         for name in ("approach_offset", "height_offset", "distance_offset"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"{name} must be finite, got {getattr(self, name)!r}")
-        if int(self.n_fit) != self.n_fit or self.n_fit < 10:
+        if self.n_fit < 10:
             raise ValueError(f"n_fit must be an integer >= 10, got {self.n_fit!r}")
         for name in ("alpha_g", "alpha_y", "alpha_tau", "alpha_s"):
             v = getattr(self, name)
@@ -280,6 +286,7 @@ def minimum_jerk_dmp(cfg: TargetConfig, y0: jax.Array, y1: jax.Array, tau: jax.A
 
     Vmappable (tau may be traced).
     """
+    tau = jnp.asarray(tau, jnp.result_type(y0, y1, tau, float))
     dt = tau / (cfg.n_fit - 1)
     y = trajectory.minimum_jerk_at(y0, y1, tau, jnp.arange(cfg.n_fit, dtype=dt.dtype) * dt)
     return dmp.fit_position(cfg.dmp, y, dt)
@@ -369,6 +376,11 @@ def statistics(values: jax.Array, mask: jax.Array | None = None, min_std: float 
 
     Outputs that do not vary (e.g. the fixed start) get std 1 so they standardise to 0.
     """
+    values = jnp.asarray(values)
+    if values.ndim != 2:
+        raise ValueError(f"values must have shape (n, m), got {values.shape}")
+    if mask is not None and jnp.shape(mask) != values.shape[:1]:
+        raise ValueError(f"mask must have shape ({values.shape[0]},), got {jnp.shape(mask)}")
     w = jnp.ones(values.shape[:1], values.dtype) if mask is None else jnp.asarray(mask, values.dtype)
     n = jnp.maximum(w.sum(), 1.0)
     values = jnp.where(w[:, None] > 0, values, 0.0)  # a masked-out row may hold NaN (0 · NaN is NaN)

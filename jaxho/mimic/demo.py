@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxho._checks import is_number
 from jaxho.robots import Robot
 from jaxho.shipped import CHECKPOINTS
 
@@ -80,8 +81,8 @@ def run(mapping_path: str | Path = DEFAULT_MAPPING, seed: int = 11, seconds: flo
     from jaxho import robots
     from jaxho.mimic import demos, train
 
-    if not seconds >= 0.5:
-        raise ValueError(f"seconds must be >= 0.5, got {seconds!r}")
+    if not (is_number(seconds) and np.isfinite(seconds) and seconds >= 0.5):
+        raise ValueError(f"seconds must be a finite number >= 0.5, got {seconds!r}")
     t_start = time.perf_counter()
     m = train.load_mapping(mapping_path)
     robot = robots.load("baxter")

@@ -38,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxho import quat
+from jaxho._checks import is_number
 
 __all__ = [
     "POSE_NAMES", "N_POSE", "IDX", "RIGHT_ARM", "LEFT_ARM", "POSE_LOW", "POSE_HIGH", "RATIOS",
@@ -149,15 +150,15 @@ def make_body(stature, base=None, base_yaw=0.0, dtype=None) -> Body:
 
     Raises ValueError naming the argument.
     """
-    s = np.asarray(stature, dtype=np.float64)
+    s = np.asarray(stature, dtype=np.float64) if is_number(stature) else np.asarray(np.nan)
     if s.shape != () or not np.isfinite(s) or not 1.0 <= float(s) <= 2.3:
         raise ValueError(f"stature must be a finite scalar in [1.0, 2.3] m, got {stature!r}")
     if base is not None:
         b = np.asarray(base, np.float64)
         if b.shape != (3,) or not np.all(np.isfinite(b)):
             raise ValueError(f"base must be a finite (3,) position, got shape {b.shape}")
-    if not np.isfinite(base_yaw):
-        raise ValueError(f"base_yaw must be finite, got {base_yaw!r}")
+    if not (is_number(base_yaw) and np.isfinite(base_yaw)):
+        raise ValueError(f"base_yaw must be a finite number (rad), got {base_yaw!r}")
     dtype = dtype or jnp.result_type(float)
     return scaled_body(jnp.asarray(float(s), dtype), base, base_yaw)
 

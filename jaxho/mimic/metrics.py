@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxho import quat
+from jaxho._checks import is_number
 
 __all__ = ["position_error", "quat_distance", "quaternion_error", "angle", "task_metrics", "summary"]
 
@@ -81,8 +82,9 @@ def task_metrics(p: jax.Array, dt: float, v_start: float = 0.05, v_stop: float =
     p = np.asarray(p, np.float64)
     if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 3:
         raise ValueError(f"p must have shape (T >= 3, 3), got {p.shape}")
-    if not dt > 0:
-        raise ValueError(f"dt must be positive, got {dt!r}")
+    for name, val in (("dt", dt), ("v_start", v_start), ("v_stop", v_stop), ("min_duration", min_duration)):
+        if not (is_number(val) and np.isfinite(val) and (val > 0 or (name == "min_duration" and val == 0))):
+            raise ValueError(f"{name} must be a finite number > 0, got {val!r}")
     v = np.linalg.norm(np.gradient(p, dt, axis=0), axis=-1)
     k = max(1, int(round(min_duration / dt)))
 
@@ -95,7 +97,9 @@ def task_metrics(p: jax.Array, dt: float, v_start: float = 0.05, v_stop: float =
         return {"St": float("nan"), "Et": float("nan"), "Tt": float("nan"), "Td": 0.0}
     i0 = int(moving[0])
     fast = sustained(v > v_stop)
-    i1 = int(min(fast[-1] + k, len(p) - 1))
+    fast = fast[fast >= i0]
+    # the end: after the last sustained run above v_stop (v_stop > v_start may leave none: it ends at once)
+    i1 = int(min(fast[-1] + k, len(p) - 1)) if len(fast) else i0
     seg = np.linalg.norm(np.diff(p[i0 : i1 + 1], axis=0), axis=-1).sum()
     return {"St": i0 * dt, "Et": i1 * dt, "Tt": (i1 - i0) * dt, "Td": float(seg)}
 

@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxho._checks import is_number
 from jaxho.mimic import human
 
 __all__ = ["READY", "STROKES", "STROKE_NAMES", "spline", "stroke_sequence", "free_motion", "motion",
@@ -149,14 +150,18 @@ def single_stroke(name: str = "forehand_drive", start: float = 1.0, duration: fl
     """
     if name not in _STROKE_DEFS:
         raise ValueError(f"name must be one of {STROKE_NAMES}, got {name!r}")
-    if not duration > 0 or not start >= 0:
-        raise ValueError(f"duration must be > 0 and start >= 0, got {duration!r}, {start!r}")
+    for nm, v, low_ok in (("duration", duration, False), ("start", start, True), ("dt", dt, False),
+                          ("rest_after", rest_after, True)):
+        if not (is_number(v) and np.isfinite(v) and (v > 0 or (low_ok and v == 0))):
+            raise ValueError(f"{nm} must be a finite number {'>=' if low_ok else '>'} 0, got {v!r}")
+    if n_samples is not None and not is_number(n_samples, integer=True):
+        raise ValueError(f"n_samples must be an int or None, got {n_samples!r}")
     kf = STROKES[STROKE_NAMES.index(name)]
     frac = np.array([0.0, 0.35, 0.55, 0.78, 1.0])
     times = jnp.asarray(start + duration * frac)
     keys = jnp.asarray(np.concatenate([READY[None], kf], 0))
     n = int(round((start + duration + rest_after) / dt)) + 1 if n_samples is None else int(n_samples)
-    if n * dt < start + duration:
+    if (n - 1) * dt < start + duration - 1e-9:  # the last sample, at (n − 1)·dt, must reach the stroke's end
         raise ValueError(f"n_samples={n} does not cover the stroke ({start + duration} s at dt={dt})")
     return human.clip_pose(spline(times, keys, jnp.arange(n) * dt)), start
 

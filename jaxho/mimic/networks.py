@@ -252,7 +252,9 @@ def hold_last_good(x: jax.Array) -> jax.Array:
 
 
 def predict(m: Mapping, x: jax.Array) -> jax.Array:
-    """Joint targets θ1..θ7 along one trajectory: x (T, 28) → (T, 7) (each row from samples ≤ t only).
+    """Joint targets θ1..θ7 along one trajectory: x (T, 28) → (T, 7) (each row from samples ≤ t only, from the
+    first good sample on; rows before it take that first good sample, which an online loop waits for:
+    :func:`stream_init` refuses a bad first sample).
 
     Samples with NaN or inf (tracker dropouts) are replaced by the last good one (:func:`hold_last_good`), so a
     dropout never turns into a NaN joint target; quaternions of either sign are accepted. θ is the networks'

@@ -61,6 +61,7 @@ import mujoco
 import numpy as np
 
 from jaxho import kinematics, quat
+from jaxho._checks import is_number
 from jaxho.mimic.human import rot_x
 from jaxho.mimic.tracking import controller_offset
 from jaxho.robots import Robot
@@ -92,6 +93,17 @@ class RetargetConfig:
     n_fallback_iters: int = flax.struct.field(pytree_node=False, default=0)
     posture_gain: float = flax.struct.field(pytree_node=False, default=0.01)
     posture_joints: tuple = flax.struct.field(pytree_node=False, default=(4, 6))
+
+    def __post_init__(self):
+        for name, low in (("n_iters", 1), ("n_init_iters", 0), ("n_fallback_iters", 0)):
+            v = getattr(self, name)
+            if not (is_number(v, integer=True) and v >= low):
+                raise ValueError(f"{name} must be an int >= {low}, got {v!r}")
+        for name in ("rot_weight", "lam_pose", "lam_elbow", "elbow_gain", "limit_gain", "max_null_step", "max_step",
+                     "fallback_tol", "posture_gain"):
+            v = getattr(self, name)
+            if not (is_number(v) and np.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
 
 
 @flax.struct.dataclass

@@ -30,6 +30,7 @@ jumps only for rotations near 180° away from the ready pose.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import flax.struct
@@ -38,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxho import quat
+from jaxho._checks import is_number
 from jaxho.mimic import human
 
 __all__ = [
@@ -79,6 +81,13 @@ class NoiseConfig:
     drift_rot: float = flax.struct.field(pytree_node=False, default=0.006)
     white_rot: float = flax.struct.field(pytree_node=False, default=0.003)
     tau: float = flax.struct.field(pytree_node=False, default=1.5)
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not (is_number(v) and np.isfinite(v) and (v > 0 if f.name == "tau" else v >= 0)):
+                raise ValueError(f"{f.name} must be a finite number {'> 0' if f.name == 'tau' else '>= 0'}, "
+                                 f"got {v!r}")
 
     def scaled(self, k: float) -> "NoiseConfig":
         """All magnitudes times ``k`` (``tau`` unchanged); ``k = 0`` gives perfect tracking."""

@@ -41,6 +41,7 @@ import numpy as np
 import optax
 
 from jaxho import checkpoint
+from jaxho._checks import is_number
 from jaxho.mimic import networks, retarget
 from jaxho.mimic.demos import Pairs
 from jaxho.robots import Robot
@@ -66,8 +67,11 @@ class TrainConfig:
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"tcfg.{name} must be a positive int, got {v!r}")
-        if not self.lr > 0:
-            raise ValueError(f"tcfg.lr must be positive, got {self.lr!r}")
+        for name in ("lr", "lr_end", "clip"):
+            v = getattr(self, name)
+            if not (is_number(v) and np.isfinite(v) and (v > 0 or (name == "lr_end" and v == 0))):
+                raise ValueError(f"tcfg.{name} must be a finite number {'>=' if name == 'lr_end' else '>'} 0, "
+                                 f"got {v!r}")
         return self
 
 
