@@ -38,7 +38,7 @@ import numpy as np
 from flax import struct
 
 from jaxho import _quat_soa as qs
-from jaxho._checks import check_finite as _check_finite, is_concrete as _concrete
+from jaxho._checks import check_field_types, check_finite as _check_finite, is_concrete as _concrete, is_number
 from jaxho import quat
 
 Array = jnp.ndarray
@@ -136,6 +136,9 @@ class DMPConfig:
     branch: Optional[bool] = None
 
     def __post_init__(self):
+        check_field_types(self)  # a bool or string where a number belongs is refused by name
+        if not (math.isfinite(self.ridge) and self.ridge >= 0):
+            raise ValueError(f"ridge must be a finite number >= 0, got {self.ridge!r}")
         for name in ("materialize", "branch"):
             v = getattr(self, name)
             if v is not None and not isinstance(v, bool):
@@ -243,6 +246,8 @@ def _check_shape(name: str, x, tail: tuple[int, ...]) -> None:
 
 def _check_dt(dt) -> None:
     if _concrete(dt):
+        if not is_number(dt):
+            raise ValueError(f"dt must be a finite positive scalar (seconds), got {dt!r}")
         v = np.asarray(dt)
         if v.ndim != 0 or not np.isfinite(v) or v <= 0:
             raise ValueError(f"dt must be a finite positive scalar, got {dt!r}")
@@ -255,8 +260,64 @@ def _check_unit(name: str, q) -> None:
             raise ValueError(f"{name} must hold unit quaternions (w, x, y, z); norms found {n}")
 
 
-def _check_params(cfg: DMPConfig, p, name: str, quaternion: bool) -> None:
+def _floats(p):
+    """``p`` with every field an array; lists become arrays, integer ones float (the default float type)."""
+    def conv(a):
+        a = jnp.asarray(a)
+        return a if jnp.issubdtype(a.dtype, jnp.inexact) else a.astype(jnp.result_type(float))
+
+    for f in ("start", "goal", "tau", "weights"):
+        v = getattr(p, f)
+        if _concrete(v) and np.asarray(v).dtype.kind not in "iuf":
+            raise ValueError(f"DMP parameter {f} must hold real numbers, got {v!r}")
+    return p.replace(start=conv(p.start), goal=conv(p.goal), tau=conv(p.tau), weights=conv(p.weights))
+
+
+#: Largest √K·h/τ at which the explicit integrators stay stable on the critically damped triple pole −√K/τ
+#: (RK4's real-axis bound is 2.79, Heun's 2; kept below both).
+_STIFF_LIMIT = {"rk4": 2.5, "heun": 1.8}
+
+
+def _check_stiffness(cfg: DMPConfig, tau, dt, name: str) -> None:
+    """A concrete τ too short for the integration sub-step dt / ceil(dt / max_dt): ValueError, not a blow-up."""
+    if not (_concrete(tau) and _concrete(dt)) or np.size(tau) == 0:
+        return
+    h = float(dt) / _n_sub(cfg, dt)
+    t_min = float(np.min(np.asarray(tau, np.float64)))
+    if math.sqrt(cfg.K) * h / t_min > _STIFF_LIMIT[cfg.integrator]:
+        raise ValueError(f"{name} = {t_min:g} s is too short for the integration sub-step {h:g} s (√K·h/τ = "
+                         f"{math.sqrt(cfg.K) * h / t_min:.2f} > {_STIFF_LIMIT[cfg.integrator]} diverges): lower "
+                         f"DMPConfig.max_dt below {_STIFF_LIMIT[cfg.integrator] * t_min / math.sqrt(cfg.K):.3g} s")
+
+
+def _check_single(p, name: str) -> None:
+    """Stepping, switching and rolling out take one DMP (batch with jax.vmap or :func:`batched`)."""
+    if jnp.ndim(p.start) != 1 or jnp.ndim(p.tau) != 0:
+        raise ValueError(f"{name} must be one DMP (start (d,), tau ()), got start {jnp.shape(p.start)}, tau "
+                         f"{jnp.shape(p.tau)}; map over a batch with jax.vmap or dmp.batched")
+
+
+def _check_schedule(cfg: DMPConfig, schedule: "Schedule", dt, parts, quaternion: tuple) -> "Schedule":
+    """Validated ``schedule``: its stacked parameter sets (each part ``parts(params)``) as :func:`_check_params`
+    checks one DMP, their τ short enough for the integration step, and ``steps`` 1-D integers ≥ 1, ascending."""
+    sets = parts(schedule.params)
+    checked = [_check_params(cfg, sp, "schedule.params", q) for sp, q in zip(sets, quaternion)]
+    for sp in checked:
+        _check_stiffness(cfg, sp.tau, dt, "schedule.params.tau")
+    steps = schedule.steps
+    if _concrete(steps):
+        st = np.asarray(steps)
+        if st.ndim != 1 or st.dtype.kind not in "iu" or np.any(st < 1) or np.any(np.diff(st) < 0):
+            raise ValueError(f"schedule.steps must be ascending integers >= 1 (S,), got {steps!r}")
+    if len(checked) == 1:
+        return schedule.replace(params=checked[0])
+    return schedule.replace(params=schedule.params.replace(pos=checked[0], rot=checked[1]))
+
+
+def _check_params(cfg: DMPConfig, p, name: str, quaternion: bool):
+    """Validated ``p`` (its fields as float arrays, :func:`_floats`)."""
     n = 4 if quaternion else 3
+    p = _floats(p)  # refuses bools and strings by field
     _check_shape(f"{name}.start", p.start, (n,))
     _check_shape(f"{name}.goal", p.goal, (n,))
     _check_shape(f"{name}.weights", p.weights, (cfg.n_basis, 3))
@@ -270,6 +331,7 @@ def _check_params(cfg: DMPConfig, p, name: str, quaternion: bool) -> None:
     if quaternion:
         _check_unit(f"{name}.start", p.start)
         _check_unit(f"{name}.goal", p.goal)
+    return p
 
 
 def _caller_level() -> int:
@@ -313,8 +375,12 @@ def basis(cfg: DMPConfig, x: Array) -> Array:
 
 
 def forcing(cfg: DMPConfig, weights: Array, x: Array) -> Array:
-    """Forcing term f(x) of Eq. 7: weights (n_basis, 3), x () -> (3,)."""
-    return basis(cfg, x) @ weights
+    """Forcing term f(x) of Eq. 7: weights (n_basis, 3), x () -> (3,); leading batch dims of x and weights
+    broadcast (each lane with its own weights)."""
+    b = basis(cfg, x)
+    if b.ndim == 1 and jnp.ndim(weights) == 2:
+        return b @ weights
+    return jnp.sum(b[..., :, None] * weights, axis=-2)  # batches of x and of weights broadcast, lane by lane
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -322,14 +388,14 @@ def forcing(cfg: DMPConfig, weights: Array, x: Array) -> Array:
 # ----------------------------------------------------------------------------------------------------------
 def init_position(cfg: DMPConfig, p: PositionDMP) -> PositionState:
     """State at rest on the start: y = o = start, z = 0, x = 1."""
-    _check_params(cfg, p, "p", quaternion=False)
+    p = _check_params(cfg, p, "p", quaternion=False)
     y = jnp.asarray(p.start)
     return PositionState(y=y, z=jnp.zeros_like(y), o=y, x=jnp.ones(y.shape[:-1], y.dtype))
 
 
 def init_quaternion(cfg: DMPConfig, p: QuaternionDMP) -> QuaternionState:
     """State at rest on the start: q = o = start (normalised), η = 0, x = 1."""
-    _check_params(cfg, p, "p", quaternion=True)
+    p = _check_params(cfg, p, "p", quaternion=True)
     q = quat.normalize(jnp.asarray(p.start))
     return QuaternionState(q=q, eta=jnp.zeros(q.shape[:-1] + (3,), q.dtype), o=q, x=jnp.ones(q.shape[:-1], q.dtype))
 
@@ -502,7 +568,9 @@ def _check_state(name: str, state, n: int) -> None:
 def step_position(cfg: DMPConfig, p: PositionDMP, state: PositionState, dt) -> PositionState:
     """Advance a position DMP by ``dt`` seconds (``ceil(dt / cfg.max_dt)`` sub-steps of ``cfg.integrator``)."""
     _check_dt(dt)
-    _check_params(cfg, p, "p", quaternion=False)
+    p = _check_params(cfg, p, "p", quaternion=False)
+    _check_single(p, "p")
+    _check_stiffness(cfg, p.tau, dt, "p.tau")
     _check_state("state", state, 3)
     return _integrate(_pos_substep, cfg, p, state, dt)
 
@@ -510,7 +578,9 @@ def step_position(cfg: DMPConfig, p: PositionDMP, state: PositionState, dt) -> P
 def step_quaternion(cfg: DMPConfig, p: QuaternionDMP, state: QuaternionState, dt) -> QuaternionState:
     """Advance a quaternion DMP by ``dt`` seconds (RKMK sub-steps of ``cfg.integrator``); q stays unit-norm."""
     _check_dt(dt)
-    _check_params(cfg, p, "p", quaternion=True)
+    p = _check_params(cfg, p, "p", quaternion=True)
+    _check_single(p, "p")
+    _check_stiffness(cfg, p.tau, dt, "p.tau")
     _check_state("state", state, 4)
     return _integrate(_quat_substep, cfg, p, state, dt)
 
@@ -539,8 +609,10 @@ def switch_position(cfg: DMPConfig, p_old: PositionDMP, p_new: PositionDMP, stat
 
     y_n = y, z_n = r z_p, o_n = y + r² (o_p − y + f_p) + (1 − r) r (D/K) z_p − f_n, r = τ_n/τ_p.
     """
-    _check_params(cfg, p_old, "p_old", quaternion=False)
-    _check_params(cfg, p_new, "p_new", quaternion=False)
+    p_old = _check_params(cfg, p_old, "p_old", quaternion=False)
+    p_new = _check_params(cfg, p_new, "p_new", quaternion=False)
+    _check_single(p_old, "p_old")
+    _check_single(p_new, "p_new")
     _check_state("state", state, 3)
     r = (jnp.asarray(p_new.tau) / jnp.asarray(p_old.tau))[..., None]
     f_p = forcing(cfg, p_old.weights, state.x)
@@ -552,8 +624,10 @@ def switch_position(cfg: DMPConfig, p_old: PositionDMP, p_new: PositionDMP, stat
 def switch_quaternion(cfg: DMPConfig, p_old: QuaternionDMP, p_new: QuaternionDMP, state: QuaternionState) -> QuaternionState:
     """Eqs. 8-9: q_n = q_p, η_n = r η_p,
     o_n = exp((1 − r) r D η_p / (2K) + r² (log(o_p ∗ q̄_p) + f_p/2) − f_n/2) ∗ q_n, r = τ_n/τ_p."""
-    _check_params(cfg, p_old, "p_old", quaternion=True)
-    _check_params(cfg, p_new, "p_new", quaternion=True)
+    p_old = _check_params(cfg, p_old, "p_old", quaternion=True)
+    p_new = _check_params(cfg, p_new, "p_new", quaternion=True)
+    _check_single(p_old, "p_old")
+    _check_single(p_new, "p_new")
     _check_state("state", state, 4)
     r = jnp.asarray(p_new.tau) / jnp.asarray(p_old.tau)
     f_p = forcing(cfg, p_old.weights, state.x)
@@ -632,12 +706,16 @@ class _Part(NamedTuple):
 def _rollout_parts(cfg: DMPConfig, parts: list, x0, dt, n_steps: int, schedule) -> list:
     """Rollout of DMP parts sharing one phase (set by the first part's τ): per part (n_steps + 1, …) outputs."""
     try:
+        if isinstance(n_steps, (bool, np.bool_)):
+            raise TypeError
         n_steps = operator.index(n_steps)
     except TypeError:
         raise ValueError(f"n_steps must be an integer, got {n_steps!r}") from None
     if n_steps < 0:
         raise ValueError(f"n_steps must be >= 0, got {n_steps}")
     _check_dt(dt)
+    for pt in parts:
+        _check_stiffness(cfg, pt.p.tau, dt, "p.tau")
     dims = np.cumsum([0] + [int(pt.p.weights.shape[-1]) for pt in parts])
     n, h, seg, prev, b = _plan(cfg, parts[0].p.tau, x0, dt, n_steps, schedule, lambda sp: parts[0].select(sp).tau)
     sps = [None if schedule is None else pt.select(schedule.params) for pt in parts]  # each part's stacked sets
@@ -719,8 +797,12 @@ class CartesianState:
 def rollout_cartesian(cfg: DMPConfig, p: CartesianDMP, dt, n_steps: int, schedule: Optional[Schedule] = None):
     """Position (n_steps + 1, 3) and orientation (n_steps + 1, 4) of a Cartesian DMP with one shared phase and
     basis evaluation (set by ``p.pos.tau``); ``schedule.params`` is a stacked :class:`CartesianDMP`."""
-    _check_params(cfg, p.pos, "p.pos", quaternion=False)
-    _check_params(cfg, p.rot, "p.rot", quaternion=True)
+    p = p.replace(pos=_check_params(cfg, p.pos, "p.pos", quaternion=False),
+                  rot=_check_params(cfg, p.rot, "p.rot", quaternion=True))
+    _check_single(p.pos, "p.pos")
+    _check_single(p.rot, "p.rot")
+    if schedule is not None:
+        schedule = _check_schedule(cfg, schedule, dt, lambda sp: (sp.pos, sp.rot), (False, True))
     parts = [_pos_part(p.pos, init_position(cfg, p.pos), lambda sp: sp.pos),
              _quat_part(p.rot, init_quaternion(cfg, p.rot), lambda sp: sp.rot)]
     y, q = _rollout_parts(cfg, parts, jnp.ones_like(p.pos.tau), dt, n_steps, schedule)
@@ -743,14 +825,20 @@ def rollout_position(cfg: DMPConfig, p: PositionDMP, dt, n_steps: int, schedule:
     With ``schedule``, the DMP ``schedule.params[j]`` takes over at output step ``schedule.steps[j]`` (the switch
     is applied at time steps[j]·dt, before integrating on), all inside one ``lax.scan``.
     """
-    _check_params(cfg, p, "p", quaternion=False)
+    p = _check_params(cfg, p, "p", quaternion=False)
+    _check_single(p, "p")
+    if schedule is not None:
+        schedule = _check_schedule(cfg, schedule, dt, lambda sp: (sp,), (False,))
     return _rollout_parts(cfg, [_pos_part(p, init_position(cfg, p))], jnp.ones_like(p.tau), dt, n_steps, schedule)[0]
 
 
 def rollout_quaternion(cfg: DMPConfig, p: QuaternionDMP, dt, n_steps: int, schedule: Optional[Schedule] = None) -> Array:
     """Orientations at t = 0, dt, …, n_steps·dt: (n_steps + 1, 4), unit-norm; ``schedule`` as in
     :func:`rollout_position`."""
-    _check_params(cfg, p, "p", quaternion=True)
+    p = _check_params(cfg, p, "p", quaternion=True)
+    _check_single(p, "p")
+    if schedule is not None:
+        schedule = _check_schedule(cfg, schedule, dt, lambda sp: (sp,), (True,))
     return _rollout_parts(cfg, [_quat_part(p, init_quaternion(cfg, p))], jnp.ones_like(p.tau), dt, n_steps,
                           schedule)[0]
 

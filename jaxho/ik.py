@@ -225,7 +225,7 @@ def _arm_residual(robot: Robot, arm: int, q_fixed: Array, target: tuple[Array, .
 def _norm(v: Array) -> Array:
     """Euclidean norm with a finite gradient at 0."""
     sq = jnp.sum(v * v, axis=-1)
-    return jnp.where(sq > 0, jnp.sqrt(jnp.where(sq > 0, sq, 1.0)), 0.0)
+    return jnp.where(sq > 0, jnp.sqrt(jnp.where(sq > 0, sq, 1.0)), jnp.where(jnp.isnan(sq), sq, 0.0))  # NaN stays
 
 
 def _within(cfg: IKConfig, pos_err: Array, rot_err: Array) -> Array:
@@ -554,6 +554,9 @@ def _dtype(robot: Robot):
 def _limits(robot: Robot, dtype) -> tuple[Array, Array]:
     """Joint limits in ``dtype``, rounded inwards so clipped values satisfy the float64 limits exactly."""
     dt = np.dtype(dtype)
+    if not (is_concrete(robot.q_low) and is_concrete(robot.q_high)):  # the robot passed through jit: traced limits
+        lo, hi = jnp.asarray(robot.q_low, dt), jnp.asarray(robot.q_high, dt)  # one ulp inwards: within either way
+        return jnp.nextafter(lo, jnp.asarray(jnp.inf, dt)), jnp.nextafter(hi, jnp.asarray(-jnp.inf, dt))
     lo = robot.q_low.astype(dt)
     hi = robot.q_high.astype(dt)
     lo = np.where(lo.astype(np.float64) < robot.q_low, np.nextafter(lo, dt.type(np.inf)), lo)

@@ -12,6 +12,7 @@ import math
 import jax.numpy as jnp
 
 from jaxho import quat
+from jaxho._checks import is_number
 
 Array = jnp.ndarray
 
@@ -24,13 +25,16 @@ def minimum_jerk_profile(s: Array) -> Array:
 
 def minimum_jerk_at(y0: Array, y1: Array, T: Array, t: Array) -> Array:
     """Minimum-jerk path from y0 to y1 (…, d) of duration T, at times t (n,): (n, …, d); holds y1 after T."""
-    t = jnp.asarray(t)
+    y0, y1, t = jnp.asarray(y0), jnp.asarray(y1), jnp.asarray(t)
     s = minimum_jerk_profile(t / T)
     s = s.reshape(s.shape + (1,) * jnp.ndim(y0))
     return y0 + (y1 - y0) * s
 
 
 def _n_samples(T, dt) -> int:
+    for name, v in (("T", T), ("dt", dt)):
+        if not is_number(v):
+            raise ValueError(f"{name} must be a finite positive number of seconds, got {v!r}")
     T, dt = float(T), float(dt)
     if not (math.isfinite(T) and T > 0):
         raise ValueError(f"T must be a finite positive duration, got {T}")

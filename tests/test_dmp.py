@@ -421,6 +421,54 @@ def test_step_and_switch_validate_at_the_boundary():
                                dmp.switch_position(CFG, p, p.replace(tau=jnp.asarray(1.3)), s).z, rtol=1e-6)
 
 
+def test_parameters_as_lists_or_ints_bools_and_strings_refused_and_stiffness():
+    """Lists and integer arrays are parameters like float arrays; a bool or string (dt, tau, n_steps, config
+    fields) is refused by name; a τ too short for the integration sub-step is a ValueError, not a NaN; schedule
+    sets are validated like the initial one; a batch of DMPs must go through vmap."""
+    p = dmp.fit_position(CFG, np.asarray(tr.minimum_jerk(Y0, Y1, 1.0, DT)), DT)
+    ref = np.asarray(dmp.rollout_position(CFG, p, DT, 4))
+    as_lists = dmp.PositionDMP(start=np.asarray(p.start).tolist(), goal=np.asarray(p.goal).tolist(), tau=1.0,
+                               weights=np.asarray(p.weights).tolist())
+    np.testing.assert_allclose(np.asarray(dmp.rollout_position(CFG, as_lists.replace(tau=float(p.tau)), DT, 4)),
+                               ref, atol=1e-6)
+    ints = p.replace(start=jnp.zeros(3, jnp.int32), goal=jnp.ones(3, jnp.int32))
+    y = dmp.rollout_position(CFG, ints, DT, 4)
+    assert jnp.issubdtype(y.dtype, jnp.floating) and np.all(np.isfinite(np.asarray(y)))
+    for kw, match in ((dict(dt=True), "dt"), (dict(dt="0.01"), "dt"), (dict(n_steps=True), "n_steps"),
+                      (dict(p=p.replace(tau=True)), "tau")):
+        args = dict(p=p, dt=DT, n_steps=4) | kw
+        with pytest.raises(ValueError, match=match):
+            dmp.rollout_position(CFG, args["p"], args["dt"], args["n_steps"])
+    for kw in (dict(K=True), dict(K="100"), dict(n_basis="25"), dict(ridge=float("nan")), dict(ridge=-1.0)):
+        with pytest.raises(ValueError, match=next(iter(kw))):
+            dmp.DMPConfig(**kw)
+    short = p.replace(tau=jnp.asarray(0.01))  # √K·h/τ = 5 at max_dt 0.005: RK4 would diverge
+    with pytest.raises(ValueError, match="too short"):
+        dmp.rollout_position(CFG, short, DT, 4)
+    with pytest.raises(ValueError, match="too short"):
+        dmp.step_position(CFG, short, dmp.init_position(CFG, short), DT)
+    fine = dataclasses.replace(CFG, max_dt=0.002)  # the remedy the message names
+    assert np.all(np.isfinite(np.asarray(dmp.rollout_position(fine, short, DT, 4))))
+    stack = lambda q: jax.tree.map(lambda a: jnp.asarray(a)[None], q)  # noqa: E731
+    for sp, steps, match in ((p.replace(tau=jnp.asarray(-1.0)), [2], "schedule.params.tau"),
+                             (p.replace(goal=jnp.array([np.nan, 0.0, 0.0])), [2], "schedule.params.goal"),
+                             (short, [2], "schedule.params.tau"), (p, [0], "schedule.steps")):
+        with pytest.raises(ValueError, match=match):
+            dmp.rollout_position(CFG, p, DT, 4, dmp.Schedule(params=stack(sp), steps=jnp.asarray(steps)))
+    two = jax.tree.map(lambda a: jnp.stack([jnp.asarray(a)] * 2), p)
+    with pytest.raises(ValueError, match="jax.vmap"):
+        dmp.switch_position(CFG, two, two, jax.vmap(lambda q: dmp.init_position(CFG, q))(two))
+    # forcing broadcasts a batch lane by lane
+    w = jnp.stack([p.weights, 2 * p.weights])
+    x = jnp.array([0.5, 0.2])
+    np.testing.assert_allclose(np.asarray(dmp.forcing(CFG, w, x)),
+                               np.stack([np.asarray(dmp.forcing(CFG, w[i], x[i])) for i in range(2)]), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(tr.minimum_jerk_at([0.0, 0, 0], [1.0, 1, 1], 1.0, jnp.array([1.0]))),
+                               [[1.0, 1.0, 1.0]])
+    with pytest.raises(ValueError, match="T must"):
+        tr.minimum_jerk(Y0, Y1, True, DT)
+
+
 def test_traced_dt_warns_and_is_exact_up_to_max_dt():
     """A traced dt cannot be counted into sub-steps: one sub-step, a warning; equal to eager for dt ≤ max_dt."""
     p = dmp.fit_position(CFG, np.asarray(tr.minimum_jerk(Y0, Y1, 1.0, DT)), DT)

@@ -174,6 +174,22 @@ def test_track_follows_a_moving_target():
     np.testing.assert_allclose(np.asarray(info3.pos_err), np.asarray(info.pos_err), atol=2e-5)
 
 
+def test_robot_as_a_jit_argument_and_nan_target_under_jit():
+    """A robot passed through jit (its limits traced) solves as when closed over, within the limits; a NaN
+    target under jit reports an infinite residual and no convergence, never a converged NaN."""
+    q0 = jnp.asarray(NEXTAGE.q_home)
+    p = kinematics.ee_poses(NEXTAGE, q0)
+    ap, aq, rp, rq = bimanual.absolute_relative(p[0], p[1])
+    ap = ap + jnp.array([0.03, 0.0, 0.0])
+    q_arg, _ = jax.jit(ik.solve_bimanual)(NEXTAGE, q0, ap, aq, rp, rq)
+    q_closed, _ = jax.jit(lambda *a: ik.solve_bimanual(NEXTAGE, *a))(q0, ap, aq, rp, rq)
+    np.testing.assert_allclose(np.asarray(q_arg), np.asarray(q_closed), atol=1e-5)
+    assert np.all(np.asarray(q_arg) >= NEXTAGE.q_low) and np.all(np.asarray(q_arg) <= NEXTAGE.q_high)
+    q_nan, info = jax.jit(lambda b: ik.track_bimanual(NEXTAGE, q0, ap, b, rp, rq))(aq * jnp.nan)
+    assert not bool(info.converged) and np.all(np.isfinite(np.asarray(q_nan)))
+    assert not np.all(np.isfinite(np.asarray(info.rot_err)))
+
+
 @pytest.mark.parametrize("x64", [False, True], ids=["float32", "float64"])
 def test_solve_arm_baxter(x64):
     """Single-arm IK under an explicit jax.vmap (over q0 and targets), in float32 and with x64 enabled."""
