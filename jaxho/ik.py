@@ -567,7 +567,11 @@ def _limits(robot: Robot, dtype) -> tuple[Array, Array]:
 def _prepare(robot: Robot, named: dict[str, Array]):
     batch = _broadcast_batch(named)
     dtype = _dtype(robot)
-    return batch, dtype, tuple(jnp.asarray(v, dtype) for v in named.values())
+    vals = [jnp.asarray(v, dtype) for v in named.values()]
+    # the start configuration (first): a non-finite joint (only reachable under jit, where values are not
+    # checked) starts from q_home instead, so no NaN comes back, not even in the joints the IK does not move
+    vals[0] = jnp.where(jnp.isfinite(vals[0]), vals[0], jnp.asarray(robot.q_home, dtype))
+    return batch, dtype, tuple(vals)
 
 
 def _bimanual_args(robot: Robot, q, abs_pos, abs_quat, rel_pos, rel_quat, q_name: str):

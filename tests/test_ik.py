@@ -188,6 +188,8 @@ def test_robot_as_a_jit_argument_and_nan_target_under_jit():
     q_nan, info = jax.jit(lambda b: ik.track_bimanual(NEXTAGE, q0, ap, b, rp, rq))(aq * jnp.nan)
     assert not bool(info.converged) and np.all(np.isfinite(np.asarray(q_nan)))
     assert not np.all(np.isfinite(np.asarray(info.rot_err)))
+    q_bad, _ = jax.jit(lambda q: ik.solve_bimanual(NEXTAGE, q, ap, aq, rp, rq))(q0.at[0].set(jnp.nan))
+    assert np.all(np.isfinite(np.asarray(q_bad)))  # a NaN joint of q0 (unchecked under jit) starts from home
 
 
 @pytest.mark.parametrize("x64", [False, True], ids=["float32", "float64"])
