@@ -79,3 +79,41 @@ def check_field_types(cfg) -> None:
             raise ValueError(f"{f.name} must be an int, got {v!r}")
         if kind == "float" and not is_number(v):
             raise ValueError(f"{f.name} must be a real number, got {v!r}")
+
+
+#: Figure formats the commands write (matplotlib's Agg backend): an --out or --plot file must end in one.
+PLOT_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
+
+
+def seed_arg(offset: int = 0):
+    """argparse ``type`` for a PRNG seed: an int in [0, 2**31 − 1 − offset] (a command that adds ``offset`` to it
+    still fits the 32-bit seed JAX and NumPy take), refused with argparse's message otherwise."""
+    import argparse
+
+    top = 2**31 - 1 - offset
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        if not 0 <= v <= top:
+            raise argparse.ArgumentTypeError(f"must lie in [0, {top}], got {v}")
+        return v
+
+    return parse
+
+
+def ensure_out_dir(path) -> "Path":
+    """Create the output folder ``path`` (and its parents) before a command does any work; ValueError naming
+    ``--out`` when it is a file, lies under one, or cannot be created."""
+    from pathlib import Path
+
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise ValueError(f"--out: {path} is not a folder (a file of that name, or a file above it, exists)") from None
+    except OSError as e:
+        raise ValueError(f"--out: cannot create the folder {path} ({e.strerror or e})") from None
+    return p

@@ -19,12 +19,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from jaxho._checks import ensure_out_dir, seed_arg
 from jaxho.shipped import CHECKPOINTS
 
 CKPT = CHECKPOINTS
@@ -212,8 +214,19 @@ def run(seed: int = 7, data: str | None = None, motion: int = 0, model_path: Pat
     if render:
         results["frames"] = _render(out_dir, outs["ours"], hands, box_width)
     results["total_wall_s"] = time.perf_counter() - t_start
-    (out_dir / "handover_demo.json").write_text(json.dumps(results, indent=1, default=str))
+    (out_dir / "handover_demo.json").write_text(json.dumps(_json_safe(results), indent=1, default=str, allow_nan=False))
     return results
+
+
+def _json_safe(x):
+    """``x`` with every non-finite float as None (JSON has no Infinity: "never got ready" is null)."""
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
 
 
 def _plot(path, outs, y_true, t_stop):
@@ -284,10 +297,11 @@ def _render(out_dir, out, hands, box_width):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="jaxho demo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seed", type=int, default=7, help="synthetic motion seed")
+    ap.add_argument("--seed", type=seed_arg(2), default=None, help="synthetic motion seed (default 7)")
     ap.add_argument("--data", default=None, help="handovers_dev.npz or the dataset's whole_motions folder")
     ap.add_argument("--motion", type=int, default=0, help="motion index with --data")
-    ap.add_argument("--model", default=str(CKPT / "synthetic_absrel_lstm"), help="synthetic abs/rel LSTM checkpoint")
+    ap.add_argument("--model", default=None, help="synthetic abs/rel LSTM checkpoint (default: the shipped "
+                    "synthetic_absrel_lstm); real motions (--data) are predicted by the shipped real-data LSTM")
     ap.add_argument("--out", default=".", help="output folder for the PNG/JSON")
     ap.add_argument("--no-render", action="store_true")
     ap.add_argument("--sensor", default="default", choices=SENSORS,
@@ -295,6 +309,11 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.data is not None and not Path(args.data).exists():
         ap.error(f"--data: no such file or folder: {args.data}")
+    if args.data is not None and (args.model is not None or args.seed is not None):
+        ap.error("--model and --seed pick the synthetic giver's predictor and motion: a real motion (--data) is "
+                 "predicted by the shipped real-data LSTM")
+    args.seed = 7 if args.seed is None else args.seed
+    args.model = str(CKPT / "synthetic_absrel_lstm") if args.model is None else args.model
     if not (Path(args.model) / "config.json").is_file():
         ap.error(f"--model: {args.model} is not a model folder (config.json + parameters, see jaxho.checkpoint)")
     if args.data is not None and args.sensor != "default":
@@ -302,10 +321,25 @@ def main(argv=None) -> int:
     if args.data is None and args.motion != 0:
         ap.error("--motion picks a motion of --data: pass --data too (without it the giver is synthetic, see --seed)")
     try:
-        res = run(args.seed, args.data, args.motion, Path(args.model), Path(args.out), render=not args.no_render,
+        out = ensure_out_dir(args.out)  # before the minutes of work, not after
+    except ValueError as e:
+        ap.error(str(e))
+    if args.data is None:  # the synthetic predictor: name --model in what it says
+        from jaxho import synthetic_predictor
+
+        try:
+            synthetic_predictor.load_synthetic_predictor(args.model)
+        except ValueError as e:
+            print(f"jaxho demo: error: --model {args.model}: {e}", file=sys.stderr)
+            return 2
+    try:
+        res = run(args.seed, args.data, args.motion, Path(args.model), out, render=not args.no_render,
                   sensor=args.sensor)
     except ValueError as e:  # bad --data / --motion / --model content (CheckpointError is one)
         print(f"jaxho demo: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"jaxho demo: error: writing to --out {args.out}: {e}", file=sys.stderr)
         return 2
     print(f"done in {res['total_wall_s']:.1f} s")
     return 0

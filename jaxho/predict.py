@@ -637,7 +637,10 @@ def load_predictor(path: str | Path) -> HandoverPredictor:
     cfg_path, par_path = path / "config.json", path / "params.npz"
     if not cfg_path.is_file() or not par_path.is_file():
         hint = ""
-        if (path / "params.msgpack").is_file():
+        if (path / "mapping.json").is_file():
+            hint = (" (this is a pose mapping of jaxho.mimic, for `jaxho mimic-demo --mapping`, loaded with "
+                    "jaxho.mimic.train.load_mapping; not a handover-point predictor)")
+        elif (path / "params.msgpack").is_file():
             hint = (" (this is a jaxho.checkpoint model, as `jaxho train` writes: a network with its own outputs, "
                     "loaded with jaxho.checkpoint.load_model; a handover-point predictor is written by "
                     "jaxho.predict.save_predictor, e.g. by experiments/real_predictors.py)")

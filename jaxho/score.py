@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxho._checks import PLOT_SUFFIXES
 from jaxho.data import real
 
 
@@ -154,9 +155,6 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         print(f"wrote {args.plot}")
     return 0
-
-
-PLOT_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")  # formats matplotlib's Agg backend writes
 
 
 def _plot(rows: dict[str, np.ndarray], base_names: set[str], path: Path, title: str) -> None:

@@ -8,6 +8,7 @@ a Fig. 5-style PNG.
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
@@ -17,6 +18,7 @@ import numpy as np
 
 from jaxho import dmp, quat
 from jaxho import trajectory as tr
+from jaxho._checks import PLOT_SUFFIXES, seed_arg
 
 CONTROL_DT = 0.01  # s, 100 Hz integration/output
 PREDICT_DT = 1.0 / 15.0  # s, 15 Hz predictions
@@ -158,15 +160,22 @@ def main(argv=None) -> int:
     import json
 
     ap = argparse.ArgumentParser(prog="jaxho dmp-demo", description=__doc__)
-    ap.add_argument("--out", default="switching_demo.png", help="PNG file to write (its folder must exist)")
-    ap.add_argument("--seed", type=int, default=0, help="seed of the random goal switches")
+    ap.add_argument("--out", default="switching_demo.png",
+                    help="figure file to write (.png, .pdf, .svg, .jpg; its folder must exist)")
+    ap.add_argument("--seed", type=seed_arg(), default=0, help="seed of the random goal switches")
     args = ap.parse_args(argv)
     from pathlib import Path
 
     if Path(args.out).is_dir() or not Path(args.out).resolve().parent.is_dir():
-        ap.error(f"--out: {args.out} must be a PNG file path in an existing folder")
+        ap.error(f"--out: {args.out} must be a file path in an existing folder")
+    if Path(args.out).suffix.lower() not in PLOT_SUFFIXES:
+        ap.error(f"--out: {args.out} must end in one of {', '.join(PLOT_SUFFIXES)}")
     print("jaxho: DMP goal-switching demo (15 Hz re-planning, 100 Hz integration) ...", flush=True)
-    m = run(args.out, args.seed)
+    try:
+        m = run(args.out, args.seed)
+    except OSError as e:
+        print(f"jaxho dmp-demo: error: writing --out {args.out}: {e}", file=sys.stderr)
+        return 2
     print(json.dumps(m, indent=2))
     ok = m["max_acceleration_jump_m_s2"] < 1e-3 * max(1.0, m["naive_max_acceleration_jump_m_s2"])
     print(f"continuity: acceleration jump {m['max_acceleration_jump_m_s2']:.2e} m/s² "

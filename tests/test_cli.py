@@ -36,7 +36,11 @@ def test_dmp_demo_refuses_a_bad_out_before_any_work(tmp_path, capsys):
 
     from jaxho import switching_demo
 
-    for bad in (tmp_path, tmp_path / "missing" / "x.png"):  # a folder; a file in a folder that is not there
+    for bad in (tmp_path, tmp_path / "missing" / "x.png", tmp_path / "x.txt", tmp_path / "noext"):
+        # a folder; a file in a folder that is not there; a name matplotlib cannot write or would rename
         with pytest.raises(SystemExit) as e:
             switching_demo.main(["--out", str(bad)])
         assert e.value.code == 2 and "--out" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        switching_demo.main(["--seed", str(10**20)])
+    assert e.value.code == 2 and "--seed" in capsys.readouterr().err

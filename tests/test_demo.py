@@ -77,10 +77,26 @@ def test_bad_arguments_are_refused_before_any_work(tmp_path, capsys):
                         (["--model", str(tmp_path)], "--model: "),
                         (["--data", str(tmp_path / "missing.npz")], "--data: no such file"),
                         (["--data", str(tmp_path), "--sensor", "zed"], "--sensor picks the tracker model"),
-                        (["--sensor", "kinect"], "invalid choice: 'kinect'")):
+                        (["--sensor", "kinect"], "invalid choice: 'kinect'"),
+                        (["--data", str(tmp_path), "--seed", "3"], "--model and --seed pick"),
+                        (["--seed", str(10**20)], "argument --seed"),
+                        (["--out", __file__], "--out: ")):
         with pytest.raises(SystemExit) as e:
-            demo.main(argv + ["--out", str(tmp_path), "--no-render"])
+            demo.main(["--out", str(tmp_path), "--no-render"] + argv)
         assert e.value.code == 2 and match in capsys.readouterr().err
+    from jaxho.shipped import CHECKPOINTS
+
+    # a real-data predictor is no synthetic predictor: the message names --model, nothing compiled
+    assert demo.main(["--model", str(CHECKPOINTS / "dynamic_handover_lstm"), "--out", str(tmp_path)]) == 2
+    assert "--model" in capsys.readouterr().err
+
+
+def test_results_json_is_strict_json(result):
+    """handover_demo.json parses as strict JSON (no Infinity/NaN: a run that never got ready has null)."""
+    out, res = result
+    json.loads((out / "handover_demo.json").read_text(), parse_constant=lambda c: pytest.fail(f"JSON has {c}"))
+    assert demo._json_safe({"a": [1.0, float("inf")], "b": float("nan"), "c": "x"}) == {"a": [1.0, None],
+                                                                                          "b": None, "c": "x"}
 
 
 def test_sensor_choices_are_the_sensor_presets():

@@ -158,6 +158,7 @@ def test_shipped_mapping_follows_a_new_stroke(three):
     assert np.all(np.isfinite(held)) and np.allclose(held[:3], theta[:3])
     assert demo.main(["--seconds", "0.1"]) == 2  # bad input: a message and exit status 2, nothing compiled
     assert demo.main(["--mapping", "/nonexistent"]) == 2
-    for bad in (["--seconds", "inf"], ["--out", __file__]):  # refused before a minute of compiling
+    for bad in (["--seconds", "inf"], ["--out", __file__], ["--out", __file__ + "/sub"],
+                ["--seed", str(2**31)]):  # refused before a minute of compiling
         with pytest.raises(SystemExit):
             demo.main(bad)

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxho._checks import is_number
+from jaxho._checks import ensure_out_dir, is_number, seed_arg
 from jaxho.robots import Robot
 from jaxho.shipped import CHECKPOINTS
 
@@ -175,19 +175,24 @@ def _plot(path: Path, dt, hand_p, hand_q, ee, ee_ik) -> str | None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="jaxho mimic-demo", description=__doc__.split("\n")[0])
     ap.add_argument("--mapping", default=str(DEFAULT_MAPPING), help="a checkpoint written by mimic.train.save_mapping")
-    ap.add_argument("--seed", type=int, default=11, help="which held-out rally and demonstrator")
+    ap.add_argument("--seed", type=seed_arg(10_000), default=11, help="which held-out rally and demonstrator")
     ap.add_argument("--seconds", type=float, default=8.0, help="rally length")
     ap.add_argument("--out", default=".", help="folder for mimic_demo.png / .json")
     ap.add_argument("--no-plot", action="store_true")
     args = ap.parse_args(argv)
     if not math.isfinite(args.seconds):
         ap.error(f"--seconds must be a finite number, got {args.seconds}")
-    if Path(args.out).exists() and not Path(args.out).is_dir():
-        ap.error(f"--out: {args.out} exists and is not a folder")
+    try:
+        ensure_out_dir(args.out)  # before the minutes of work, not after
+    except ValueError as e:
+        ap.error(str(e))
     try:
         run(args.mapping, args.seed, args.seconds, args.out, plot=not args.no_plot)
     except ValueError as err:
         print(f"jaxho mimic-demo: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        print(f"jaxho mimic-demo: error: writing to --out {args.out}: {err}", file=sys.stderr)
         return 2
     return 0
 
