@@ -104,9 +104,9 @@ def seed_arg(offset: int = 0):
     return parse
 
 
-def ensure_out_dir(path) -> "Path":
-    """Create the output folder ``path`` (and its parents) before a command does any work; ValueError naming
-    ``--out`` when it is a file, lies under one, or cannot be created."""
+def ensure_out_dir(path):
+    """Create the output folder ``path`` (and its parents) before a command does any work and return it as a
+    ``pathlib.Path``; ValueError naming ``--out`` when it is a file, lies under one, or cannot be created."""
     from pathlib import Path
 
     p = Path(path)
