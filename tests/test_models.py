@@ -272,6 +272,40 @@ def test_fused_kernel_matches_lstm_layer(mm, store, lstm, x):
                                atol=(1e-2 * float(jnp.abs(y_ref).max())) if bf16_store else 1e-5)
 
 
+def test_step_keeps_a_bf16_carry_and_fused_widths_are_checked():
+    """LSTMNet.step with bf16 activations and bf16 matmuls returns a bf16 carry (a lax.scan over steps needs the
+    carry's type kept); fused=True with a width the kernel cannot take is refused by normalize_config by name."""
+    cfg = dict(kind="lstm", n_in=4, n_out=3, hidden=16, n_layers=2, mlp=[8], dtype="bfloat16",
+               matmul_dtype="bfloat16", fused=False)
+    m, p = models.init(cfg, jax.random.key(0))
+    c0 = m.init_carry(2)
+    xs = jax.random.normal(jax.random.key(1), (5, 2, 4))
+    cT, ys = jax.lax.scan(lambda c, xt: m.apply(p, c, xt, method=models.LSTMNet.step), c0, xs)
+    assert jax.tree.map(lambda a: a.dtype, cT) == jax.tree.map(lambda a: a.dtype, c0)
+    for h in (8, 24, 48):
+        with pytest.raises(ValueError, match="fused"):
+            models.normalize_config(dict(kind="lstm", n_in=4, n_out=3, hidden=h, fused=True))
+    assert models.normalize_config(dict(kind="lstm", n_in=4, n_out=3, hidden=16, fused=True))["fused"] is True
+
+
+def test_hoisted_bias_gradient_keeps_float64():
+    """Under x64 the hoisted backward sums ∂b in float64 (it summed in float32: 1e-7 relative error)."""
+    from jaxho.models.lstm import lstm_layer
+
+    with jax.enable_x64(True):
+        k = jax.random.split(jax.random.key(5), 5)
+        H, d, T, B = 8, 4, 6, 3
+        args = (jax.random.normal(k[0], (d, 4 * H), jnp.float64) * 0.5,
+                jax.random.normal(k[1], (H, 4 * H), jnp.float64) * 0.5,
+                jax.random.normal(k[2], (4 * H,), jnp.float64), jax.random.normal(k[3], (T, B, d), jnp.float64),
+                jnp.zeros((B, H), jnp.float64), jnp.zeros((B, H), jnp.float64))
+        ct = jax.random.normal(k[4], (T, B, H), jnp.float64)
+        g = [jax.grad(lambda b, hoist=hoist: jnp.sum(lstm_layer(args[0], args[1], b, *args[3:], 1, None, hoist) * ct))(
+            args[2]) for hoist in (False, True)]
+        assert g[1].dtype == jnp.float64
+        np.testing.assert_allclose(np.asarray(g[1]), np.asarray(g[0]), rtol=1e-12, atol=1e-12)
+
+
 def test_fused_kernel_time_unroll(monkeypatch):
     """Steps unrolled by hand (lstm_fused.TIME_UNROLL, a benchmark knob): 2 steps per iteration over 5 steps (two
     iterations and a remainder step) give the one-step loop's values and gradients."""

@@ -91,6 +91,11 @@ def normalize_config(config: dict) -> dict:
             raise ValueError(f"config['wavefront'] must be 'auto', true or false, got {out['wavefront']!r}")
         if out["fused"] not in ("auto", True, False):
             raise ValueError(f"config['fused'] must be 'auto', true or false, got {out['fused']!r}")
+        from jaxho.models import lstm_fused
+
+        if out["fused"] is True and not lstm_fused.supports(out["hidden"]):
+            raise ValueError(f"config['fused'] = true needs a hidden width the fused kernel takes (a power of two "
+                             f">= 16, or a multiple of 128: lstm_fused.supports), got hidden={out['hidden']}")
     if not 0.0 <= float(out["dropout"]) < 1.0:
         raise ValueError(f"config['dropout'] must be in [0, 1), got {out['dropout']!r}")
     if kind == "transformer" and out["d_model"] % out["n_heads"]:

@@ -244,7 +244,7 @@ def _lstm_bwd(unroll, mm, hoist, res, d_hs):
         dw_x = _ein("tbd,tbk->dk", xs, dzs, mm)
         dw_h = _ein("tbh,tbk->hk", h_prev, dzs, mm)
         d_xs = _ein("tbk,kd->tbd", dzs, w_t[:, :d], mm)
-        db = jnp.sum(dzs, axis=(0, 1), dtype=jnp.float32)
+        db = jnp.sum(dzs, axis=(0, 1), dtype=jnp.promote_types(dzs.dtype, jnp.float32))  # f64 stays f64
         return dw_x.astype(w.dtype), dw_h.astype(w.dtype), db.astype(w.dtype), d_xs.astype(xs.dtype), dh0, dc0
 
     if mm is None:
@@ -372,7 +372,7 @@ def _stack_bwd(unroll, mm, hoist, res, d_hs):
 
         _, (dzs, dx0) = jax.lax.scan(body, (zeros, zeros), scan_in, reverse=True, unroll=_resolve_unroll(unroll))
         dw = _ein("slbk,slbn->lkn", xh, dzs, mm)
-        db = jnp.sum(dzs, axis=(0, 2), dtype=jnp.float32)
+        db = jnp.sum(dzs, axis=(0, 2), dtype=jnp.promote_types(dzs.dtype, jnp.float32))  # f64 stays f64
     else:  # ∂W accumulated in the carry, one batched product per step
         def body(carry, inp):
             dh, dc, dw = carry
@@ -444,8 +444,8 @@ class _LSTMLayer(nn.Module):
         w_x, _, _ = self.weights()
         if zh is None:
             zh = self.recurrent(h)
-        h, c, _ = _gates(_ein("bd,dk->bk", x, w_x, self.matmul_dtype) + zh, c)
-        return h, c
+        h2, c2, _ = _gates(_ein("bd,dk->bk", x, w_x, self.matmul_dtype) + zh, c)
+        return h2.astype(h.dtype), c2.astype(c.dtype)  # the carry keeps its dtype (bf16 with bf16 matmuls too)
 
     def recurrent(self, h: jax.Array) -> jax.Array:
         """h W_h + b: (B, H) → (B, 4H), the part of a step's pre-activations that needs no new input."""

@@ -262,7 +262,9 @@ def lstm_layer_fused(w_x, w_h, b, xs, h0, c0, mm=None, block_b=None, block_h=Non
     num_warps: Triton warps per program (each of the three None: from :func:`default_tiles`); interpret: run the
     kernels in the Pallas interpreter (any backend); store: dtype name of the stored input projections, gates and
     cell states (None: ``mm`` if set, else the compute dtype). Same values as :func:`jaxho.models.lstm.lstm_layer`
-    to rounding (with bf16 storage: to the bf16 rounding of what is stored).
+    to rounding (with bf16 storage: to the bf16 rounding of what is stored). Inside the kernels h, c, the gates
+    and the bias gradient are float32 whatever the compute dtype: with float64 inputs (x64) the layer's values
+    are float32-accurate, returned as float64 (use the XLA schedules for a float64 model).
     """
     return _fwd(w_x, w_h, b, xs, h0, c0, mm, block_b, block_h, num_warps, interpret, store)[0]
 
