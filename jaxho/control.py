@@ -466,6 +466,9 @@ class Controller:
         cfg = self.cfg
         if jnp.shape(sample) not in ((12,), (4, 3)):  # static, so checked under jit too
             raise ValueError(f"sample must have shape (12,) or (4, 3), got {jnp.shape(sample)}")
+        # the state's dtypes whatever the caller passes (a Python int t, a float32 t under x64, an int flag):
+        # the new state must match the old one's types, for a scan carry and for a packed layout
+        sample, t, has = jnp.asarray(sample, s.q.dtype), jnp.asarray(t, s.q.dtype), jnp.asarray(has, bool)
         q_grip, rel_quat = s.q_grip, s.rel_quat
         c = (sample.reshape(4, 3) - s.tcam) @ s.R  # Eq. 1: c = Rᵀ l − Rᵀ t, row-vector form
         s, took = self._sense(s, c.reshape(12), has)

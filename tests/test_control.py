@@ -206,6 +206,12 @@ def test_python_step_with_none_and_bad_sample(setup):
     for a, b in zip(jax.tree_util.tree_leaves(s_ref.replace(model_params=None)), jax.tree_util.tree_leaves(s2)):
         np.testing.assert_allclose(np.asarray(b, np.float64), np.asarray(a, np.float64), atol=1e-6)
     assert int(s2.n_switches) == int(s_ref.n_switches)
+    # the README's donated form takes a Python int t, a float64 NumPy sample and a 0/1 flag as they come
+    tick = jax.jit(ctrl.tick_packed, donate_argnums=1)
+    p3, q3 = tick(params, ctrl.pack(ctrl.init(q0, ds.R[0], ds.t[0], model_params=y))[1],
+                  np.full(12, np.nan), 0, 0)
+    p3, q3b = tick(params, p3, np.asarray(ds.landmarks[0, 3], np.float64), 1, 1)
+    assert np.all(np.isfinite(np.asarray(q3b)))
 
 
 def test_limit_margin_keeps_commands_inside_the_limits(setup):
