@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _machine import machine_info  # noqa: E402
+from _machine import at_least, machine_info, positive_float  # noqa: E402
 
 from jaxho import dmp, quat  # noqa: E402
 from jaxho import trajectory as tr  # noqa: E402
@@ -185,16 +185,16 @@ def accuracy(cfg):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--batch", type=int, nargs="+", default=[1, 64, 1024, 4096])
-    ap.add_argument("--int-dt", type=float, nargs="+", default=[0.001, 0.01])
+    ap.add_argument("--batch", type=at_least(1), nargs="+", default=[1, 64, 1024, 4096])
+    ap.add_argument("--int-dt", type=positive_float, nargs="+", default=[0.001, 0.01])
     ap.add_argument("--no-reference", action="store_true")
     ap.add_argument("--against", metavar="COMMIT", help="also time jaxho/dmp.py of this git commit, interleaved")
-    ap.add_argument("--rounds", type=int, default=15, help="interleaved rounds for --against / --unroll / --materialize / --chunk")
-    ap.add_argument("--unroll", type=int, nargs="+", metavar="U",
+    ap.add_argument("--rounds", type=at_least(1), default=15, help="interleaved rounds for --against / --unroll / --materialize / --chunk")
+    ap.add_argument("--unroll", type=at_least(1), nargs="+", metavar="U",
                     help="also time these DMPConfig.unroll values against each other, interleaved")
     ap.add_argument("--materialize", action="store_true",
                     help="also time DMPConfig.materialize on / off against each other, interleaved")
-    ap.add_argument("--chunk", type=int, nargs="+", metavar="C",
+    ap.add_argument("--chunk", type=at_least(1), nargs="+", metavar="C",
                     help="also time dmp.batched with these chunk sizes against the flat vmap, interleaved")
     ap.add_argument("--integrator", nargs="+", default=["rk4"], choices=sorted(dmp._TABLEAUS),
                     help="DMPConfig.integrator values: each gets its rows and accuracy; several are also timed "

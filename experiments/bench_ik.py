@@ -24,6 +24,7 @@ import json
 import os
 import platform
 import subprocess
+import sys
 import time
 
 import jaxho  # noqa: F401  (XLA flags before JAX initialises)
@@ -33,6 +34,9 @@ import mujoco
 import numpy as np
 
 from jaxho import _xla, bimanual, ik, kinematics, robots
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _machine import at_least  # noqa: E402
 
 POS_OK, ROT_OK = 1e-3, 1e-2
 MARGIN = 0.05
@@ -291,10 +295,10 @@ def table(res):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--batch", type=int, nargs="+", default=[1, 64, 1024], help="batch sizes (default 1 64 1024)")
-    ap.add_argument("--n-single", type=int, default=50, help="targets for the single-solve and tick latencies")
-    ap.add_argument("--n-mink", type=int, default=200, help="targets solved by mink (sequential)")
-    ap.add_argument("--reps", type=int, default=5, help="timed repetitions per batch size")
+    ap.add_argument("--batch", type=at_least(1), nargs="+", default=[1, 64, 1024], help="batch sizes (default 1 64 1024)")
+    ap.add_argument("--n-single", type=at_least(1), default=50, help="targets for the single-solve and tick latencies")
+    ap.add_argument("--n-mink", type=at_least(1), default=200, help="targets solved by mink (sequential)")
+    ap.add_argument("--reps", type=at_least(1), default=5, help="timed repetitions per batch size")
     ap.add_argument("--kinematics", nargs="+", default=list(kinematics.METHODS), choices=kinematics.METHODS,
                     help="forward-kinematics evaluators to compare (IKConfig.kinematics; default: all, ticks interleaved)")
     ap.add_argument("--no-mink", action="store_true", help="skip mink")
@@ -312,7 +316,7 @@ def main(argv=None):
 
     cfgs = {name: ik.IKConfig(kinematics=name) for name in args.kinematics}
     res = dict(machine=machine(), config=dict(vars(args), margin=MARGIN, pos_ok=POS_OK, rot_ok=ROT_OK,
-                                              ik_config=ik.IKConfig().__dict__))
+                                              ik_config={n: c.__dict__ for n, c in cfgs.items()}))
     print(json.dumps(res["machine"], indent=1), flush=True)
     res["jaxho"], solved = {}, {}
     for name, cfg in cfgs.items():

@@ -32,16 +32,19 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import at_least  # noqa: E402
+
 T_STEPS, D_IN, N_OUT, HIDDEN, N_LAYERS = 45, 12, 84, 256, 3
 
 
 def parse(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--device-batch", type=int, nargs="+", default=[256], help="batch sizes (sequences per step)")
-    p.add_argument("--rounds", type=int, default=7, help="timed rounds per variant (median reported)")
-    p.add_argument("--warmup", type=int, default=1, help="untimed steps after compilation")
-    p.add_argument("--threads", type=int, default=2, help="CPU threads for torch (and CPU affinity if < cores)")
-    p.add_argument("--stream-samples", type=int, default=300, help="timed streaming calls")
+    p.add_argument("--device-batch", type=at_least(1), nargs="+", default=[256], help="batch sizes (sequences per step)")
+    p.add_argument("--rounds", type=at_least(1), default=7, help="timed rounds per variant (median reported)")
+    p.add_argument("--warmup", type=at_least(0), default=1, help="untimed steps after compilation")
+    p.add_argument("--threads", type=at_least(1), default=2, help="CPU threads for torch (and CPU affinity if < cores)")
+    p.add_argument("--stream-samples", type=at_least(0), default=300, help="timed streaming calls")
     p.add_argument("--stream-transformer", type=int, default=0, metavar="N",
                    help="also stream the Fig. 2 transformer over N samples, cached against full passes (0: skip)")
     p.add_argument("--variants", default="jaxho_f32,jaxho_bf16,flax_rnn,torch_f32,torch_bf16",
@@ -405,7 +408,10 @@ def main(argv=None) -> dict:
             print("torch not installed: skipping the PyTorch side", file=sys.stderr)
     variants = [v for v in args.variants.split(",") if v]
     for v in variants:  # before anything compiles
-        check_variant(v)
+        try:
+            check_variant(v)
+        except ValueError as e:
+            raise SystemExit(f"bench_train.py: {e}") from None
     if torch is None:
         variants = [v for v in variants if not v.startswith("torch")]
     torch_device = "cuda" if torch is not None and torch.cuda.is_available() else "cpu"

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _machine import machine_info  # noqa: E402
+from _machine import at_least, machine_info  # noqa: E402
 
 from jaxho import control  # noqa: E402
 from jaxho.data import sensor, synthetic, tracker_stats  # noqa: E402
@@ -91,8 +91,8 @@ def rest_gate_speed(cfg: sensor.SensorConfig, n_frames: int, seed: int = 2) -> d
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--motions", type=int, default=256)
-    ap.add_argument("--frames", type=int, default=200_000)
+    ap.add_argument("--motions", type=at_least(1), default=256)
+    ap.add_argument("--frames", type=at_least(100), default=200_000)
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "calibrate_sensor.json"))
     args = ap.parse_args(argv)
     t0 = time.perf_counter()

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _machine import machine_info  # noqa: E402
+from _machine import at_least, machine_info, positive_float  # noqa: E402
 
 from jaxho import control, robots, sim  # noqa: E402
 from jaxho.data import sensor as sensor_model, synthetic, targets as tg  # noqa: E402
@@ -134,10 +134,10 @@ def print_table(table: dict, res: dict) -> None:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--n", type=int, default=1000)
-    ap.add_argument("--chunk", type=int, default=100)
+    ap.add_argument("--n", type=at_least(1), default=1000)
+    ap.add_argument("--chunk", type=at_least(1), default=100)
     ap.add_argument("--seed", type=int, default=1234, help="data seed (not the training seed 0)")
-    ap.add_argument("--duration", type=float, default=6.0, help="simulated seconds per handover (≥ longest + tail)")
+    ap.add_argument("--duration", type=positive_float, default=6.0, help="simulated seconds per handover (≥ longest + tail)")
     ap.add_argument("--latency-only", action="store_true")
     ap.add_argument("--reseed-ticks", type=lambda v: [int(x) for x in v.split(",")], default=None,
                     help="ControllerConfig.reseed_ticks values run side by side (closed loops and tick latency); "
@@ -191,6 +191,7 @@ def main(argv=None):
                                        others=others)
     print("tick latency:", res["tick_latency"], flush=True)
     if args.latency_only:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(res, indent=1))
         return
     tcfg = tg.TargetConfig()

@@ -22,6 +22,7 @@ import json
 import math
 import shutil
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -141,7 +142,9 @@ def main(argv=None) -> int:
     ap.add_argument("--data-seed", type=int, default=0)
     ap.add_argument("--models", nargs="+", default=[name_of(*m) for m in MODELS])
     ap.add_argument("--tag", default="", help="suffix of the result files")
-    ap.add_argument("--quick", action="store_true", help="CI smoke run: 64 motions, width 16, 12 steps, 1 seed")
+    ap.add_argument("--quick", action="store_true", help="CI smoke run: 64 motions, width 16, 12 steps, batch 16, "
+                    "seed 0, 1 transformer / 2 LSTM layers (these replace --n, --hidden, --steps, --batch, --seeds "
+                    "and the layer counts)")
     ap.add_argument("--out-dir", default=str(RESULTS), help="where the JSON and PNG go (default experiments/results)")
     ap.add_argument("--merge", nargs="+", metavar="JSON",
                     help="combine result files of runs that split the models or seeds (same data and sizes) "
@@ -149,6 +152,9 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     out_dir = Path(a.out_dir)
     if a.merge:
+        missing = [f for f in a.merge if not Path(f).is_file()]
+        if missing:
+            raise SystemExit(f"fig3_prediction_errors.py: --merge: no such file {missing[0]}")
         result = merge([json.loads(Path(f).read_text()) for f in a.merge])
         write(result, out_dir, a.tag or result["config"].get("tag", ""))
         return 0
@@ -157,7 +163,8 @@ def main(argv=None) -> int:
         a.tag = a.tag or "quick"
     unknown = sorted(set(a.models) - {name_of(*m) for m in MODELS})
     if unknown:
-        raise ValueError(f"--models: unknown {unknown}")
+        raise SystemExit(f"fig3_prediction_errors.py: --models: unknown {unknown} (known: "
+                         f"{[name_of(*m) for m in MODELS]})")
     t0 = time.perf_counter()
     ds = synthetic_data(a.n, a.data_seed)
     tcfg = targets_lib.TargetConfig(alpha_g=a.alpha_g, alpha_s=a.alpha_s)
@@ -188,8 +195,7 @@ def main(argv=None) -> int:
         per_seed, walls = {}, {}
         for seed in a.seeds:
             t1 = time.perf_counter()
-            run = RESULTS / f"tmp_fig3{'_' + a.tag if a.tag else ''}" / f"{name}_s{seed}"
-            shutil.rmtree(run, ignore_errors=True)
+            run = Path(tempfile.mkdtemp(prefix=f"jaxho_fig3_{name}_s{seed}_"))  # the run folder: removed below
             tc = train.TrainConfig(lr=a.lr, steps=a.steps, batch_size=min(a.batch, int(tr.sum())),
                                    warmup_steps=min(50, a.steps // 10), seed=seed, checkpoint_every=0,
                                    log_every=max(a.steps // 8, 1))
@@ -197,6 +203,7 @@ def main(argv=None) -> int:
             state, hist = train.fit(mcfg, tc, data, run, loss_fn=train.make_loss(np.asarray(tg.weights)),
                                     resume=False)
             model = models.build(mcfg)
+            shutil.rmtree(run, ignore_errors=True)
             out = predict(model, state.params, test["x"], test["mask"], a.batch)  # (N, T, m) standardised
             raw = np.asarray(tg.unstandardize(jnp.asarray(out)))
             pred = ev.prefix_outputs(jnp.asarray(raw), jnp.asarray(lengths))  # (N, S, m)

@@ -25,6 +25,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+import sys  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import at_least  # noqa: E402
 from jaxho import dmp  # noqa: E402
 from jaxho.data import synthetic, targets  # noqa: E402
 
@@ -126,11 +130,13 @@ def print_real_geometry(task) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--n", type=int, default=6, help="motions to draw")
+    ap.add_argument("--n", type=at_least(1), default=6, help="motions to draw")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--data", default=None, help="real data: handovers_dev.npz or a folder of pickles")
     ap.add_argument("--out", default=str(RESULTS))
     args = ap.parse_args()
+    if args.data and not Path(args.data).exists():
+        ap.error(f"--data: no such file or folder: {args.data}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     plot_synthetic(out / "data_synthetic.png", args.n, args.seed)

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _machine import machine_info  # noqa: E402
+from _machine import at_least, machine_info  # noqa: E402
 
 from jaxho import predict  # noqa: E402
 from jaxho.data import real  # noqa: E402
@@ -107,10 +107,10 @@ def main(argv=None):
                     help="shares of frames hit by dropouts")
     ap.add_argument("--glitch-shares", type=float, nargs="+", default=[0.005, 0.02, 0.05],
                     help="shares of frames hit by glitches (the ZED's giver: 0.1-0.6 %%)")
-    ap.add_argument("--extrapolate-frames", type=int, nargs="+", default=[0, 1, 3, 6],
+    ap.add_argument("--extrapolate-frames", type=at_least(0), nargs="+", default=[0, 1, 3, 6],
                     help="FeatureConfig.extrapolate_frames settings run side by side (0: a lost keypoint holds at "
                          "once; the shipped default is jaxho.predict.EXTRAPOLATE_FRAMES)")
-    ap.add_argument("--n", type=int, default=0, help="at most this many motions (0 = all)")
+    ap.add_argument("--n", type=at_least(0), default=0, help="at most this many motions (0 = all)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=str(ROOT / "experiments" / "results" / "real_robustness.json"))
     args = ap.parse_args(argv)
@@ -126,7 +126,10 @@ def main(argv=None):
     t0 = time.perf_counter()
     for name in args.predictors:
         path = Path(name) if Path(name).exists() else CHECKPOINTS / name
-        loaded = predict.load_predictor(path)
+        try:
+            loaded = predict.load_predictor(path)
+        except ValueError as e:
+            raise SystemExit(f"real_robustness.py: --predictors {name}: {e}") from None
         for e in args.extrapolate_frames:
             pred = dataclasses.replace(loaded, features=loaded.features.replace(extrapolate_frames=e))
             label = f"{path.name} extrapolate_frames={e}"

@@ -44,3 +44,22 @@ def test_dmp_demo_refuses_a_bad_out_before_any_work(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         switching_demo.main(["--seed", str(10**20)])
     assert e.value.code == 2 and "--seed" in capsys.readouterr().err
+
+
+def test_experiment_scripts_number_arguments():
+    """experiments/_machine.at_least / positive_float: the argparse types the rerunnable scripts use for sizes and
+    steps (a 0 or negative count was a traceback or a NaN in the results JSON)."""
+    import argparse
+    import sys
+    from pathlib import Path
+
+    import pytest
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    from _machine import at_least, positive_float
+
+    assert at_least(1)("3") == 3 and at_least(0)("0") == 0 and at_least(0.5, float)("0.5") == 0.5
+    for parse, bad in ((at_least(1), "0"), (at_least(1), "-2"), (at_least(1), "2.5"), (at_least(0, float), "nan"),
+                       (positive_float, "0"), (positive_float, "inf"), (positive_float, "x")):
+        with pytest.raises(argparse.ArgumentTypeError):
+            parse(bad)
