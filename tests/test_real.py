@@ -154,6 +154,11 @@ def test_bad_pickle_content(tmp_path):
         real.load_motions(folder)
     with pytest.raises(ValueError, match="path"):
         real.load_motions(tmp_path / "nope.npz")
+    z = np.zeros((3, 34, 3))
+    (folder / "a.pkl").write_bytes(pickle.dumps({"pose_giver": z.astype(complex), "pose_receiver": z,
+                                                "pose_object": z[:, 0], "quat_object": np.zeros((3, 4))}))
+    with pytest.raises(ValueError, match="complex"):  # the cast would drop the imaginary part, silently
+        real.load_motions(folder)
 
 
 def test_damaged_files_name_the_file(tmp_path):
@@ -210,6 +215,25 @@ def test_split_is_deterministic_and_order_free():
     rev = names[::-1]
     _, va_rev = real.split_indices(rev)
     assert {rev[i] for i in va_rev} == {names[i] for i in va}
+
+
+def test_subset_takes_indices_or_a_boolean_mask(tmp_path):
+    """HandoverTask.subset: integer indices in their order, or a boolean mask of the task's length (a mask was
+    read as indices 0 and 1); anything else is refused by name."""
+    folder = tmp_path / "m"
+    folder.mkdir()
+    for i in range(3):
+        (folder / f"motion_normal_{i}.pkl").write_bytes(pickle.dumps(_motion_dict(i, t=9 + i)))
+    hand_task = real.make_task(real.load_motions(folder))
+    n = len(hand_task)
+    mask = np.zeros(n, bool)
+    mask[-1] = True
+    assert hand_task.subset(mask).names == (hand_task.names[-1],)
+    assert hand_task.subset([n - 1, 0]).names == (hand_task.names[-1], hand_task.names[0])
+    assert len(hand_task.subset([])) == 0
+    for bad in (np.array([0.5]), mask[:-1] if n > 1 else np.zeros(2, bool)):
+        with pytest.raises(ValueError, match="idx"):
+            hand_task.subset(bad)
 
 
 def test_most_moved_hand():

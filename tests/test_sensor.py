@@ -240,7 +240,7 @@ def test_hold_last_valid_respects_valid_mask():
 # Validation
 # --------------------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("field,value", [
-    ("ar_radius", 1.0), ("sigma_max", 0.0), ("glitch_rate", 1.5), ("dropout_frames", (0, 3)),
+    ("ar_radius", 1.0), ("ar_radius", 1 - 1e-12), ("sigma_max", 0.0), ("glitch_rate", 1.5), ("dropout_frames", (0, 3)),
     ("glitch_jump", (0.3, 0.1)), ("glitch_jump", (10.0, 34.0)), ("lost_jump", (0.1, 3.0)), ("sigma_max", 3.5),
     ("white_sigma", 0.6), ("depth_ratio", -1.0), ("empty_start_max", -1), ("knee_speed", 0.0),
 ])

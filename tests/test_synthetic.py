@@ -176,6 +176,7 @@ def test_tilt_option():
     (dict(beta_max=30.0), "beta_max is an angle in radians"), (dict(tilt_max=1.6), "tilt_max"),
     (dict(camera_roll=5.0), "camera_roll"), (dict(forearm_elevation=(-0.2, 20.0)), "forearm_elevation"),
     (dict(start_bearing=4.0), "start_bearing"),
+    (dict(camera_x=(1.2, 1.2), camera_y=(0.0, 0.0), camera_z=(1.0, 1.0), camera_aim_spread=0.0), "camera_aim"),
 ])
 def test_config_validation(kwargs, name):
     with pytest.raises(ValueError, match=name):

@@ -92,8 +92,15 @@ class HandoverTask:
         return len(self.names)
 
     def subset(self, idx: Sequence[int] | np.ndarray) -> "HandoverTask":
-        """The task restricted to motions ``idx`` (in that order)."""
-        idx = [int(i) for i in np.asarray(idx).reshape(-1)]
+        """The task restricted to motions ``idx`` (integer indices, in that order; or a boolean mask (n,))."""
+        a = np.asarray(idx)
+        if a.dtype == bool:
+            if a.shape != (len(self),):
+                raise ValueError(f"idx: a boolean mask must have shape ({len(self)},), got {a.shape}")
+            a = np.flatnonzero(a)
+        elif a.size and a.dtype.kind not in "iu":
+            raise ValueError(f"idx must hold integer motion indices or be a boolean mask, got dtype {a.dtype}")
+        idx = [int(i) for i in a.reshape(-1)]
         return HandoverTask(
             names=tuple(self.names[i] for i in idx),
             inputs=tuple(self.inputs[i] for i in idx),
@@ -162,6 +169,9 @@ def _motion_from_dict(d, where: str):
     missing = [k for k in PICKLE_KEYS if k not in d]
     if missing:
         raise ValueError(f"{where}: missing keys {missing}")
+    for k in PICKLE_KEYS:  # complex values would lose their imaginary part in the cast, silently
+        if np.iscomplexobj(d[k]):
+            raise ValueError(f"{where}: arrays must be numeric (real), {k} is complex")
     try:
         g, r, op, oq = (np.asarray(d[k], dtype=np.float32) for k in PICKLE_KEYS)
     except (TypeError, ValueError) as e:

@@ -139,8 +139,8 @@ class SensorConfig:
             if getattr(self, name) > MAX_SIGMA:  # metres: a size in cm lands here
                 raise ValueError(f"{name} is a noise size in metres and must be <= {MAX_SIGMA}, "
                                  f"got {getattr(self, name)!r}")
-        if not 0 <= self.ar_radius < 1:
-            raise ValueError(f"ar_radius must be in [0, 1), got {self.ar_radius!r}")
+        if not 0 <= self.ar_radius <= 0.999:  # closer to 1 the burn-in (ρ^burn < 1e-6) outgrows any recording
+            raise ValueError(f"ar_radius must be in [0, 0.999], got {self.ar_radius!r}")
         if not 0 <= self.ar_angle <= math.pi:
             raise ValueError(f"ar_angle must be in [0, pi], got {self.ar_angle!r}")
         if not (math.isfinite(self.depth_ratio) and self.depth_ratio > 0):

@@ -138,6 +138,12 @@ class SceneConfig:
         if (not isinstance(self.camera_aim, (tuple, list)) or len(self.camera_aim) != 3
                 or not all(is_number(v) and math.isfinite(v) for v in self.camera_aim)):
             raise ValueError(f"camera_aim must be 3 finite numbers, got {self.camera_aim!r}")
+        # the camera must never sit on its aim point (no optical axis): the two boxes may not touch
+        s = self.camera_aim_spread
+        if all(lo <= c + s and c - s <= hi
+               for (lo, hi), c in zip((self.camera_x, self.camera_y, self.camera_z), self.camera_aim)):
+            raise ValueError(f"camera_aim ± camera_aim_spread overlaps the camera position ranges (camera_x, "
+                             f"camera_y, camera_z): the camera could sit on its aim point")
         need = math.ceil((self.onset_delay[1] + self.duration[1]) * self.capture_hz) + 2
         if self.max_len < need:
             raise ValueError(
