@@ -142,8 +142,8 @@ class SceneConfig:
         s = self.camera_aim_spread
         if all(lo <= c + s and c - s <= hi
                for (lo, hi), c in zip((self.camera_x, self.camera_y, self.camera_z), self.camera_aim)):
-            raise ValueError(f"camera_aim ± camera_aim_spread overlaps the camera position ranges (camera_x, "
-                             f"camera_y, camera_z): the camera could sit on its aim point")
+            raise ValueError(f"camera_aim {self.camera_aim} ± camera_aim_spread {s} overlaps the camera position "
+                             f"ranges (camera_x, camera_y, camera_z): the camera could sit on its aim point")
         need = math.ceil((self.onset_delay[1] + self.duration[1]) * self.capture_hz) + 2
         if self.max_len < need:
             raise ValueError(
