@@ -71,7 +71,12 @@ def read_params(f: Path, expected: Any, sha256: str | None, described_by: Path) 
     except (ValueError, KeyError, TypeError) as e:
         raise CheckpointError(f"{f}: parameter tree does not match the model config ({e})") from e
     check_params_match(params, expected, str(f))
-    return jax.tree.map(lambda a, e: np.asarray(a, e.dtype), params, expected)
+    out = jax.tree.map(lambda a, e: np.asarray(a, e.dtype), params, expected)
+    bad = [jax.tree_util.keystr(k) for k, a in jax.tree_util.tree_flatten_with_path(out)[0]
+           if np.issubdtype(a.dtype, np.inexact) and not np.all(np.isfinite(a))]
+    if bad:  # a model that would answer NaN: refused at load, not at the first prediction
+        raise CheckpointError(f"{f}: NaN or inf parameters at {bad[:3]}")
+    return out
 
 
 def save_model(path: str | os.PathLike, params: Any, config: dict, extra: dict | None = None) -> Path:

@@ -84,6 +84,9 @@ def target_config_from_dict(d: dict) -> targets_lib.TargetConfig:
     if not isinstance(d, dict):
         raise ValueError(f"target_config must be a dict, got {type(d).__name__}")
     d = dict(d)
+    for key in ("dmp", "robot"):
+        if not isinstance(d.get(key, {}), dict):
+            raise ValueError(f"target_config[{key!r}] must be a JSON object, got {type(d[key]).__name__}")
     try:
         d["dmp"] = dmp.DMPConfig(**d.get("dmp", {}))
         r = d.get("robot", {})
@@ -173,13 +176,20 @@ class SyntheticPredictor:
 
 
 def _stats_from_json(d: dict, n_out: int) -> PredictorStats:
+    if not isinstance(d, dict):
+        raise checkpoint.CheckpointError(f"stats must be a JSON object, got {type(d).__name__}")
     out = {}
     for name, size in (("input_mean", _N_IN), ("input_std", _N_IN), ("target_mean", n_out), ("target_std", n_out)):
         if name not in d:
             raise checkpoint.CheckpointError(f"stats lack {name!r}")
-        v = np.asarray(d[name], np.float64)
-        if v.shape != (size,) or not np.all(np.isfinite(v)):
-            raise checkpoint.CheckpointError(f"stats[{name!r}] must be {size} finite numbers, got shape {v.shape}")
+        try:
+            v = np.asarray(d[name], np.float64)
+        except (TypeError, ValueError) as e:
+            raise checkpoint.CheckpointError(f"stats[{name!r}] must be {size} numbers ({e})") from None
+        if v.shape != (size,):
+            raise checkpoint.CheckpointError(f"stats[{name!r}] must be {size} numbers, got shape {v.shape}")
+        if not np.all(np.isfinite(v)):
+            raise checkpoint.CheckpointError(f"stats[{name!r}] holds NaN or inf")
         if name.endswith("std") and not np.all(v > 0):
             raise checkpoint.CheckpointError(f"stats[{name!r}] must be positive")
         out[name] = jnp.asarray(v, jnp.result_type(float))
@@ -214,8 +224,8 @@ def load_synthetic_predictor(path: str | os.PathLike = DEFAULT_PATH) -> Syntheti
     extra = meta.get("extra", {})
     if "stats" not in extra or "target_config" not in extra:
         raise checkpoint.CheckpointError(f"{path / 'config.json'}: extra lacks 'stats' or 'target_config'")
-    stats = _stats_from_json(extra["stats"], int(model.n_out))
     try:
+        stats = _stats_from_json(extra["stats"], int(model.n_out))
         target_config_from_dict(extra["target_config"])
     except ValueError as e:
         raise checkpoint.CheckpointError(f"{path / 'config.json'}: {e}") from e

@@ -183,3 +183,18 @@ def test_portable_checkpoint_errors(tmp_path):
     (e / "mapping.json").write_text(json.dumps(meta))
     with pytest.raises(ValueError, match="params.msgpack"):
         TR.load_mapping(e)
+    # edited or incomplete mapping.json, no parameters: a ValueError naming the file, never a raw traceback
+    meta["cfgs"]["arm"]["hidden"] -= 1
+    for text, match in (("{bad", "not valid JSON"), ("[1]", "not a jaxho-mimic-v1"),
+                        (json.dumps({k: v for k, v in meta.items() if k != "cfgs"}), "cfgs must hold"),
+                        (json.dumps(dict(meta, cfgs={k: v for k, v in meta["cfgs"].items() if k != "wrist1"})),
+                         "cfgs must hold"),
+                        (json.dumps(dict(meta, cfgs={k: dict(v, foo=1) for k, v in meta["cfgs"].items()})),
+                         "invalid component config")):
+        (e / "mapping.json").write_text(text)
+        with pytest.raises(ValueError, match=match):
+            TR.load_mapping(e)
+    (e / "mapping.json").write_text(json.dumps(meta))
+    (e / "params.msgpack").unlink()
+    with pytest.raises(ValueError, match="neither params.msgpack nor params"):
+        TR.load_mapping(e)

@@ -114,6 +114,28 @@ def test_bad_input(saved, tmp_path):
     bad = _stats().replace(target_std=-jnp.ones(84))
     with pytest.raises(checkpoint.CheckpointError, match="target_std"):
         save_synthetic_predictor(tmp_path / "bad", params, CFG, bad, targets_lib.TargetConfig())
+    # edited config.json: every error names the file and the key
+    import json
+    import shutil
+
+    cfg = json.loads((saved[0] / "config.json").read_text())
+    for name, edit, match in (("str", lambda e: e["stats"].update(input_mean=["a"] * 12), "input_mean"),
+                              ("dict", lambda e: e["stats"].update(input_mean={"a": 1}), "input_mean"),
+                              ("robot", lambda e: e["target_config"].update(robot=[1]), "robot")):
+        d = tmp_path / f"edit_{name}"
+        shutil.copytree(saved[0], d)
+        c = json.loads(json.dumps(cfg))
+        edit(c["extra"])
+        (d / "config.json").write_text(json.dumps(c))
+        with pytest.raises(checkpoint.CheckpointError, match=f"config.json.*{match}"):
+            load_synthetic_predictor(d)
+    # NaN weights (checksum made to match) are refused at load, naming the parameter
+    nan_params = jax.tree.map(lambda a: a, params)
+    first = jax.tree_util.tree_flatten_with_path(nan_params)[0][0][0]
+    nan_params = jax.tree_util.tree_map_with_path(lambda k, a: a * jnp.nan if k == first else a, nan_params)
+    checkpoint.save_model(tmp_path / "nanw", nan_params, CFG)
+    with pytest.raises(checkpoint.CheckpointError, match="NaN or inf parameters"):
+        checkpoint.load_model(tmp_path / "nanw")
 
 
 @pytest.mark.skipif(not (DEFAULT_PATH / "config.json").is_file(), reason="shipped checkpoint not present")

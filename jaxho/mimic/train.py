@@ -332,18 +332,35 @@ def load_mapping(path: str | os.PathLike) -> networks.Mapping:
     mfile = path / "mapping.json"
     if not mfile.exists():
         raise ValueError(f"path: {mfile} not found")
-    meta = json.loads(mfile.read_text())
-    if meta.get("format") != "jaxho-mimic-v1" or meta.get("arch") not in networks.ARCHS:
+    try:
+        meta = json.loads(mfile.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"path: {mfile} is not valid JSON ({e})") from None
+    if not isinstance(meta, dict) or meta.get("format") != "jaxho-mimic-v1" or meta.get("arch") not in networks.ARCHS:
         raise ValueError(f"path: {mfile} is not a jaxho-mimic-v1 checkpoint")
-    cfgs = tuple((n, networks.NetConfig(**c).validate()) for n, c in meta["cfgs"].items())
-    abstract = {n: jax.eval_shape(lambda c=c: networks.init(jax.random.PRNGKey(0), c)) for n, c in cfgs}
+    if not isinstance(meta.get("cfgs"), dict) or set(meta["cfgs"]) != set(networks.ARCHS[meta["arch"]]):
+        raise ValueError(f"path: {mfile}: cfgs must hold one config for each of {sorted(networks.ARCHS[meta['arch']])} "
+                         f"(architecture {meta['arch']!r}), got {sorted(meta['cfgs']) if isinstance(meta.get('cfgs'), dict) else meta.get('cfgs')!r}")
+    try:
+        cfgs = tuple((n, networks.NetConfig(**c).validate()) for n, c in meta["cfgs"].items())
+        abstract = {n: jax.eval_shape(lambda c=c: networks.init(jax.random.PRNGKey(0), c)) for n, c in cfgs}
+    except (TypeError, ValueError, AttributeError) as e:
+        raise ValueError(f"path: {mfile}: invalid component config ({type(e).__name__}: {e})") from None
     if (path / _MSGPACK).exists():
         # the checksum is required here (every portable mapping has one): a missing one fails like a wrong one
         nets = checkpoint.read_params(path / _MSGPACK, abstract, meta.get("params_sha256", ""), mfile)
-    else:
+    elif (path / "params").is_dir():
         import orbax.checkpoint as ocp
 
-        nets = ocp.StandardCheckpointer().restore(path / "params", abstract)
+        try:
+            nets = ocp.StandardCheckpointer().restore(path / "params", abstract)
+        except Exception as e:  # orbax raises many types for a damaged folder
+            raise ValueError(f"path: {path / 'params'}: cannot restore ({type(e).__name__}: {e})") from None
+        bad = [n for n, t in nets.items() if not all(np.all(np.isfinite(np.asarray(a))) for a in jax.tree.leaves(t))]
+        if bad:
+            raise ValueError(f"path: {path / 'params'}: NaN or inf parameters in {bad}")
+    else:
+        raise ValueError(f"path: {path} has mapping.json but neither {_MSGPACK} nor params/")
     # device arrays: restored numpy weights would be copied in on every jitted stream_step (+30 % per sample)
     nets = jax.tree_util.tree_map(lambda a, t: jnp.asarray(a, t.dtype), nets, abstract)
     return networks.Mapping(nets=nets, arch=meta["arch"], cfgs=cfgs)
