@@ -46,8 +46,9 @@ def machine_info() -> dict:
     return info
 
 
-def at_least(low, kind=int):
-    """argparse ``type``: a number of ``kind`` that is >= ``low`` (else argparse's one-line error naming the flag)."""
+def at_least(low, kind=int, *, strict: bool = False):
+    """argparse ``type``: a finite number of ``kind`` that is >= ``low`` (> ``low`` if ``strict``), else argparse's
+    one-line error naming the flag."""
     import argparse
     import math
 
@@ -56,22 +57,12 @@ def at_least(low, kind=int):
             v = kind(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"not a{'n integer' if kind is int else ' number'}: {text!r}") from None
-        if not (math.isfinite(v) and v >= low):
-            raise argparse.ArgumentTypeError(f"must be >= {low}, got {text}")
+        if not (math.isfinite(v) and (v > low if strict else v >= low)):
+            raise argparse.ArgumentTypeError(f"must be a finite number {'>' if strict else '>='} {low}, got {text}")
         return v
 
     return parse
 
 
-def positive_float(text: str) -> float:
-    """argparse ``type``: a finite float > 0."""
-    import argparse
-    import math
-
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
-    return v
+#: argparse ``type``: a finite float > 0 (durations, steps).
+positive_float = at_least(0.0, float, strict=True)

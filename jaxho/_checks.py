@@ -4,6 +4,7 @@ shape-checked). Each raises ``ValueError`` naming the argument."""
 from __future__ import annotations
 
 import dataclasses
+import math
 import zipfile
 
 import jax
@@ -68,10 +69,25 @@ def tuple_fields(cfg) -> None:
             object.__setattr__(cfg, f.name, tuple(np.asarray(v).tolist() if isinstance(v, np.ndarray) else v))
 
 
+def finite_at_least(name: str, v, low: float, *, strict: bool = False) -> float:
+    """``v`` as a float when it is a finite real number ≥ ``low`` (> ``low`` if ``strict``; bools and strings are
+    not numbers); else ValueError naming ``name``."""
+    if not (is_number(v) and math.isfinite(v) and (v > low if strict else v >= low)):
+        raise ValueError(f"{name} must be a finite number {'>' if strict else '>='} {low:g}, got {v!r}")
+    return float(v)
+
+
 def check_field_types(cfg) -> None:
     """Every field of a config dataclass annotated ``float``, ``int`` or ``bool`` holds a real number, an integer
-    or a bool (``dropout_nan="no"`` or ``rate_hz="30"`` are refused with the field's name)."""
+    or a bool, and every element of one annotated ``tuple[float, ...]`` a real number (``dropout_nan="no"``,
+    ``rate_hz="30"`` or ``tau_range=(True, 2.0)`` are refused with the field's name)."""
     for f in dataclasses.fields(cfg):
+        full = f.type if isinstance(f.type, str) else str(f.type)
+        if full.replace(" ", "").startswith("tuple[float"):
+            v = getattr(cfg, f.name)
+            if not all(is_number(e) for e in np.ravel(np.asarray(v, object))):
+                raise ValueError(f"{f.name} must hold real numbers, got {v!r}")
+            continue
         v, kind = getattr(cfg, f.name), f.type if isinstance(f.type, str) else getattr(f.type, "__name__", "")
         if kind == "bool" and not isinstance(v, (bool, np.bool_)):
             raise ValueError(f"{f.name} must be a bool, got {v!r}")

@@ -72,11 +72,17 @@ def read_params(f: Path, expected: Any, sha256: str | None, described_by: Path) 
         raise CheckpointError(f"{f}: parameter tree does not match the model config ({e})") from e
     check_params_match(params, expected, str(f))
     out = jax.tree.map(lambda a, e: np.asarray(a, e.dtype), params, expected)
-    bad = [jax.tree_util.keystr(k) for k, a in jax.tree_util.tree_flatten_with_path(out)[0]
-           if np.issubdtype(a.dtype, np.inexact) and not np.all(np.isfinite(a))]
-    if bad:  # a model that would answer NaN: refused at load, not at the first prediction
-        raise CheckpointError(f"{f}: NaN or inf parameters at {bad[:3]}")
+    check_params_finite(out, str(f))
     return out
+
+
+def check_params_finite(params: Any, where: str) -> None:
+    """CheckpointError naming ``where`` and the first parameter paths when a leaf holds NaN or inf: a model that
+    would answer NaN is refused at load, not at its first prediction."""
+    bad = [jax.tree_util.keystr(k) for k, a in jax.tree_util.tree_flatten_with_path(params)[0]
+           if np.issubdtype(np.asarray(a).dtype, np.inexact) and not np.all(np.isfinite(np.asarray(a)))]
+    if bad:
+        raise CheckpointError(f"{where}: NaN or inf parameters at {bad[:3]}")
 
 
 def save_model(path: str | os.PathLike, params: Any, config: dict, extra: dict | None = None) -> Path:

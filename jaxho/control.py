@@ -33,7 +33,7 @@ import numpy as np
 from flax import struct
 
 from jaxho import bimanual, dmp, ik, kinematics, packing, quat
-from jaxho._checks import check_field_types, check_finite, is_concrete, is_number
+from jaxho._checks import check_field_types, check_finite, finite_at_least, is_concrete, is_number
 from jaxho.data import targets as tg
 
 Array = jnp.ndarray
@@ -113,11 +113,7 @@ class ControllerConfig:
     targets: tg.TargetConfig = tg.TargetConfig()
 
     def __post_init__(self):
-        check_field_types(self)  # a bool or a string where a number belongs is refused by name
-        for name in ("tau_range", "s_range", "goal_low", "goal_high"):
-            v = getattr(self, name)
-            if any(isinstance(e, (bool, np.bool_)) or not is_number(e) for e in np.ravel(np.asarray(v, object))):
-                raise ValueError(f"{name} must hold real numbers, got {v!r}")
+        check_field_types(self)  # a bool or a string where a number belongs (ranges too) is refused by name
         for name in ("control_dt", "sensor_dt", "v_max", "a_max", "reseed_dist", "reseed_tol"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
@@ -138,9 +134,7 @@ class ControllerConfig:
             raise ValueError(f"ik_iters must be an int >= 1, got {self.ik_iters!r}")
         if not np.isfinite(self.speed_gate):
             raise ValueError(f"speed_gate must be a finite number (m/s; < 0 opens at once), got {self.speed_gate!r}")
-        if not (isinstance(self.speed_reopen, (int, float, np.number)) and not isinstance(self.speed_reopen, bool)
-                and np.isfinite(self.speed_reopen) and self.speed_reopen >= 0):
-            raise ValueError(f"speed_reopen must be a finite number >= 0 (m/s), got {self.speed_reopen!r}")
+        finite_at_least("speed_reopen", self.speed_reopen, 0.0)  # m/s
         if not (np.isfinite(self.beta_max) and self.beta_max >= 0):
             raise ValueError(f"beta_max must be a finite number >= 0, got {self.beta_max!r}")
         for name, n in (("tau_range", 2), ("s_range", 2), ("goal_low", 3), ("goal_high", 3)):
@@ -579,9 +573,7 @@ class Controller:
         abs_pos (n, 3), publishing (n,), n_switches (n,), and the final state.
         """
         cfg = self.cfg
-        if not (is_number(duration) and np.isfinite(duration) and duration >= cfg.control_dt):
-            raise ValueError(f"duration must be a finite number of seconds >= control_dt = {cfg.control_dt}, "
-                             f"got {duration!r}")
+        finite_at_least("duration", duration, cfg.control_dt)  # seconds, at least one control tick
         if is_concrete(length) and not is_number(length, integer=True):
             raise ValueError(f"length must be an integer number of samples, got {length!r}")
         n = int(round(duration / cfg.control_dt))

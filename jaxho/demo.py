@@ -134,6 +134,11 @@ def run(seed: int = 7, data: str | None = None, motion: int = 0, model_path: Pat
     from jaxho.data.tracker_stats import suggest_speed_gate
 
     t_start = time.perf_counter()
+    if data is None:  # the predictor first: a bad checkpoint is refused before any other work
+        try:
+            _, model, _ = _models(model_path)
+        except ValueError as e:
+            raise ValueError(f"--model {model_path}: {e}") from e
     robot = robots.load("nextage")
     q0 = jnp.asarray(robot.q_home)
     scfg = sim.SimConfig()
@@ -146,7 +151,6 @@ def run(seed: int = 7, data: str | None = None, motion: int = 0, model_path: Pat
         lm, L, R, t = ds.landmarks[0], ds.lengths[0], ds.R[0], ds.t[0]
         tau = (ds.lengths - 1) / ds.rate_hz
         y_true = tg.absolute_targets(tg.TargetConfig(), ds.final_hands, tau)[0]
-        _, model, _ = _models(model_path)
         hands = np.asarray(ds.clean[0]).reshape(-1, 4, 3)[: int(L), [1, 3]]  # past the stop clean is 0-padded;
         # the replay holds the last sample instead
         box_width = float(ds.box_width[0])
@@ -324,14 +328,6 @@ def main(argv=None) -> int:
         out = ensure_out_dir(args.out)  # before the minutes of work, not after
     except ValueError as e:
         ap.error(str(e))
-    if args.data is None:  # the synthetic predictor: name --model in what it says
-        from jaxho import synthetic_predictor
-
-        try:
-            synthetic_predictor.load_synthetic_predictor(args.model)
-        except ValueError as e:
-            print(f"jaxho demo: error: --model {args.model}: {e}", file=sys.stderr)
-            return 2
     try:
         res = run(args.seed, args.data, args.motion, Path(args.model), out, render=not args.no_render,
                   sensor=args.sensor)

@@ -38,7 +38,7 @@ import numpy as np
 from flax import struct
 
 from jaxho import _quat_soa as qs
-from jaxho._checks import check_field_types, check_finite as _check_finite, is_concrete as _concrete, is_number
+from jaxho._checks import check_field_types, check_finite as _check_finite, finite_at_least, is_concrete as _concrete
 from jaxho import quat
 
 Array = jnp.ndarray
@@ -246,11 +246,7 @@ def _check_shape(name: str, x, tail: tuple[int, ...]) -> None:
 
 def _check_dt(dt) -> None:
     if _concrete(dt):
-        if not is_number(dt):
-            raise ValueError(f"dt must be a finite positive scalar (seconds), got {dt!r}")
-        v = np.asarray(dt)
-        if v.ndim != 0 or not np.isfinite(v) or v <= 0:
-            raise ValueError(f"dt must be a finite positive scalar, got {dt!r}")
+        finite_at_least("dt", dt, 0.0, strict=True)  # a real scalar (not a bool or string), seconds
 
 
 def _check_unit(name: str, q) -> None:

@@ -225,6 +225,13 @@ def n_features(feature_set: int = 1) -> int:
     return 43 if feature_set == 1 else 50
 
 
+def keypoints_ok(kp, xp=jnp):
+    """Keypoints (..., 3) → (...) bool: a sample of the keypoint, i.e. every coordinate finite and within
+    :data:`MAX_COORD` (a farther one is a tracker fault); ``xp`` is ``jnp`` or ``np`` (the streaming path)."""
+    with np.errstate(invalid="ignore"):
+        return xp.all(xp.abs(kp) < MAX_COORD, axis=-1)
+
+
 def fill_dropouts(x: jax.Array, fill: jax.Array, extrapolate_frames: int = EXTRAPOLATE_FRAMES) -> jax.Array:
     """Fill lost keypoints: each continues from its last finite sample at its last velocity for up to
     ``extrapolate_frames`` frames (default :data:`EXTRAPOLATE_FRAMES`; 0 = hold at once), then holds; ``fill``
@@ -235,7 +242,7 @@ def fill_dropouts(x: jax.Array, fill: jax.Array, extrapolate_frames: int = EXTRA
     between them (zero after only one). Finite samples pass unchanged.
     """
     kp = x.reshape(x.shape[0], 4, 3)
-    ok = jnp.all(jnp.abs(kp) < MAX_COORD, axis=-1)  # (T, 4); False for NaN and inf as well
+    ok = keypoints_ok(kp)  # (T, 4)
     kp = jnp.where(ok[..., None], kp, 0.0)
     dt = kp.dtype
 
@@ -511,7 +518,7 @@ def _predict_all(module, params, fc: FeatureConfig, corr: Correction | None, x):
     hand = xf[:, RIGHT_HAND]
     point = decode(fc, hand, res).mean(0)
     out = apply_correction(corr, fc, point, hand, hand[0], jnp.arange(x.shape[0]))
-    seen = jnp.cumsum(jnp.all(jnp.abs(x[:, RIGHT_HAND]) < MAX_COORD, axis=-1)) > 0  # the handing hand seen so far
+    seen = jnp.cumsum(keypoints_ok(x[:, RIGHT_HAND])) > 0  # the handing hand seen so far
     return jnp.where(seen[:, None], out, jnp.asarray(fc.center, out.dtype))
 
 
@@ -553,8 +560,7 @@ class PredictorStream:
         if s.shape != (INPUT_DIM,):
             raise ValueError(f"sample must be ({INPUT_DIM},), got {np.shape(sample)}")
         kp = s.reshape(4, 3)
-        with np.errstate(invalid="ignore"):
-            good = np.all(np.abs(kp) < MAX_COORD, axis=-1)  # as fill_dropouts
+        good = keypoints_ok(kp, np)  # as fill_dropouts
         kp = np.where(good[:, None], kp, np.float32(0.0))
         ahead = np.minimum(self._since, np.float32(self._p.features.extrapolate_frames))
         lost = self._last + self._vel * ahead[:, None]

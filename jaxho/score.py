@@ -128,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
 
         name = Path(path).name if Path(path).name not in rows else str(path)  # two folders of one name: full paths
         rows[name] = errors_by_share(pred, task, progress)
-        trained = pred.info.get("trained_on") if isinstance(pred.info, dict) else None
+        trained = pred.info.get("trained_on")  # load_predictor refuses an info that is not an object
         if trained:
             print(f"  note: {Path(path).name} was trained on {trained}; any of those motions scored here is in sample",
                   flush=True)

@@ -34,7 +34,7 @@ import optax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from jaxho import models
-from jaxho._checks import check_field_types, is_number, read_npz
+from jaxho._checks import check_field_types, finite_at_least, read_npz
 from jaxho.checkpoint import CheckpointError, load_model, open_manager, restore_latest, save_model
 
 __all__ = [
@@ -96,16 +96,12 @@ class TrainConfig:
     eval_every: int = 0
 
     def __post_init__(self):
-        if self.grad_clip is not None and not is_number(self.grad_clip):
-            raise ValueError(f"grad_clip must be a real number or None, got {self.grad_clip!r}")
+        if self.grad_clip is not None:  # float | None: not a field check_field_types covers
+            finite_at_least("grad_clip", self.grad_clip, 0.0)
         check_field_types(self)
-        for name in ("lr", "final_lr_factor", "weight_decay") + (("grad_clip",) if self.grad_clip is not None else ()):
-            if not math.isfinite(getattr(self, name)):
-                raise ValueError(f"{name} must be finite, got {getattr(self, name)}")
-        if not self.final_lr_factor >= 0:
-            raise ValueError(f"final_lr_factor must be >= 0, got {self.final_lr_factor}")
-        if not (self.lr > 0 and math.isfinite(self.lr)):
-            raise ValueError(f"lr must be positive and finite, got {self.lr}")
+        finite_at_least("lr", self.lr, 0.0, strict=True)
+        for name in ("final_lr_factor", "weight_decay"):
+            finite_at_least(name, getattr(self, name), 0.0)
         if self.schedule not in SCHEDULES:
             raise ValueError(f"schedule must be one of {SCHEDULES}, got {self.schedule!r}")
         for name in ("batch_size", "steps", "log_every", "keep_checkpoints"):
@@ -116,10 +112,6 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if int(self.seed) >= 2**63:
             raise ValueError(f"seed must be < 2**63, got {self.seed}")
-        if self.weight_decay < 0:
-            raise ValueError(f"weight_decay must be >= 0, got {self.weight_decay}")
-        if self.grad_clip is not None and self.grad_clip < 0:
-            raise ValueError(f"grad_clip must be >= 0 or None, got {self.grad_clip}")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -526,31 +518,31 @@ class _Progress:
             sys.stderr.write("\n")
 
 
-def _truncate_log(path: Path, after_step: int) -> None:
-    """Drop metric lines logged after ``after_step`` (written after the last checkpoint of a killed run)."""
-    if not path.exists():
-        return
-    keep = []
-    for line in path.read_text().splitlines():
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:  # a line cut by the kill
-            continue
-        if isinstance(rec, dict) and rec.get("step", 0) <= after_step:  # anything else is not a metric line
-            keep.append(line)
-    path.write_text("".join(l + "\n" for l in keep))
-
-
-def _last_loss(path: Path) -> float | None:
-    """The loss of the last metric line (a resumed run that had nothing left to train keeps its final loss)."""
-    for line in reversed(path.read_text().splitlines() if path.exists() else []):
+def _metric_lines(path: Path) -> list[tuple[str, dict]]:
+    """(line, record) of every metric line of ``path`` (none if absent): a line cut by a kill, or JSON that is
+    not an object, is no metric line."""
+    out = []
+    for line in path.read_text().splitlines() if path.exists() else []:
         try:
             rec = json.loads(line)
         except json.JSONDecodeError:
             continue
         if isinstance(rec, dict):
-            return rec.get("loss")
-    return None
+            out.append((line, rec))
+    return out
+
+
+def _truncate_log(path: Path, after_step: int) -> None:
+    """Drop metric lines logged after ``after_step`` (written after the last checkpoint of a killed run)."""
+    if path.exists():
+        keep = [line for line, rec in _metric_lines(path) if rec.get("step", 0) <= after_step]
+        path.write_text("".join(l + "\n" for l in keep))
+
+
+def _last_loss(path: Path) -> float | None:
+    """The loss of the last metric line (a resumed run that had nothing left to train keeps its final loss)."""
+    lines = _metric_lines(path)
+    return lines[-1][1].get("loss") if lines else None
 
 
 _STEP_CACHE: dict = {}  # the last compiled step, reused by a fit with identical model/optimiser (resume, tests)

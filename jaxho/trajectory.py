@@ -7,12 +7,10 @@ they return ``round(T / dt) + 1`` samples.
 
 from __future__ import annotations
 
-import math
-
 import jax.numpy as jnp
 
 from jaxho import quat
-from jaxho._checks import is_number
+from jaxho._checks import finite_at_least
 
 Array = jnp.ndarray
 
@@ -32,14 +30,7 @@ def minimum_jerk_at(y0: Array, y1: Array, T: Array, t: Array) -> Array:
 
 
 def _n_samples(T, dt) -> int:
-    for name, v in (("T", T), ("dt", dt)):
-        if not is_number(v):
-            raise ValueError(f"{name} must be a finite positive number of seconds, got {v!r}")
-    T, dt = float(T), float(dt)
-    if not (math.isfinite(T) and T > 0):
-        raise ValueError(f"T must be a finite positive duration, got {T}")
-    if not (math.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be a finite positive step, got {dt}")
+    T, dt = finite_at_least("T", T, 0.0, strict=True), finite_at_least("dt", dt, 0.0, strict=True)  # seconds
     return int(round(T / dt)) + 1
 
 

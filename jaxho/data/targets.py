@@ -40,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxho import dmp, quat, trajectory
-from jaxho._checks import check_field_types, check_finite, check_last, is_concrete, is_number, tuple_fields
+from jaxho._checks import check_field_types, check_finite, check_last, is_concrete, tuple_fields
 
 __all__ = [
     "RobotInit", "ROBOT_INIT", "TargetConfig", "Layout", "absolute_layout", "separate_layout",
@@ -71,10 +71,7 @@ class RobotInit:
 
     def __post_init__(self):
         tuple_fields(self)  # lists become tuples: the config stays hashable (a jit static argument)
-        check_field_types(self)
-        for name in ("abs_pos", "abs_quat"):
-            if not all(is_number(v) for v in np.ravel(np.asarray(getattr(self, name), object))):
-                raise ValueError(f"{name} must hold real numbers, got {getattr(self, name)!r}")
+        check_field_types(self)  # abs_pos, abs_quat too: tuples of real numbers
         if len(self.abs_pos) != 3 or not all(math.isfinite(v) for v in self.abs_pos):
             raise ValueError(f"abs_pos must be 3 finite numbers, got {self.abs_pos!r}")
         if not (math.isfinite(self.distance) and self.distance > 0):

@@ -19,13 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from jaxho._checks import is_number
-
-
-def _positive(name: str, v) -> float:
-    if not (is_number(v) and np.isfinite(v) and v > 0):
-        raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-    return float(v)
+from jaxho._checks import finite_at_least, is_number
 
 __all__ = ["SPEED_CLASSES", "sg_residual", "smoothed_speed", "jitter_by_speed", "event_stats", "gate_speed",
            "suggest_speed_gate"]
@@ -60,7 +54,8 @@ def smoothed_speed(clean: np.ndarray, rate_hz: float, average_s: float = 0.5) ->
     clean = np.asarray(clean, np.float64)
     if clean.ndim != 4 or clean.shape[-1] != 3 or clean.shape[1] < 2:
         raise ValueError(f"clean must have shape (n, T >= 2, k, 3), got {clean.shape}")
-    rate_hz, average_s = _positive("rate_hz", rate_hz), _positive("average_s", average_s)
+    rate_hz = finite_at_least("rate_hz", rate_hz, 0.0, strict=True)
+    average_s = finite_at_least("average_s", average_s, 0.0, strict=True)
     speed = np.linalg.norm(np.gradient(clean, 1.0 / rate_hz, axis=1), axis=-1)
     width = min(max(1, round(average_s * rate_hz)), clean.shape[1])
     kernel = np.ones(width)
@@ -133,7 +128,7 @@ def gate_speed(landmarks: np.ndarray, smoothing: float = 0.6, sensor_dt: float =
         raise ValueError(f"landmarks must have shape (T >= 2, 12), got {x.shape}")
     if not (is_number(smoothing) and 0 <= smoothing < 1):
         raise ValueError(f"smoothing must be in [0, 1), got {smoothing!r}")
-    _positive("sensor_dt", sensor_dt)
+    finite_at_least("sensor_dt", sensor_dt, 0.0, strict=True)
     hands = x[:, [3, 4, 5, 9, 10, 11]]
     valid = np.all(np.isfinite(x), axis=1)
     out = np.zeros(len(x))
@@ -158,7 +153,7 @@ def suggest_speed_gate(rest_landmarks: np.ndarray, smoothing: float = 0.6, senso
     samples or more), and never below 0.02 m/s (the handover paper's gate)."""
     if not (is_number(quantile) and 0 <= quantile <= 1):
         raise ValueError(f"quantile must be in [0, 1], got {quantile!r}")
-    _positive("margin", margin)
+    finite_at_least("margin", margin, 0.0, strict=True)
     valid = np.all(np.isfinite(np.asarray(rest_landmarks, np.float64)), axis=-1)
     speed = gate_speed(rest_landmarks, smoothing, sensor_dt)[1:][valid[1:]]
     if valid.sum() < 2:

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxho._checks import ensure_out_dir, is_number, seed_arg
+from jaxho._checks import ensure_out_dir, finite_at_least, seed_arg
 from jaxho.robots import Robot
 from jaxho.shipped import CHECKPOINTS
 
@@ -81,8 +81,7 @@ def run(mapping_path: str | Path = DEFAULT_MAPPING, seed: int = 11, seconds: flo
     from jaxho import robots
     from jaxho.mimic import demos, train
 
-    if not (is_number(seconds) and np.isfinite(seconds) and seconds >= 0.5):
-        raise ValueError(f"seconds must be a finite number >= 0.5, got {seconds!r}")
+    finite_at_least("seconds", seconds, 0.5)
     t_start = time.perf_counter()
     m = train.load_mapping(mapping_path)
     robot = robots.load("baxter")

@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxho import quat
-from jaxho._checks import is_number
+from jaxho._checks import finite_at_least, is_number
 from jaxho.mimic import human, motions, retarget, tracking
 from jaxho.robots import Robot
 
@@ -88,10 +88,8 @@ class CollectConfig:
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi:
                 raise ValueError(f"cfg.{name} must be (lo, hi) with 0 <= lo <= hi, got {(lo, hi)!r}")
-        for name in ("lfd_follow_tau", "lfd_copy_tau", "lfdr_tau"):
-            v = getattr(self, name)
-            if not (is_number(v) and np.isfinite(v) and v > 0):
-                raise ValueError(f"cfg.{name} must be a finite time constant > 0 (s), got {v!r}")
+        for name in ("lfd_follow_tau", "lfd_copy_tau", "lfdr_tau"):  # time constants (s)
+            finite_at_least(f"cfg.{name}", getattr(self, name), 0.0, strict=True)
         sf = self.stroke_fraction
         if not (len(sf) == len(METHODS) and all(is_number(v) and 0 <= v <= 1 for v in sf)):
             raise ValueError(f"cfg.stroke_fraction must be {len(METHODS)} shares in [0, 1] (lfd, lfdr, clean), "

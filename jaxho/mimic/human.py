@@ -150,8 +150,7 @@ def make_body(stature, base=None, base_yaw=0.0, dtype=None) -> Body:
 
     Raises ValueError naming the argument.
     """
-    s = np.asarray(stature, dtype=np.float64) if is_number(stature) else np.asarray(np.nan)
-    if s.shape != () or not np.isfinite(s) or not 1.0 <= float(s) <= 2.3:
+    if not (is_number(stature) and 1.0 <= float(stature) <= 2.3):  # NaN fails the comparison too
         raise ValueError(f"stature must be a finite scalar in [1.0, 2.3] m, got {stature!r}")
     if base is not None:
         b = np.asarray(base, np.float64)
@@ -160,7 +159,7 @@ def make_body(stature, base=None, base_yaw=0.0, dtype=None) -> Body:
     if not (is_number(base_yaw) and np.isfinite(base_yaw)):
         raise ValueError(f"base_yaw must be a finite number (rad), got {base_yaw!r}")
     dtype = dtype or jnp.result_type(float)
-    return scaled_body(jnp.asarray(float(s), dtype), base, base_yaw)
+    return scaled_body(jnp.asarray(float(stature), dtype), base, base_yaw)
 
 
 def rot_x(a: jax.Array) -> jax.Array:

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxho import quat
-from jaxho._checks import is_number
+from jaxho._checks import finite_at_least
 
 __all__ = ["position_error", "quat_distance", "quaternion_error", "angle", "task_metrics", "summary"]
 
@@ -82,9 +82,9 @@ def task_metrics(p: jax.Array, dt: float, v_start: float = 0.05, v_stop: float =
     p = np.asarray(p, np.float64)
     if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 3:
         raise ValueError(f"p must have shape (T >= 3, 3), got {p.shape}")
-    for name, val in (("dt", dt), ("v_start", v_start), ("v_stop", v_stop), ("min_duration", min_duration)):
-        if not (is_number(val) and np.isfinite(val) and (val > 0 or (name == "min_duration" and val == 0))):
-            raise ValueError(f"{name} must be a finite number > 0, got {val!r}")
+    for name, val in (("dt", dt), ("v_start", v_start), ("v_stop", v_stop)):
+        finite_at_least(name, val, 0.0, strict=True)
+    finite_at_least("min_duration", min_duration, 0.0)
     v = np.linalg.norm(np.gradient(p, dt, axis=0), axis=-1)
     k = max(1, int(round(min_duration / dt)))
 

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxho._checks import is_number
+from jaxho._checks import finite_at_least, is_number
 from jaxho.mimic import human
 
 __all__ = ["READY", "STROKES", "STROKE_NAMES", "spline", "stroke_sequence", "free_motion", "motion",
@@ -150,10 +150,9 @@ def single_stroke(name: str = "forehand_drive", start: float = 1.0, duration: fl
     """
     if name not in _STROKE_DEFS:
         raise ValueError(f"name must be one of {STROKE_NAMES}, got {name!r}")
-    for nm, v, low_ok in (("duration", duration, False), ("start", start, True), ("dt", dt, False),
-                          ("rest_after", rest_after, True)):
-        if not (is_number(v) and np.isfinite(v) and (v > 0 or (low_ok and v == 0))):
-            raise ValueError(f"{nm} must be a finite number {'>=' if low_ok else '>'} 0, got {v!r}")
+    for nm, v, strict in (("duration", duration, True), ("start", start, False), ("dt", dt, True),
+                          ("rest_after", rest_after, False)):
+        finite_at_least(nm, v, 0.0, strict=strict)
     if n_samples is not None and not is_number(n_samples, integer=True):
         raise ValueError(f"n_samples must be an int or None, got {n_samples!r}")
     kf = STROKES[STROKE_NAMES.index(name)]

@@ -61,7 +61,7 @@ import mujoco
 import numpy as np
 
 from jaxho import kinematics, quat
-from jaxho._checks import is_number
+from jaxho._checks import finite_at_least, is_number
 from jaxho.mimic.human import rot_x
 from jaxho.mimic.tracking import controller_offset
 from jaxho.robots import Robot
@@ -101,9 +101,7 @@ class RetargetConfig:
                 raise ValueError(f"{name} must be an int >= {low}, got {v!r}")
         for name in ("rot_weight", "lam_pose", "lam_elbow", "elbow_gain", "limit_gain", "max_null_step", "max_step",
                      "fallback_tol", "posture_gain"):
-            v = getattr(self, name)
-            if not (is_number(v) and np.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+            finite_at_least(name, getattr(self, name), 0.0)
 
 
 @flax.struct.dataclass

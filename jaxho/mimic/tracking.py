@@ -39,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxho import quat
-from jaxho._checks import is_number
+from jaxho._checks import finite_at_least
 from jaxho.mimic import human
 
 __all__ = [
@@ -83,11 +83,8 @@ class NoiseConfig:
     tau: float = flax.struct.field(pytree_node=False, default=1.5)
 
     def __post_init__(self):
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if not (is_number(v) and np.isfinite(v) and (v > 0 if f.name == "tau" else v >= 0)):
-                raise ValueError(f"{f.name} must be a finite number {'> 0' if f.name == 'tau' else '>= 0'}, "
-                                 f"got {v!r}")
+        for f in dataclasses.fields(self):  # magnitudes >= 0, the time constant tau > 0
+            finite_at_least(f.name, getattr(self, f.name), 0.0, strict=f.name == "tau")
 
     def scaled(self, k: float) -> "NoiseConfig":
         """All magnitudes times ``k`` (``tau`` unchanged); ``k = 0`` gives perfect tracking."""

@@ -41,7 +41,7 @@ import numpy as np
 import optax
 
 from jaxho import checkpoint
-from jaxho._checks import is_number
+from jaxho._checks import finite_at_least
 from jaxho.mimic import networks, retarget
 from jaxho.mimic.demos import Pairs
 from jaxho.robots import Robot
@@ -68,10 +68,7 @@ class TrainConfig:
             if not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"tcfg.{name} must be a positive int, got {v!r}")
         for name in ("lr", "lr_end", "clip"):
-            v = getattr(self, name)
-            if not (is_number(v) and np.isfinite(v) and (v > 0 or (name == "lr_end" and v == 0))):
-                raise ValueError(f"tcfg.{name} must be a finite number {'>=' if name == 'lr_end' else '>'} 0, "
-                                 f"got {v!r}")
+            finite_at_least(f"tcfg.{name}", getattr(self, name), 0.0, strict=name != "lr_end")
         return self
 
 
@@ -338,9 +335,10 @@ def load_mapping(path: str | os.PathLike) -> networks.Mapping:
         raise ValueError(f"path: {mfile} is not valid JSON ({e})") from None
     if not isinstance(meta, dict) or meta.get("format") != "jaxho-mimic-v1" or meta.get("arch") not in networks.ARCHS:
         raise ValueError(f"path: {mfile} is not a jaxho-mimic-v1 checkpoint")
-    if not isinstance(meta.get("cfgs"), dict) or set(meta["cfgs"]) != set(networks.ARCHS[meta["arch"]]):
-        raise ValueError(f"path: {mfile}: cfgs must hold one config for each of {sorted(networks.ARCHS[meta['arch']])} "
-                         f"(architecture {meta['arch']!r}), got {sorted(meta['cfgs']) if isinstance(meta.get('cfgs'), dict) else meta.get('cfgs')!r}")
+    want, got = networks.ARCHS[meta["arch"]], meta.get("cfgs")
+    if not isinstance(got, dict) or set(got) != set(want):
+        raise ValueError(f"path: {mfile}: cfgs must hold one config for each of {sorted(want)} (architecture "
+                         f"{meta['arch']!r}), got {sorted(got) if isinstance(got, dict) else got!r}")
     try:
         cfgs = tuple((n, networks.NetConfig(**c).validate()) for n, c in meta["cfgs"].items())
         abstract = {n: jax.eval_shape(lambda c=c: networks.init(jax.random.PRNGKey(0), c)) for n, c in cfgs}
@@ -356,9 +354,7 @@ def load_mapping(path: str | os.PathLike) -> networks.Mapping:
             nets = ocp.StandardCheckpointer().restore(path / "params", abstract)
         except Exception as e:  # orbax raises many types for a damaged folder
             raise ValueError(f"path: {path / 'params'}: cannot restore ({type(e).__name__}: {e})") from None
-        bad = [n for n, t in nets.items() if not all(np.all(np.isfinite(np.asarray(a))) for a in jax.tree.leaves(t))]
-        if bad:
-            raise ValueError(f"path: {path / 'params'}: NaN or inf parameters in {bad}")
+        checkpoint.check_params_finite(nets, f"path: {path / 'params'}")
     else:
         raise ValueError(f"path: {path} has mapping.json but neither {_MSGPACK} nor params/")
     # device arrays: restored numpy weights would be copied in on every jitted stream_step (+30 % per sample)
