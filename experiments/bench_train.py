@@ -43,6 +43,9 @@ def parse(argv=None):
     p.add_argument("--device-batch", type=at_least(1), nargs="+", default=[256], help="batch sizes (sequences per step)")
     p.add_argument("--rounds", type=at_least(1), default=7, help="timed rounds per variant (median reported)")
     p.add_argument("--warmup", type=at_least(0), default=1, help="untimed steps after compilation")
+    p.add_argument("--pipeline", type=at_least(1), default=1, metavar="K",
+                   help="steps per timed sample, run back to back with one synchronisation at the end (as a training "
+                        "loop that logs every K steps runs them); 1 (default): every step waits for its loss")
     p.add_argument("--threads", type=at_least(1), default=2, help="CPU threads for torch (and CPU affinity if < cores)")
     p.add_argument("--stream-samples", type=at_least(0), default=300, help="timed streaming calls")
     p.add_argument("--stream-transformer", type=int, default=0, metavar="N",
@@ -201,10 +204,14 @@ def jax_train_step(variant: str, batch: dict, unroll: int):
         jitted = step.jitted
     box = {"state": state}
 
-    def run():
+    def run(sync: bool = True):
         box["state"], m = jitted(box["state"], dev_batch)
+        if not sync:  # queued: the next call (or a later sync) waits for it
+            return m["loss"]
         jax.block_until_ready(m["loss"])
         return float(m["loss"])
+
+    run.sync = lambda loss: float(jax.block_until_ready(loss))
 
     knobs = _knobs(variant.split("_")[-1])
     t0 = time.perf_counter()
@@ -336,9 +343,9 @@ def torch_train_step(torch, variant: str, batch: dict, device: str):
     opt = torch.optim.Adam(net.parameters(), 1e-3, fused=device == "cuda")  # the fastest Adam torch has on a GPU
     b = {k: torch.from_numpy(np.asarray(v, np.float32)).to(device) for k, v in batch.items()}
     autocast = variant == "torch_bf16"
-    sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
+    device_sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
 
-    def run():
+    def run(sync: bool = True):
         opt.zero_grad(set_to_none=True)
         with torch.autocast(device_type=device, dtype=torch.bfloat16, enabled=autocast):
             pred, _ = net(b["x"])
@@ -347,8 +354,12 @@ def torch_train_step(torch, variant: str, batch: dict, device: str):
         loss = ((err * b["mask"] * b["gamma"]).sum(-1) / L.clamp(min=1)).mean()
         loss.backward()
         opt.step()
-        sync()
+        if not sync:
+            return loss.detach()
+        device_sync()
         return float(loss.detach())
+
+    run.sync = lambda loss: (device_sync(), float(loss))[1]
 
     t0 = time.perf_counter()
     run()
@@ -420,7 +431,7 @@ def main(argv=None) -> dict:
 
     result = {"benchmark": "bench_train", "machine": machine_info(torch), "config": {
         "T": T_STEPS, "d_in": D_IN, "n_out": N_OUT, "hidden": HIDDEN, "n_layers": N_LAYERS, "rounds": args.rounds,
-        "unroll": args.unroll, "threads": args.threads, "torch_device": torch_device if torch else None},
+        "unroll": args.unroll, "threads": args.threads, "pipeline": args.pipeline, "torch_device": torch_device if torch else None},
         "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "default"),
         "load_avg_start": load0, "train": {}, "stream": {}}
     for B in args.device_batch:
@@ -447,9 +458,14 @@ def main(argv=None) -> dict:
         for r in range(args.rounds):  # interleaved: every variant sees the same load
             for v, run in runs.items():
                 t, c = time.perf_counter(), time.process_time()
-                run()
-                res[v]["samples_s"].append(time.perf_counter() - t)
-                res[v]["cpu_samples_s"].append(time.process_time() - c)  # all threads of this process
+                if args.pipeline == 1:
+                    run()
+                else:
+                    for _ in range(args.pipeline - 1):
+                        run(sync=False)
+                    run.sync(run(sync=False))
+                res[v]["samples_s"].append((time.perf_counter() - t) / args.pipeline)  # per step
+                res[v]["cpu_samples_s"].append((time.process_time() - c) / args.pipeline)  # all threads of this process
             print(f"[B={B}] round {r + 1}/{args.rounds}: " + ", ".join(
                 f"{v} {res[v]['samples_s'][-1] * 1e3:.0f} ms" for v in runs), file=sys.stderr, flush=True)
         base = res.get("torch_f32")

@@ -63,3 +63,32 @@ def test_experiment_scripts_number_arguments():
                        (positive_float, "0"), (positive_float, "inf"), (positive_float, "x")):
         with pytest.raises(argparse.ArgumentTypeError):
             parse(bad)
+
+
+def test_profile_summary_reads_a_trace(tmp_path):
+    """experiments/profile_train_step.summarize: a jax.profiler trace read back per line, with the named work and
+    the idle time between events counted per step (the tool that found the host gap and the transposes)."""
+    import glob
+    import sys
+    from pathlib import Path
+
+    import jax
+    import jax.numpy as jnp
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    from profile_train_step import summarize
+
+    f = jax.jit(lambda x: jnp.tanh(x @ x).sum())
+    x = jnp.ones((64, 64))
+    f(x).block_until_ready()
+    jax.profiler.start_trace(str(tmp_path))
+    for _ in range(2):
+        f(x).block_until_ready()
+    jax.profiler.stop_trace()
+    (trace,) = glob.glob(str(tmp_path / "**" / "*.xplane.pb"), recursive=True)
+    out = summarize(trace, n_steps=2, top=5)
+    lines = [ln for plane in out.values() for ln in plane.values()]
+    assert lines and all(ln["ms_per_step"] > 0 and ln["idle_ms_per_step"] >= 0 for ln in lines)
+    assert all(len(ln["events"]) <= 5 and ln["events"][0]["ms_per_step"] >= ln["events"][-1]["ms_per_step"]
+               for ln in lines)
+    assert sum(e["calls_per_step"] for ln in lines for e in ln["events"]) >= 1

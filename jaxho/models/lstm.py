@@ -526,8 +526,17 @@ class LSTMNet(nn.Module):
         x = jnp.asarray(x, self.dtype)
         B = x.shape[0]
         act = _activation(self.activation)
-        u = act(self.embed(x))  # (B, T, H)
-        hs = jnp.swapaxes(u, 0, 1)  # (T, B, H) time-major for the scans
+        # The scans run time-major. Without dropout the whole net does: only the (B, T, n_in) input and the
+        # (T, B, n_out) output are transposed, not the (B, T, H) activations and their gradients (~7 % of a GPU
+        # train step at B 4096). With dropout the masks are drawn batch-major as they always were, so a seed
+        # still gives the same training run.
+        time_major = deterministic or self.dropout == 0
+        if time_major:
+            u = act(self.embed(jnp.swapaxes(x, 0, 1)))  # (T, B, H)
+            hs = u
+        else:
+            u = act(self.embed(x))  # (B, T, H)
+            hs = jnp.swapaxes(u, 0, 1)  # (T, B, H) time-major for the scans
         fused = _use_fused(self.fused, B, matmul_dtype=self.matmul_dtype, hidden=self.hidden)
         if not fused and _use_wavefront(self.wavefront, B) and self.layers:
             wxs, whs, bs = zip(*(layer.weights() for layer in self.layers))
@@ -537,11 +546,10 @@ class LSTMNet(nn.Module):
             zero = jnp.zeros((B, self.hidden), self.dtype)
             for layer in self.layers:
                 hs = layer(hs, zero, zero, fused)
-        y = jnp.swapaxes(hs, 0, 1)
-        if self.dropout > 0:
-            y = self.drop(y, deterministic=deterministic)
-        y = y + u  # residual: last LSTM output + first LSTM input
-        return self._head(y, deterministic)
+        if time_major:  # residual: last LSTM output + first LSTM input
+            return jnp.swapaxes(self._head(hs + u, deterministic), 0, 1)
+        y = self.drop(jnp.swapaxes(hs, 0, 1), deterministic=deterministic)
+        return self._head(y + u, deterministic)
 
     # ----- streaming -----
 
