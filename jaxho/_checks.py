@@ -23,10 +23,24 @@ def check_finite(name: str, x) -> None:
         raise ValueError(f"{name} contains NaN or inf")
 
 
+def as_real_array(name: str, x):
+    """``x`` as a JAX array of real numbers (lists, NumPy arrays, scalars and tracers accepted); ValueError naming
+    ``name`` for None, strings, ragged lists and non-real dtypes (they were TypeErrors from deep inside JAX)."""
+    if x is None:
+        raise ValueError(f"{name} is required, got None")
+    try:
+        a = jnp.asarray(x)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name} must be an array of real numbers ({err})") from None
+    if a.dtype.kind not in "biuf":
+        raise ValueError(f"{name} must be an array of real numbers, got dtype {a.dtype}")
+    return a
+
+
 def check_last(name: str, x, n: int, what: str = ""):
     """``x`` as an array (lists and NumPy arrays accepted) whose last axis has length ``n``; ``what`` describes
     that axis in the message."""
-    x = jnp.asarray(x)
+    x = as_real_array(name, x)
     if x.ndim == 0 or x.shape[-1] != n:
         raise ValueError(f"{name} must have shape (..., {n}){what}, got {x.shape}")
     return x

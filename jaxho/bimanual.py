@@ -48,6 +48,11 @@ def absolute_relative(pose_1: Array, pose_2: Array) -> tuple[Array, Array, Array
     """
     what = " (position, then quaternion w, x, y, z)"
     pose_1, pose_2 = check_last("pose_1", pose_1, 7, what), check_last("pose_2", pose_2, 7, what)
+    try:
+        jnp.broadcast_shapes(pose_1.shape[:-1], pose_2.shape[:-1])
+    except ValueError:
+        raise ValueError(f"pose_1 and pose_2: batch shapes {pose_1.shape[:-1]} and {pose_2.shape[:-1]} do not "
+                         "broadcast") from None
     y1, q1 = pose_1[..., :3], quat.normalize(pose_1[..., 3:])
     y2, q2 = pose_2[..., :3], quat.normalize(pose_2[..., 3:])
     rel_quat = quat.mul(quat.conj(q1), q2)

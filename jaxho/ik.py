@@ -48,7 +48,7 @@ import numpy as np
 from jax import lax
 
 from jaxho import bimanual, kinematics, quat
-from jaxho._checks import is_concrete
+from jaxho._checks import check_field_types, finite_at_least, is_concrete, is_number
 from jaxho.robots import Robot
 
 Array = jnp.ndarray
@@ -97,9 +97,10 @@ class IKConfig:
     kinematics: str = "chain"
 
     def __post_init__(self):
+        check_field_types(self)  # IKConfig(rot_weight="a") names the field instead of a TypeError
         for name in ("max_iters", "restarts", "stall_iters", "table_size", "compact_after"):
             v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or v < (1 if name in ("max_iters", "table_size") else 0):
+            if not is_number(v, integer=True) or v < (1 if name in ("max_iters", "table_size") else 0):
                 raise ValueError(f"IKConfig.{name} must be a non-negative int (max_iters, table_size ≥ 1), got {v!r}")
         if self.kinematics not in kinematics.METHODS:
             raise ValueError(f"IKConfig.kinematics must be one of {kinematics.METHODS}, got {self.kinematics!r}")
@@ -109,6 +110,9 @@ class IKConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"IKConfig.{name} must be a finite positive number, got {v!r}")
+        finite_at_least("IKConfig.lambda0", self.lambda0, 0.0)  # NaN rejected every step; < 0 undamps it
+        if self.mu_min > self.mu_max:
+            raise ValueError(f"IKConfig.mu_min ({self.mu_min!r}) must not exceed mu_max ({self.mu_max!r})")
 
 
 @flax.struct.dataclass
@@ -291,6 +295,26 @@ def _table(robot: Robot, arm: int, size: int, dtype):
     lo, h, cand = _index_np(robot.name, arm, size)
     return (jnp.asarray(qs, dtype), jnp.asarray(poses, dtype), jnp.asarray(lo, dtype), jnp.asarray(h, dtype),
             jnp.asarray(cand))
+
+
+def _table_frame(robot: Robot, q0: Array, targets: list[Array], arms: tuple[int, ...], lo: Array,
+                 hi: Array) -> list[Array]:
+    """Arm targets (each ``(m, 7)``) carried into the frame of the seed table, which was built with the non-arm
+    joints at q_home. A q0 whose other joints differ (a turned chest) moves each arm's base by a rigid motion M,
+    and the arm joints that reach target T there reach M ∘ T in the table: M = B ∘ A⁻¹, with A, B the arm's
+    end-effector pose at its home arm joints with q0's, resp. q_home's, other joints. M keeps pose distances, so
+    the seed distances keep their meaning. q0 ``(m, nq)``."""
+    dtype = q0.dtype
+    ix = jnp.array(robot.arm_qpos_flat)
+    home = jnp.asarray(robot.q_home, dtype)
+    a_pose = kinematics.ee_poses(robot, jnp.clip(q0, lo, hi).at[:, ix].set(home[ix]), method="chain")
+    b_pose = kinematics.ee_poses(robot, home, method="chain")
+    out = []
+    for arm, t in zip(arms, targets):
+        qm = quat.mul(b_pose[arm, 3:], quat.conj(a_pose[:, arm, 3:]))  # (m, 4)
+        tm = b_pose[arm, :3] - quat.rotate(qm, a_pose[:, arm, :3])
+        out.append(jnp.concatenate([tm + quat.rotate(qm, t[:, :3]), quat.mul(qm, t[:, 3:])], -1))
+    return out
 
 
 def _nearest_seeds(cfg: IKConfig, table, target: Array, n: int) -> tuple[Array, Array]:
@@ -480,7 +504,9 @@ def _compacted(cfg: IKConfig, run: Callable, inputs: tuple, m: int):
     if not 0 < cfg.compact_after < cfg.max_iters or n_keep >= m:
         return jax.vmap(lambda *a: run(*a, None, cfg.max_iters))(*inputs)[:2]
     q1, info1, s1 = jax.vmap(lambda *a: run(*a, None, cfg.compact_after))(*inputs)
-    sel = jnp.argsort(s1.done, stable=True)[:n_keep]  # unconverged lanes first
+    # unconverged lanes, lowest cost first: the ones nearest convergence get the remaining budget, so a batch's
+    # unreachable targets (which never converge) do not crowd out reachable ones that are slow
+    sel = jnp.argsort(jnp.where(s1.done, jnp.inf, s1.best_cost), stable=True)[:n_keep]
     take = lambda t: jax.tree_util.tree_map(lambda a: a[sel], t)  # noqa: E731
     q2, info2, _ = jax.vmap(lambda *a: run(*a[:-1], a[-1], cfg.max_iters))(*take(inputs), take(s1))
     put = lambda a, b: a.at[sel].set(b)  # noqa: E731
@@ -521,7 +547,12 @@ def _check(name: str, x, last: int) -> Array:
     if x is None:
         raise ValueError(f"{name}: required")
     if is_concrete(x):
-        x = np.asarray(x) if not isinstance(x, jax.Array) else x
+        try:
+            x = np.asarray(x) if not isinstance(x, jax.Array) else x
+        except (TypeError, ValueError) as err:  # ragged lists and the like
+            raise ValueError(f"{name}: not a numeric array ({err})") from None
+        if x.dtype.kind not in "biuf":
+            raise ValueError(f"{name}: expected real numbers, got dtype {x.dtype}")
     if x.ndim < 1 or x.shape[-1] != last:
         raise ValueError(f"{name}: expected shape (*batch, {last}), got {tuple(x.shape)}")
     if is_concrete(x) and not bool(np.all(np.isfinite(np.asarray(x)))):
@@ -633,7 +664,7 @@ def solve_bimanual(
     aq, rq = quat.normalize(aq), quat.normalize(rq)
     m = q0.shape[0]
     if cfg.restarts:
-        arm_targets = bimanual.per_arm(ap, aq, rp, rq)  # 2 x (m, 7)
+        arm_targets = _table_frame(robot, q0, list(bimanual.per_arm(ap, aq, rp, rq)), (0, 1), lo, hi)  # 2 x (m, 7)
         picked = [jax.vmap(lambda t, tab=_table(robot, a, cfg.table_size, dtype): _nearest_seeds(cfg, tab, t, cfg.restarts))(arm_targets[a])
                   for a in range(2)]
         seeds = jnp.concatenate([p[0] for p in picked], axis=-1)  # (m, S, 12)
@@ -707,7 +738,8 @@ def solve_arm(
     m = q0.shape[0]
     if cfg.restarts:
         tab = _table(robot, arm, cfg.table_size, dtype)
-        seeds, seed_dist = jax.vmap(lambda t: _nearest_seeds(cfg, tab, t, cfg.restarts))(jnp.concatenate([p, r], -1))
+        (target,) = _table_frame(robot, q0, [jnp.concatenate([p, r], -1)], (arm,), lo, hi)
+        seeds, seed_dist = jax.vmap(lambda t: _nearest_seeds(cfg, tab, t, cfg.restarts))(target)
         seed_dist = seed_dist[..., None]  # (m, S, 1)
     else:
         seeds = jnp.clip(q0, lo, hi)[:, None, jnp.array(idx)]

@@ -31,7 +31,7 @@ import numpy as np
 from jaxho._mjx import mjx
 
 from jaxho import quat
-from jaxho._checks import check_finite
+from jaxho._checks import as_real_array, check_finite
 from jaxho.robots import Robot
 
 Array = jnp.ndarray
@@ -43,7 +43,7 @@ _HINGE = 3  # mujoco.mjtJoint.mjJNT_HINGE
 def _batched(robot: Robot, fn, q: Array):
     """Apply ``fn`` (defined for ``(nq,)``) over the leading dims of ``q``, after checking ``q`` at the boundary:
     shape ``(*batch, nq)`` and, when concrete, finite."""
-    q = jnp.asarray(q)
+    q = as_real_array("q", q)
     if q.ndim == 0 or q.shape[-1] != robot.nq:
         raise ValueError(f"q: expected shape (..., {robot.nq}) for {robot.name}, got {q.shape}")
     check_finite("q", q)

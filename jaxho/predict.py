@@ -475,8 +475,8 @@ class HandoverPredictor:
     def predict_all(self, prefix) -> np.ndarray:
         """Predictions after every sample: prefix (n, 12) → (n, 3).
 
-        The prefix is padded at the end to a power-of-two length (both networks are causal, so padding never
-        changes the rows that are returned) to bound the number of compilations.
+        The prefix is padded at the end to a bucket length (:func:`_bucket`; both networks are causal, so padding
+        never changes the rows that are returned) to bound the number of compilations.
         """
         x = _check_prefix(prefix)
         n = len(x)
@@ -488,17 +488,29 @@ class HandoverPredictor:
         """prefix (n, 12), n ≥ 1, NaN allowed (dropouts) → predicted handover point (3,)."""
         return self.predict_all(prefix)[-1]
 
-    def stream(self) -> "PredictorStream":
-        """A fresh per-sample stepper (carried state) for the real-time loop."""
-        return PredictorStream(self)
+    def stream(self, max_len: int | None = None) -> "PredictorStream":
+        """A fresh per-sample stepper (carried state) for the real-time loop. ``max_len``: how many samples the
+        stream is expected to see; the transformer sizes its key/value cache for that many up front (default
+        :attr:`PredictorStream.CACHE_LEN`), see :class:`PredictorStream`. The LSTM ignores it."""
+        return PredictorStream(self, max_len)
 
 
 def _bucket(n: int) -> int:
-    return max(16, 1 << (int(n) - 1).bit_length())
+    """Padded length of an n-sample prefix: a power of two up to 512, then a multiple of 256 (the transformer's
+    attention costs n², so doubling 4,097 samples to 8,192 took 4× the time and memory of 4,096)."""
+    n = int(n)
+    return max(16, 1 << (n - 1).bit_length()) if n <= 512 else -(-n // 256) * 256
+
+
+def _as_float32(a) -> np.ndarray:
+    """float32 array; a finite float64 beyond float32's range becomes inf without a RuntimeWarning (it then counts
+    as a dropout, like any coordinate beyond ``MAX_COORD``)."""
+    with np.errstate(over="ignore"):
+        return np.asarray(a, np.float32)
 
 
 def _check_prefix(prefix) -> np.ndarray:
-    x = np.asarray(prefix, np.float32)
+    x = _as_float32(prefix)
     if x.ndim != 2 or x.shape[1] != INPUT_DIM or x.shape[0] < 1:
         raise ValueError(f"prefix must be (n, {INPUT_DIM}) with n >= 1, got {np.shape(prefix)}")
     return x
@@ -529,13 +541,20 @@ class PredictorStream:
     network state. LSTM: its carry, O(1) per sample; after each prediction the recurrent half of the next step
     is dispatched ahead (:meth:`jaxho.models.LSTMNet.prime`, asynchronous), so the next ``update`` runs only the
     input path. Transformer: a key/value attention cache (:func:`jaxho.models.transformer.stream_step`), one
-    sample per call with fixed shapes; a stream longer than the cache (``CACHE_LEN`` samples, then doubling)
-    replays its feature rows into a longer one. ``update`` after samples s_0..s_t equals ``predictor(s_0..s_t)``.
+    sample per call with fixed shapes; a stream longer than the cache (``max_len`` or ``CACHE_LEN`` samples, then
+    doubling) moves into a longer one that keeps its keys and values (:func:`jaxho.models.transformer.grow_cache`).
+    The first stream of a process to reach a new cache length compiles the step for it (seconds on a CPU), so a
+    loop that streams for longer than ``CACHE_LEN`` samples should pass ``max_len``; a step costs more the longer
+    the cache. ``update`` after samples s_0..s_t equals ``predictor(s_0..s_t)``.
     """
 
     CACHE_LEN = 256  # first transformer cache length (samples; 17 s at 15 Hz)
 
-    def __init__(self, predictor: HandoverPredictor):
+    def __init__(self, predictor: HandoverPredictor, max_len: int | None = None):
+        if max_len is not None and (isinstance(max_len, bool) or not isinstance(max_len, (int, np.integer))
+                                    or max_len < 1):
+            raise ValueError(f"max_len must be a positive integer or None, got {max_len!r}")
+        self._first_len = self.CACHE_LEN if max_len is None else max(int(max_len), 1)
         self._p = predictor
         self._module = predictor._module()
         self._lag = predictor.features.vel_lag
@@ -547,7 +566,6 @@ class PredictorStream:
         self._hist: list[np.ndarray] = []  # last max_lag + 1 filled samples
         self._first: np.ndarray | None = None
         self._t = 0
-        self._feats: list[np.ndarray] = []
         self._cache, self._cache_len = None, 0
         if predictor.kind == "lstm":
             carry = jax.vmap(lambda _: self._module.init_carry(1))(jnp.arange(predictor.n_members))
@@ -556,7 +574,7 @@ class PredictorStream:
             self._carry = None
 
     def update(self, sample) -> np.ndarray:
-        s = np.asarray(sample, np.float32).reshape(-1)
+        s = _as_float32(sample).reshape(-1)
         if s.shape != (INPUT_DIM,):
             raise ValueError(f"sample must be ({INPUT_DIM},), got {np.shape(sample)}")
         kp = s.reshape(4, 3)
@@ -584,14 +602,14 @@ class PredictorStream:
         if self._carry is not None:
             self._carry, res = _lstm_step(self._module, self._p.params, self._carry, feat)
         else:
-            self._feats.append(feat)
-            if len(self._feats) > self._cache_len:  # a longer cache, refilled with the rows so far
-                self._cache_len = max(self.CACHE_LEN, 2 * self._cache_len)
-                one = _transformer.init_cache(self._module, fc.n_features, 1, self._cache_len)
-                k = self._p.n_members
-                self._cache = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (k,) + a.shape), one)
-                for f in self._feats[:-1]:
-                    self._cache, _ = _tf_step(self._module, self._p.params, self._cache, f)
+            if self._t > self._cache_len:  # full (or none yet): a longer cache that keeps the keys and values so far
+                self._cache_len = 2 * self._cache_len if self._cache_len else self._first_len
+                if self._cache is None:
+                    one = _transformer.init_cache(self._module, fc.n_features, 1, self._cache_len)
+                    k = self._p.n_members
+                    self._cache = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (k,) + a.shape), one)
+                else:
+                    self._cache = _grow_cache(self._cache, self._cache_len)
             self._cache, res = _tf_step(self._module, self._p.params, self._cache, feat)
         out = np.asarray(_decode_mean(fc, self._p.correction, jnp.asarray(x[RIGHT_HAND]), res,
                                       jnp.asarray(self._first[RIGHT_HAND]), self._t - 1), np.float64)
@@ -626,6 +644,11 @@ def _lstm_step(module, params, carry, feat):
 @partial(jax.jit, static_argnums=(0,))
 def _lstm_prime(module, params, carry):
     return jax.vmap(lambda p, c: module.apply(p, c, method=type(module).prime))(params, carry)
+
+
+@partial(jax.jit, static_argnums=(1,))
+def _grow_cache(cache, max_len):
+    return _transformer.grow_cache(cache, max_len)
 
 
 @partial(jax.jit, static_argnums=(0,))

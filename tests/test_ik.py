@@ -262,3 +262,61 @@ def test_other_validation():
 def test_bad_config_raises_naming_the_field(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
         ik.IKConfig(**bad)
+
+
+def test_turned_chest_seeds_from_the_table_frame():
+    """A q0 whose non-arm joint (the Nextage's chest yaw) is turned: the seed table (built with the chest straight)
+    is searched in its own frame, so reachable targets at that chest angle are solved as at chest 0 (before: 66 %
+    success at 1.5 rad on 32 targets, the restarts forced onto seeds ranked in the wrong frame)."""
+    rng = np.random.default_rng(8)
+    q_true = kinematics.random_configs(NEXTAGE, rng, 8)
+    q_true[:, 0] = 1.5  # chest yaw (limit ±2.84 rad); the IK keeps q0's chest
+    p = kinematics.mujoco_ee_poses(NEXTAGE, q_true)
+    targets = [np.asarray(t, np.float64) for t in ABS_REL(p[:, 0], p[:, 1])]
+    q0 = np.tile(NEXTAGE.q_home, (8, 1))
+    q0[:, 0] = 1.5
+    q, info = SOLVE(q0, *targets)
+    pos, rot = abs_rel_errors(np.asarray(q), targets)
+    assert np.all((pos.max(-1) < POS_OK) & (rot.max(-1) < ROT_OK)), (pos, rot)
+    np.testing.assert_array_equal(np.asarray(q)[:, 0], 1.5)
+
+
+def test_compaction_gives_slots_to_lanes_that_can_converge(batch):
+    """Unreachable lanes (never converging) ahead of a slow reachable one in a batched solve: the reachable lane
+    still gets the remaining budget and converges as it does alone (before: the slots went to the first
+    unconverged lanes by index, and it stopped after ``compact_after`` iterations, 8 mm off)."""
+    cfg = ik.IKConfig()
+    qn, inn = jax.jit(lambda *a: ik.solve_bimanual(NEXTAGE, *a, cfg=ik.IKConfig(compact_after=0)))(
+        batch["q0"], *batch["targets"])
+    it_n, conv_n = np.asarray(inn.iterations), np.asarray(inn.converged)
+    slow = int(np.argmax(np.where(conv_n[:N_REACH + N_START], it_n[:N_REACH + N_START], -1)))
+    assert it_n[slow] > cfg.compact_after and conv_n[slow]
+    far = slice(N_REACH + N_START, N_REACH + N_START + 7)
+    lanes = np.r_[np.arange(far.start, far.stop), slow]  # 7 unreachable, then the slow one; 2 slots of 8
+    q, info = SOLVE(batch["q0"][lanes], *[t[lanes] for t in batch["targets"]])
+    assert bool(np.asarray(info.converged)[-1]) and int(np.asarray(info.iterations)[-1]) > cfg.compact_after
+    pos, rot = abs_rel_errors(np.asarray(q)[-1:], [t[slow:slow + 1] for t in batch["targets"]])
+    assert pos.max() < POS_OK and rot.max() < ROT_OK
+
+
+def test_non_numeric_input_names_argument():
+    """Strings, None, ragged lists and unhashable robot names at the boundary: ValueError naming the argument
+    (they were TypeErrors from inside NumPy or JAX)."""
+    with pytest.raises(ValueError, match="abs_pos"):
+        ik.solve_bimanual(NEXTAGE, NEXTAGE.q_home, ["a", "b", "c"], *list(GOOD.values())[2:])
+    with pytest.raises(ValueError, match="rel_pos"):
+        ik.solve_bimanual(NEXTAGE, NEXTAGE.q_home, np.zeros(3), GOOD["abs_quat"], [[0.0], [1.0, 2.0]], GOOD["rel_quat"])
+    for q in (None, "abc"):
+        with pytest.raises(ValueError, match="q"):
+            kinematics.ee_poses(NEXTAGE, q)
+    with pytest.raises(ValueError, match="pose_1 and pose_2"):
+        bimanual.absolute_relative(np.zeros((2, 7)), np.zeros((3, 7)))
+    with pytest.raises(ValueError, match="name"):
+        robots.load(["nextage"])
+
+
+@pytest.mark.parametrize("bad", [dict(lambda0=float("nan")), dict(lambda0=-5.0), dict(rot_weight="a"),
+                                 dict(max_iters=True), dict(mu_min=10.0, mu_max=1.0)])
+def test_bad_damping_config_names_the_field(bad):
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        ik.IKConfig(**bad)

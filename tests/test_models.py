@@ -119,6 +119,24 @@ def test_transformer_streaming_equals_full_sequence(tf, x):
         transformer.init_cache(model, D_IN, B, max_len=0)
 
 
+def test_transformer_cache_grows_without_replay(tf, x):
+    """grow_cache: a stream moved from a 3-sample cache into a (T + 3)-sample one mid-sequence gives the rows
+    of one causal pass (keys and values copied, not recomputed); a cache cannot shrink."""
+    model, params, apply = tf
+    y_full = np.asarray(apply(params, x))
+    step = jax.jit(lambda p, c, x_t: transformer.stream_step(model, p, c, x_t))
+    cache = transformer.init_cache(model, D_IN, B, max_len=3)
+    ys = []
+    for t in range(T):
+        if t == 3:
+            cache = transformer.grow_cache(cache, T + 3)
+        cache, y_t = step(params, cache, x[:, t])
+        ys.append(np.asarray(y_t))
+    np.testing.assert_allclose(np.stack(ys, 1), y_full, atol=1e-5, rtol=1e-5)
+    with pytest.raises(ValueError, match="max_len"):
+        transformer.grow_cache(cache, 2)
+
+
 @pytest.mark.parametrize("which", ["lstm", "tf"])
 def test_causal_prefix_predictions(which, lstm, tf, x):
     params, apply = (lstm[1], lstm[2]) if which == "lstm" else (tf[1], tf[2])

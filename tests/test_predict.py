@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import warnings
 from pathlib import Path
 
 import jax
@@ -159,6 +160,23 @@ def test_far_coordinates_are_dropouts(tiny):
     np.testing.assert_allclose(y[:9], tiny.predict_all(x)[:9], atol=1e-6)
     s = tiny.stream()
     np.testing.assert_allclose(np.stack([s.update(v) for v in far]), y, atol=2e-5)
+    # beyond float32's range (a float64 prefix): the same dropout, and no overflow RuntimeWarning on the way
+    huge = np.asarray(x, np.float64)
+    huge[9, 9] = 1e300
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        np.testing.assert_allclose(tiny.predict_all(huge), y, atol=1e-6)
+        s = tiny.stream()
+        np.testing.assert_allclose(np.stack([s.update(v) for v in huge]), y, atol=2e-5)
+
+
+def test_bucket_lengths():
+    """Prefixes are padded to a power of two up to 512 samples, then to a multiple of 256 (the transformer's cost
+    grows as n²: 4,097 samples padded to 8,192 took 4× the time and memory of 4,096)."""
+    for n in (1, 15, 16, 17, 300, 512, 513, 4096, 4097, 10_000):
+        b = P._bucket(n)
+        assert b >= n and b - n < max(n, 256) and (b & (b - 1) == 0 if n <= 512 else b % 256 == 0)
+    assert P._bucket(4097) == 4352
 
 
 def test_fill_dropouts_extrapolates_then_holds():
@@ -211,13 +229,25 @@ def test_stream_equals_batch(tiny):
 
 
 def test_stream_outgrows_its_transformer_cache(tiny, monkeypatch):
-    """A stream longer than the key/value cache moves to a longer one (refilled from its rows): no change."""
+    """A stream longer than the key/value cache moves to a longer one that keeps its keys and values: no change,
+    and one network step per sample (it used to replay every earlier sample: seconds at a growth)."""
     monkeypatch.setattr(P.PredictorStream, "CACHE_LEN", 4)
+    calls = []
+    step = P._tf_step
+    monkeypatch.setattr(P, "_tf_step", lambda *a: calls.append(1) or step(*a))
     x = motion(21, seed=4)
     s = tiny.stream()
     ys = np.stack([s.update(v) for v in x])
     if tiny.kind == "transformer":
         assert s._cache_len == 32  # 4 → 8 → 16 → 32
+        assert len(calls) == len(x)
+    s = tiny.stream(max_len=len(x))  # sized up front: never grows
+    np.testing.assert_allclose(np.stack([s.update(v) for v in x]), ys, atol=2e-5)
+    if tiny.kind == "transformer":
+        assert s._cache_len == len(x)
+    for bad in (0, -3, 2.5, True, "8"):
+        with pytest.raises(ValueError, match="max_len"):
+            tiny.stream(max_len=bad)
     np.testing.assert_allclose(ys, tiny.predict_all(x), atol=2e-5)
 
 

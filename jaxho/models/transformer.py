@@ -21,7 +21,7 @@ import numpy as np
 
 from jaxho.models.lstm import _activation
 
-__all__ = ["TransformerNet", "sinusoidal_encoding", "init_cache", "stream_step"]
+__all__ = ["TransformerNet", "sinusoidal_encoding", "init_cache", "grow_cache", "stream_step"]
 
 
 def sinusoidal_encoding(T: int, d: int) -> np.ndarray:
@@ -152,6 +152,26 @@ def init_cache(model: TransformerNet, n_in: int, batch_size: int, max_len: int) 
         return jnp.asarray(table, leaf.dtype) if path[-1].key == "pe" else jnp.zeros(leaf.shape, leaf.dtype)
 
     return jax.tree_util.tree_map_with_path(fill, shapes)
+
+
+def grow_cache(cache: dict, max_len: int) -> dict:
+    """The same streams in a cache of ``max_len`` samples: the cached keys and values copied into the first slots
+    (the rest zero, masked as in a fresh cache), the positional table recomputed, the positions kept. Same results
+    as replaying every sample into an empty cache of that length, without the replay. Works on caches with any
+    leading axes (e.g. one per ensemble member); ``max_len`` must not be below the current length."""
+    def grow(path, leaf):
+        name = path[-1].key
+        if name in ("cached_key", "cached_value"):  # (..., L, heads, d_head)
+            extra = int(max_len) - leaf.shape[-3]
+            if extra < 0:
+                raise ValueError(f"max_len {max_len} is below the cache's length {leaf.shape[-3]}")
+            return jnp.pad(leaf, [(0, 0)] * (leaf.ndim - 3) + [(0, extra), (0, 0), (0, 0)])
+        if name == "pe":  # (..., L, d_model)
+            table = jnp.asarray(sinusoidal_encoding(int(max_len), leaf.shape[-1]), leaf.dtype)
+            return jnp.broadcast_to(table, leaf.shape[:-2] + table.shape)
+        return leaf
+
+    return jax.tree_util.tree_map_with_path(grow, cache)
 
 
 def stream_step(model: TransformerNet, params: dict, cache: dict, x_t: jax.Array) -> tuple[dict, jax.Array]:

@@ -110,7 +110,7 @@ def xml_path(name: str) -> str:
 
 
 def _check_name(name: str) -> None:
-    if name not in _SPECS:
+    if not isinstance(name, str) or name not in _SPECS:
         raise ValueError(f"name: unknown robot {name!r}; expected one of {NAMES}")
 
 
