@@ -70,7 +70,17 @@ def log_canonical(q: Quat) -> Vec:
     """``quat.log(quat.canonical(q))``: log of the representative with w ≥ 0."""
     w, x, y, z = q
     s = jnp.where(w < 0, -1.0, 1.0)
-    w, x, y, z = w * s, x * s, y * s, z * s
+    return log((w * s, x * s, y * s, z * s))
+
+
+def sign_w(q: Quat):
+    """±1: the sign of q's w (1 at w = 0), so that ``sign_w(q) · q`` is :func:`quat.canonical`'s representative."""
+    return jnp.where(q[0] < 0, -1.0, 1.0)
+
+
+def log(q: Quat) -> Vec:
+    """``quat.log(q)`` on S³ (no sign flip): u φ with φ ∈ [0, π]."""
+    w, x, y, z = q
     vn, tiny = _safe_norm(x, y, z)
     phi = jnp.arctan2(vn, w)
     near_id = tiny & (w > 0)

@@ -218,7 +218,13 @@ class PositionState:
 
 @struct.dataclass
 class QuaternionState:
-    """Integration state: q (4,) orientation, eta (3,) scaled angular velocity τω, o (4,) filtered goal, x ()."""
+    """Integration state: q (4,) orientation, eta (3,) scaled angular velocity τω, o (4,) filtered goal, x ().
+
+    o is a point of S³, not only a rotation: the spring term is 2 log(o ∗ q̄) without the shortest-path flip, so
+    after a switch (Eq. 9) the filtered goal may lie up to a full turn from q (a switch to a slower DMP scales the
+    lag by r²) and ω̇ stays continuous. The integrators keep o's sign continuous; states from
+    :func:`init_quaternion`, the steps and the switches are consistent (a hand-made state with o = −q would mean
+    a full turn to go)."""
 
     q: Array
     eta: Array
@@ -244,9 +250,13 @@ def _check_shape(name: str, x, tail: tuple[int, ...]) -> None:
         raise ValueError(f"{name} must have shape (..., {', '.join(map(str, tail))}), got {shape}")
 
 
-def _check_dt(dt) -> None:
+def _check_dt(dt):
+    """``dt`` checked (a finite real scalar > 0, seconds) and, when concrete, as a Python float: a weakly typed
+    step, so a NumPy or JAX float64 ``dt`` under x64 keeps float32 DMPs float32 (it made float32 scans fail with
+    a carry-type error). A traced ``dt`` is returned as it is."""
     if _concrete(dt):
-        finite_at_least("dt", dt, 0.0, strict=True)  # a real scalar (not a bool or string), seconds
+        return finite_at_least("dt", dt, 0.0, strict=True)
+    return dt
 
 
 def _check_unit(name: str, q) -> None:
@@ -305,6 +315,10 @@ def _check_schedule(cfg: DMPConfig, schedule: "Schedule", dt, parts, quaternion:
         st = np.asarray(steps)
         if st.ndim != 1 or st.dtype.kind not in "iu" or np.any(st < 1) or np.any(np.diff(st) < 0):
             raise ValueError(f"schedule.steps must be ascending integers >= 1 (S,), got {steps!r}")
+        n_sets = jnp.shape(checked[0].tau)[:1]
+        if n_sets != st.shape:
+            raise ValueError(f"schedule.steps must hold one step per parameter set ({n_sets[0] if n_sets else 0} "
+                             f"in schedule.params), got {st.shape[0]}")
     if len(checked) == 1:
         return schedule.replace(params=checked[0])
     return schedule.replace(params=schedule.params.replace(pos=checked[0], rot=checked[1]))
@@ -456,20 +470,22 @@ def _quat_step(cfg: DMPConfig, h, tau, g, eo):
     def sub(c, *f):
         q0, eta0, o0 = c
         f = [qs.unpack(fi) for fi in f]
-        lg = M(qs.log_canonical(qs.mul(o0, gbar)))
-        o_at = {ci: M(qs.mul(qs.exp(qs.scale(_goal_decay(eo, ci), lg)), g)) for ci in tb.goal_times}
+        og = qs.mul(o0, gbar)
+        sg = qs.scale(qs.sign_w(og), g)  # the goal's sign nearest o: the filtered goal stays continuous on S³
+        lg = M(qs.log_canonical(og))
+        o_at = {ci: M(qs.mul(qs.exp(qs.scale(_goal_decay(eo, ci), lg)), sg)) for ci in tb.goal_times}
         q0bar = qs.conj(q0)
 
         def deriv(theta, eta, o, f):
             # error of q = exp(θ/2) q0: o q̄ = (o q̄0) exp(−θ/2)
             oq = M(qs.mul(M(qs.mul(o, q0bar)), M(qs.exp(qs.scale(-0.5, theta)))))
-            err = qs.scale(2.0, qs.log_canonical(oq))
+            err = qs.scale(2.0, qs.log(oq))  # lifted: o carries its sign (see QuaternionState)
             om = qs.scale(1.0 / tau, eta)
             cr = qs.cross(theta, om)
             dth = tuple(w - 0.5 * a + (1.0 / 12.0) * b for w, a, b in zip(om, cr, qs.cross(theta, cr)))
             return M(dth), M(accel(err, eta, f))
 
-        err0 = qs.scale(2.0, qs.log_canonical(qs.mul(o0, q0bar)))
+        err0 = qs.scale(2.0, qs.log(qs.mul(o0, q0bar)))
         ks = [(M(qs.scale(1.0 / tau, eta0)), M(accel(err0, eta0, f[0])))]  # first stage: θ = 0, q = q0
         for i, a in enumerate(tb.a, start=1):
             dth, de = ks[-1]
@@ -486,7 +502,7 @@ def _quat_step(cfg: DMPConfig, h, tau, g, eo):
 def _quat_switch(cfg: DMPConfig, c, r, f_p, f_n):
     q, eta, o = c
     f_p, f_n = qs.unpack(f_p), qs.unpack(f_n)
-    lo = qs.log_canonical(qs.mul(o, qs.conj(q)))
+    lo = qs.log(qs.mul(o, qs.conj(q)))  # lifted, as the integrators' error term
     k = (1.0 - r) * r * cfg.D / (2.0 * cfg.K)
     v = tuple(k * e + r * r * (l + 0.5 * a) - 0.5 * b for e, l, a, b in zip(eta, lo, f_p, f_n))
     return q, qs.scale(r, eta), qs.mul(qs.exp(v), q)
@@ -507,9 +523,12 @@ def _dexpinv(theta: Array, omega: Array) -> Array:
 
 
 def _quat_goal_filter(o: Array, g: Array, decays) -> tuple:
-    """Closed form of τ ω_o = H 2 log(g ∗ ō): o(t+s) = exp(e^{−Hs/τ} log(o ∗ ḡ)) ∗ g, for several decays."""
-    lg = quat.log(quat.canonical(quat.mul(o, quat.conj(g))))
-    return tuple(quat.mul(quat.exp(d * lg), g) for d in decays)
+    """Closed form of τ ω_o = H 2 log(g ∗ ō): o(t+s) = exp(e^{−Hs/τ} log(o ∗ ḡ)) ∗ g, for several decays; g
+    taken with the sign nearest o, so o moves continuously on S³ (its sign is part of the state)."""
+    og = quat.mul(o, quat.conj(g))
+    sg = jnp.where(og[..., :1] < 0, -g, g)
+    lg = quat.log(quat.canonical(og))
+    return tuple(quat.mul(quat.exp(d * lg), sg) for d in decays)
 
 
 def _quat_substep(cfg: DMPConfig, p: QuaternionDMP, s: QuaternionState, h, stages=None) -> QuaternionState:
@@ -528,11 +547,11 @@ def _quat_substep(cfg: DMPConfig, p: QuaternionDMP, s: QuaternionState, h, stage
 
     def deriv(theta, eta, o, f):
         q = quat.mul(quat.from_rotvec(theta), q0)
-        err = 2.0 * quat.log(quat.canonical(quat.mul(o, quat.conj(q))))
+        err = 2.0 * quat.log(quat.mul(o, quat.conj(q)))  # lifted (QuaternionState)
         return _dexpinv(theta, eta / tau), (K * err - D * eta + K * f) / tau
 
     th0 = jnp.zeros_like(s.eta)
-    err0 = 2.0 * quat.log(quat.canonical(quat.mul(o0, quat.conj(q0))))  # first stage: θ = 0, q = q0
+    err0 = 2.0 * quat.log(quat.mul(o0, quat.conj(q0)))  # first stage: θ = 0, q = q0
     ks = [(s.eta / tau, (K * err0 - D * s.eta + K * f[0]) / tau)]
     for i, a in enumerate(tb.a, start=1):
         dth, de = ks[-1]
@@ -555,6 +574,12 @@ def _integrate(substep, cfg, p, state, dt):
 
 
 def _check_state(name: str, state, n: int) -> None:
+    kind = QuaternionState if n == 4 else PositionState
+    if not isinstance(state, kind):
+        raise ValueError(f"{name} must be a {kind.__name__} (from init_{'quaternion' if n == 4 else 'position'} "
+                         f"or a step), got {type(state).__name__}")
+    if jnp.ndim(state.x) != 0:
+        raise ValueError(f"{name}.x must be the scalar phase of one DMP, got shape {jnp.shape(state.x)}")
     for f in ("q", "eta", "o") if n == 4 else ("y", "z", "o"):
         _check_shape(f"{name}.{f}", getattr(state, f), (3 if f == "eta" else n,))
         _check_finite(f"{name}.{f}", getattr(state, f))
@@ -563,7 +588,7 @@ def _check_state(name: str, state, n: int) -> None:
 
 def step_position(cfg: DMPConfig, p: PositionDMP, state: PositionState, dt) -> PositionState:
     """Advance a position DMP by ``dt`` seconds (``ceil(dt / cfg.max_dt)`` sub-steps of ``cfg.integrator``)."""
-    _check_dt(dt)
+    dt = _check_dt(dt)
     p = _check_params(cfg, p, "p", quaternion=False)
     _check_single(p, "p")
     _check_stiffness(cfg, p.tau, dt, "p.tau")
@@ -573,7 +598,7 @@ def step_position(cfg: DMPConfig, p: PositionDMP, state: PositionState, dt) -> P
 
 def step_quaternion(cfg: DMPConfig, p: QuaternionDMP, state: QuaternionState, dt) -> QuaternionState:
     """Advance a quaternion DMP by ``dt`` seconds (RKMK sub-steps of ``cfg.integrator``); q stays unit-norm."""
-    _check_dt(dt)
+    dt = _check_dt(dt)
     p = _check_params(cfg, p, "p", quaternion=True)
     _check_single(p, "p")
     _check_stiffness(cfg, p.tau, dt, "p.tau")
@@ -593,7 +618,7 @@ def position_derivatives(cfg: DMPConfig, p: PositionDMP, s: PositionState) -> tu
 def quaternion_derivatives(cfg: DMPConfig, p: QuaternionDMP, s: QuaternionState) -> tuple[Array, Array]:
     """(ω, ω̇) of the quaternion DMP at state ``s``: each (3,)."""
     f = forcing(cfg, p.weights, s.x)
-    err = 2.0 * quat.log(quat.canonical(quat.mul(s.o, quat.conj(s.q))))
+    err = 2.0 * quat.log(quat.mul(s.o, quat.conj(s.q)))  # lifted (QuaternionState)
     return s.eta / p.tau, (cfg.K * err - cfg.D * s.eta + cfg.K * f) / p.tau**2
 
 
@@ -619,7 +644,12 @@ def switch_position(cfg: DMPConfig, p_old: PositionDMP, p_new: PositionDMP, stat
 
 def switch_quaternion(cfg: DMPConfig, p_old: QuaternionDMP, p_new: QuaternionDMP, state: QuaternionState) -> QuaternionState:
     """Eqs. 8-9: q_n = q_p, η_n = r η_p,
-    o_n = exp((1 − r) r D η_p / (2K) + r² (log(o_p ∗ q̄_p) + f_p/2) − f_n/2) ∗ q_n, r = τ_n/τ_p."""
+    o_n = exp(v) ∗ q_n, v = (1 − r) r D η_p / (2K) + r² (log(o_p ∗ q̄_p) + f_p/2) − f_n/2, r = τ_n/τ_p.
+
+    q, ω and ω̇ stay continuous while |v| < π: o_n may lie up to a full turn of the spring from q (the filtered
+    goal is a point of S³, :class:`QuaternionState`), which covers a switch to a DMP up to ~3× slower even when
+    the filtered goal lags 90° behind. Beyond (|v| ≥ π, a lag the slower DMP would have to wind up by more than
+    a turn) no quaternion holds it and ω̇ jumps; the motion still converges to the new goal."""
     p_old = _check_params(cfg, p_old, "p_old", quaternion=True)
     p_new = _check_params(cfg, p_new, "p_new", quaternion=True)
     _check_single(p_old, "p_old")
@@ -709,7 +739,7 @@ def _rollout_parts(cfg: DMPConfig, parts: list, x0, dt, n_steps: int, schedule) 
         raise ValueError(f"n_steps must be an integer, got {n_steps!r}") from None
     if n_steps < 0:
         raise ValueError(f"n_steps must be >= 0, got {n_steps}")
-    _check_dt(dt)
+    dt = _check_dt(dt)
     for pt in parts:
         _check_stiffness(cfg, pt.p.tau, dt, "p.tau")
     dims = np.cumsum([0] + [int(pt.p.weights.shape[-1]) for pt in parts])
@@ -797,6 +827,9 @@ def rollout_cartesian(cfg: DMPConfig, p: CartesianDMP, dt, n_steps: int, schedul
                   rot=_check_params(cfg, p.rot, "p.rot", quaternion=True))
     _check_single(p.pos, "p.pos")
     _check_single(p.rot, "p.rot")
+    if _concrete(p.pos.tau) and _concrete(p.rot.tau) and not np.allclose(np.asarray(p.pos.tau),
+                                                                          np.asarray(p.rot.tau), rtol=1e-6):
+        raise ValueError(f"p.rot.tau must equal p.pos.tau (one shared phase), got {p.rot.tau} and {p.pos.tau}")
     if schedule is not None:
         schedule = _check_schedule(cfg, schedule, dt, lambda sp: (sp.pos, sp.rot), (False, True))
     parts = [_pos_part(p.pos, init_position(cfg, p.pos), lambda sp: sp.pos),
@@ -899,7 +932,7 @@ def fit_position(cfg: DMPConfig, y: Array, dt) -> PositionDMP:
     Vmappable over demonstrations.
     """
     _check_demo("y", y, 3)
-    _check_dt(dt)
+    dt = _check_dt(dt)
     y = jnp.asarray(y)
     if not jnp.issubdtype(y.dtype, jnp.floating):
         y = y.astype(jnp.result_type(float))
@@ -931,7 +964,7 @@ def angular_velocity(q: Array, dt) -> Array:
 def fit_quaternion(cfg: DMPConfig, q: Array, dt) -> QuaternionDMP:
     """Fit a quaternion DMP (Eqs. 4-7) to q (T, 4) (w, x, y, z), unit norm, sampled every ``dt``; τ = (T−1)·dt."""
     _check_demo("q", q, 4)
-    _check_dt(dt)
+    dt = _check_dt(dt)
     _check_unit("q", q)
     q = jnp.asarray(q)
     if not jnp.issubdtype(q.dtype, jnp.floating):

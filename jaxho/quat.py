@@ -125,8 +125,8 @@ def to_axis_angle(q: Array) -> tuple[Array, Array]:
 
 
 def angle_between(a: Array, b: Array) -> Array:
-    """Rotation angle in [0, π] from ``a`` to ``b`` (double-cover aware); ``(*batch,)``."""
-    return jnp.linalg.norm(to_rotvec(mul(b, conj(a))), axis=-1)
+    """Rotation angle in [0, π] from ``a`` to ``b`` (double-cover aware); ``(*batch,)``; finite gradient at a = b."""
+    return _safe_norm(to_rotvec(mul(b, conj(a))))[0]
 
 
 def slerp(q0: Array, q1: Array, t: Array) -> Array:

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import assume, example, given, strategies as st
 
 from jaxho import dmp, quat
 from jaxho import trajectory as tr
@@ -81,7 +81,7 @@ def _rand_pos_dmp(key, tau):
 def _rand_quat_dmp(key, tau):
     k1, k2, k3 = jax.random.split(key, 3)
     return dmp.QuaternionDMP(
-        # goals within ~1 rad of each other: Eq. 9 needs |log(o_n * q̄)| < π/2 to be representable
+        # goals within ~1 rad of each other (the far case: test_quaternion_switch_to_a_slower_dmp_far_...)
         start=quat.from_rotvec(jax.random.normal(k1, (3,)) * 0.4),
         goal=quat.from_rotvec(jax.random.normal(k2, (3,)) * 0.4),
         tau=jnp.asarray(tau, jnp.float32),
@@ -138,6 +138,40 @@ def test_quaternion_switch_is_continuous_and_naive_is_not(seed, t_switch, ratio)
     dq, dw, ddw, naive = map(float, _quat_switch_jumps(seed, t_switch, ratio))
     assert dq < 1e-6 and dw < 1e-5 and ddw < 5e-4
     assert naive > 1e-2
+
+
+@jax.jit
+def _quat_far_switch_jumps(seed, t_switch, ratio, angle):
+    """A fast DMP turning by ``angle`` (up to ~172°) switched early to a slower one (τ × ratio) with a nearby goal:
+    the filtered goal lags far behind, and Eq. 9 scales the lag by ratio². Returns the ω, ω̇ jumps and |v| of
+    Eq. 9 (the new filtered goal's log relative to q; representable while |v| < π)."""
+    k = jax.random.split(jax.random.PRNGKey(seed), 3)
+    axis = jax.random.normal(k[0], (3,))
+    goal = quat.from_axis_angle(axis / jnp.linalg.norm(axis), angle)
+    pa = dmp.QuaternionDMP(start=quat.identity(), goal=goal, tau=jnp.asarray(0.5, jnp.float32),
+                           weights=jnp.zeros((CFG.n_basis, 3)))
+    pb = pa.replace(goal=quat.mul(quat.from_rotvec(0.2 * jax.random.normal(k[1], (3,))), goal), tau=0.5 * ratio)
+    s = dmp.init_quaternion(CFG, pa)
+    s = jax.lax.fori_loop(0, (t_switch / DT).astype(jnp.int32), lambda _, s: dmp.step_quaternion(CFG, pa, s, DT), s)
+    w0, dw0 = dmp.quaternion_derivatives(CFG, pa, s)
+    sn = dmp.switch_quaternion(CFG, pa, pb, s)
+    w1, dw1 = dmp.quaternion_derivatives(CFG, pb, sn)
+    v = (1 - ratio) * ratio * CFG.D / (2 * CFG.K) * s.eta + ratio**2 * quat.log(quat.mul(s.o, quat.conj(s.q)))
+    scale = 1.0 + jnp.linalg.norm(dw0)
+    return (jnp.linalg.norm(w1 - w0) / (1 + jnp.linalg.norm(w0)), jnp.linalg.norm(dw1 - dw0) / scale,
+            jnp.linalg.norm(v))
+
+
+@given(seed=st.integers(0, 10_000), t_switch=st.floats(0.03, 0.4), ratio=st.floats(1.0, 3.0),
+       angle=st.floats(1.0, 3.0))
+@example(seed=0, t_switch=0.1, ratio=2.0, angle=3.0)  # |v| = 1.62: ω̇ jumped by 628 rad/s² before
+@example(seed=1, t_switch=0.05, ratio=2.5, angle=2.8)  # |v| = 2.90
+def test_quaternion_switch_to_a_slower_dmp_far_from_its_goal_is_continuous(seed, t_switch, ratio, angle):
+    """The filtered goal is a point of S³ (its sign kept): a switch whose new filtered goal lies more than half a
+    turn from q (|v| > π/2) keeps ω̇ continuous too (it wrapped the short way: ω̇ jumped by up to 628 rad/s²)."""
+    dw, ddw, v = map(float, _quat_far_switch_jumps(seed, t_switch, ratio, angle))
+    assume(v < np.pi - 0.05)  # beyond a full turn of the spring, no quaternion can hold it
+    assert dw < 1e-5 and ddw < 5e-4, (dw, ddw, v)
 
 
 @jax.jit
@@ -509,8 +543,44 @@ def test_float64_mode_in_subprocess():
         assert rq.dtype == jnp.float64 and float(quat.angle_between(rq[-1], q[-1])) < 2e-3
         assert s.o.dtype == jnp.float64
         assert yc.dtype == jnp.float32 and qc.dtype == jnp.float64
+        # a NumPy float64 dt (np.diff of a time grid) keeps float32 DMPs and trajectories float32 (it failed with
+        # a scan carry-type error, and promoted a step's state)
+        f32 = jnp.float32
+        p32 = dmp.PositionDMP(start=jnp.zeros(3, f32), goal=jnp.ones(3, f32), tau=f32(1), weights=jnp.zeros((25, 3), f32))
+        assert dmp.rollout_position(cfg, p32, np.float64(0.01), 3).dtype == f32
+        assert dmp.step_position(cfg, p32, dmp.init_position(cfg, p32), np.float64(0.01)).y.dtype == f32
+        assert dmp.fit_position(cfg, jnp.asarray(y, f32), np.float64(0.01)).weights.dtype == f32
+        assert tr.minimum_jerk(jnp.zeros(3, f32), jnp.ones(3, f32), np.float64(1.0), np.float64(0.1)).dtype == f32
+        assert tr.minimum_jerk_at(jnp.zeros(3, f32), jnp.ones(3, f32), np.float64(1.0), jnp.ones(2, f32)).dtype == f32
         print("ok")
         """
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0 and "ok" in out.stdout, out.stderr[-2000:]
+
+
+def test_more_boundary_checks():
+    """The wrong kind of state, a batched phase, a schedule whose steps do not match its parameter sets, unequal τ
+    in a Cartesian DMP, a non-positive duration: ValueErrors naming the argument (they were an AttributeError, a
+    silent (3, 3) output, a set ignored or clamped, a silently wrong orientation, NaN rows)."""
+    from jaxho import trajectory as tr
+
+    p = dmp.fit_position(CFG, tr.minimum_jerk(jnp.zeros(3), jnp.ones(3), 1.0, DT), DT)
+    pq = dmp.fit_quaternion(CFG, tr.slerp_minimum_jerk(quat.identity(), quat.from_yaw(1.0), 1.0, DT), DT)
+    with pytest.raises(ValueError, match="PositionState"):
+        dmp.step_position(CFG, p, dmp.init_quaternion(CFG, pq), DT)
+    with pytest.raises(ValueError, match="QuaternionState"):
+        dmp.step_quaternion(CFG, pq, dmp.init_position(CFG, p), DT)
+    with pytest.raises(ValueError, match="state.x"):
+        dmp.step_position(CFG, p, dmp.init_position(CFG, p).replace(x=jnp.ones(3)), DT)
+    two = jax.tree.map(lambda a, b: jnp.stack([a, b]), p, p.replace(goal=p.goal + 0.1))
+    for steps in ([20], [10, 20, 30]):
+        with pytest.raises(ValueError, match="schedule.steps"):
+            dmp.rollout_position(CFG, p, DT, 40, dmp.Schedule(params=two, steps=jnp.array(steps)))
+    with pytest.raises(ValueError, match="p.rot.tau"):
+        dmp.rollout_cartesian(CFG, dmp.CartesianDMP(pos=p, rot=pq.replace(tau=2 * pq.tau)), DT, 10)
+    for T in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="T"):
+            tr.minimum_jerk_at(jnp.zeros(3), jnp.ones(3), T, jnp.array([0.0, 0.1]))
+        with pytest.raises(ValueError, match="T"):
+            tr.slerp_minimum_jerk_at(quat.identity(), quat.from_yaw(1.0), T, jnp.array([0.0, 0.1]))

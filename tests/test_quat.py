@@ -89,6 +89,10 @@ def test_gradients_finite_at_identity_and_pi():
     J = jax.jacfwd(quat.log)(jnp.array([1.0, 0, 0, 0]))
     np.testing.assert_allclose(J[:, 1:], np.eye(3), atol=1e-6)
     np.testing.assert_allclose(quat.log(jnp.array([0.0, 0, 0, 1])), [0, 0, np.pi / 2], atol=1e-6)
+    # the angle between a quaternion and itself (a loss term's minimum): finite gradient, zero there
+    a = quat.from_yaw(0.3)
+    g = jax.grad(lambda q: quat.angle_between(q, a))(a)
+    assert np.all(np.isfinite(np.asarray(g))), g
 
 
 def test_canonical_and_rotvec_shortest_path():
