@@ -33,7 +33,7 @@ import numpy as np
 from flax import struct
 
 from jaxho import bimanual, dmp, ik, kinematics, packing, quat
-from jaxho._checks import check_field_types, check_finite, finite_at_least, is_concrete, is_number
+from jaxho._checks import MAX_COORD, check_field_types, check_finite, finite_at_least, inward, is_concrete, is_number
 from jaxho.data import targets as tg
 
 Array = jnp.ndarray
@@ -331,6 +331,7 @@ class Controller:
         q0 = jnp.asarray(q0, jnp.result_type(float))  # the state's dtype: that of the plan templates
         if q0.shape != (self.robot.mj_model.nq,):
             raise ValueError(f"q0 must have shape ({self.robot.mj_model.nq},), got {q0.shape}")
+        check_finite("q0", q0)
         for name, v, shape in (("R", R, (3, 3)), ("t", t, (3,)), ("speed_gate", speed_gate, ())):
             if v is None:
                 continue
@@ -339,6 +340,10 @@ class Controller:
             if is_concrete(v) and np.asarray(v).dtype == bool:
                 raise ValueError(f"{name} must hold numbers, got a bool")
             check_finite(name, v)
+        if is_concrete(R):  # Eq. 1 needs a rotation: a zero or scaled R maps every sample to one point
+            Rn = np.asarray(R, np.float64)
+            if np.abs(Rn.T @ Rn - np.eye(3)).max() > 1e-3 or np.linalg.det(Rn) <= 0:
+                raise ValueError(f"R must be a rotation matrix (RᵀR = I, det R = +1), got {Rn.tolist()}")
         q_grip, _, ap, rp = self.reference(q0)
         dtype = q0.dtype
         d0 = jnp.linalg.norm(rp)
@@ -373,7 +378,8 @@ class Controller:
     def _sense(self, s: ControllerState, sample_robot: Array, has: Array) -> ControllerState:
         """Take a robot-frame sample (NaN allowed) into the gate and the predictor (only when ``has``)."""
         cfg = self.cfg
-        valid = has & jnp.all(jnp.isfinite(sample_robot))
+        # a coordinate beyond MAX_COORD (or one that overflowed) is a tracker fault like NaN: never a good sample
+        valid = has & jnp.all(jnp.isfinite(sample_robot)) & jnp.all(jnp.abs(sample_robot) < MAX_COORD)
         x = jnp.where(valid, sample_robot, s.last_good)
         hands = x[jnp.array([3, 4, 5, 9, 10, 11])]
         a = cfg.speed_smoothing
@@ -438,7 +444,8 @@ class Controller:
 
     def step(self, s: ControllerState, sample: Optional[Array], t) -> tuple[ControllerState, Array]:
         """One control tick: ``sample`` is the camera-frame (12,) landmark vector that arrived since the last tick
-        (NaN entries = dropout) or None; ``t`` the tick's time. Returns the new state and the joint command (nq,).
+        (NaN entries = dropout) or None; ``t`` the tick's time stamp, kept in the state for logging (the plans
+        advance by ``cfg.control_dt`` per call, whatever ``t`` says). Returns the new state and the joint command (nq,).
         Jittable (``sample=None`` is static); validate inputs with :meth:`check_sample` outside jit."""
         has = jnp.asarray(sample is not None)
         if sample is None:
@@ -447,8 +454,12 @@ class Controller:
 
     @staticmethod
     def check_sample(sample) -> np.ndarray:
-        """Boundary check of a landmark sample: shape (12,) or (4, 3); NaN allowed (dropout), inf is not."""
-        a = np.asarray(sample, dtype=np.float64)
+        """Boundary check of a landmark sample: shape (12,) or (4, 3) of real numbers; NaN allowed (dropout), inf
+        is not. (Inside the loop a coordinate beyond ``MAX_COORD`` metres counts as a dropout too.)"""
+        raw = np.asarray(sample)
+        if raw.dtype.kind not in "iuf":  # bools, complex numbers, strings, objects
+            raise ValueError(f"sample must hold real numbers, got dtype {raw.dtype}")
+        a = raw.astype(np.float64)
         if a.shape not in ((12,), (4, 3)):
             raise ValueError(f"sample must have shape (12,) or (4, 3), got {a.shape}")
         if np.isinf(a).any():
@@ -556,7 +567,7 @@ class Controller:
         q_des = jnp.where(jnp.all(jnp.isfinite(q_des)), q_des, q)
         v = jnp.clip((q_des - q) / dt, -cfg.v_max, cfg.v_max)
         v = jnp.clip(v, qd - a * dt, qd + a * dt)
-        lo, hi = (jnp.asarray(x, q.dtype) for x in self.command_limits())
+        lo, hi = (jnp.asarray(x) for x in inward(*self.command_limits(), q.dtype))
         v = jnp.clip(v, -braking_speed(q - lo, a, dt), braking_speed(hi - q, a, dt))
         q_new = jnp.clip(q + v * dt, jnp.minimum(lo, q), jnp.maximum(hi, q))  # rounding only
         return q_new, (q_new - q) / dt

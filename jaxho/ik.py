@@ -48,7 +48,7 @@ import numpy as np
 from jax import lax
 
 from jaxho import bimanual, kinematics, quat
-from jaxho._checks import check_field_types, finite_at_least, is_concrete, is_number
+from jaxho._checks import check_field_types, finite_at_least, inward, is_concrete, is_number
 from jaxho.robots import Robot
 
 Array = jnp.ndarray
@@ -588,10 +588,7 @@ def _limits(robot: Robot, dtype) -> tuple[Array, Array]:
     if not (is_concrete(robot.q_low) and is_concrete(robot.q_high)):  # the robot passed through jit: traced limits
         lo, hi = jnp.asarray(robot.q_low, dt), jnp.asarray(robot.q_high, dt)  # one ulp inwards: within either way
         return jnp.nextafter(lo, jnp.asarray(jnp.inf, dt)), jnp.nextafter(hi, jnp.asarray(-jnp.inf, dt))
-    lo = robot.q_low.astype(dt)
-    hi = robot.q_high.astype(dt)
-    lo = np.where(lo.astype(np.float64) < robot.q_low, np.nextafter(lo, dt.type(np.inf)), lo)
-    hi = np.where(hi.astype(np.float64) > robot.q_high, np.nextafter(hi, dt.type(-np.inf)), hi)
+    lo, hi = inward(robot.q_low, robot.q_high, dt)
     return jnp.asarray(lo), jnp.asarray(hi)
 
 

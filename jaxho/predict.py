@@ -47,14 +47,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxho import models as _models
-from jaxho._checks import is_number, read_npz
+from jaxho._checks import MAX_COORD as _MAX_COORD, is_number, read_npz
 from jaxho.models import transformer as _transformer
 
 FORMAT = "jaxho-handover-predictor-v1"
 INPUT_DIM = 12
 RIGHT_HAND = slice(9, 12)  # keypoint 15 within the 12-vector
 _HAND_KP = 3  # its index among the four keypoints
-MAX_COORD = 100.0  # metres: a keypoint with a coordinate this far from the world origin is a tracker fault (dropout)
+MAX_COORD = _MAX_COORD  # metres: a keypoint with a coordinate this far out is a tracker fault (dropout)
 DT = 1.0 / 15.0
 #: A keypoint lost by the tracker continues at its last velocity for this many frames, then holds (0.2 s at
 #: 15 Hz). On the real handovers with injected dropouts, 1 and 3 tie, and both beat holding at once and 6

@@ -110,8 +110,8 @@ class TrainConfig:
         for name in ("warmup_steps", "checkpoint_every", "eval_every", "seed"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if int(self.seed) >= 2**63:
-            raise ValueError(f"seed must be < 2**63, got {self.seed}")
+        if int(self.seed) >= 2**32:  # jax.random.key keeps only the low 32 bits without x64
+            raise ValueError(f"seed must be < 2**32, got {self.seed}")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -221,7 +221,9 @@ def make_schedule(cfg: TrainConfig) -> optax.Schedule:
             [optax.linear_schedule(0.0, cfg.lr, max(warm, 1)), optax.linear_schedule(cfg.lr, end, cfg.steps - warm)],
             [warm],
         )
-    return optax.warmup_cosine_decay_schedule(0.0, cfg.lr, max(warm, 1), max(cfg.steps, warm + 1), end_value=end)
+    if warm == 0:  # no warm-up: the first step at the full rate (a 1-step ramp from 0 wasted it; steps=1 failed)
+        return optax.cosine_decay_schedule(cfg.lr, max(cfg.steps, 1), alpha=cfg.final_lr_factor)
+    return optax.warmup_cosine_decay_schedule(0.0, cfg.lr, warm, max(cfg.steps, warm + 1), end_value=end)
 
 
 @functools.lru_cache(maxsize=16)

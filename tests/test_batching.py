@@ -57,7 +57,7 @@ def test_share_split_and_mask():
 
 @given(st.integers(1, 40), st.floats(0.0, 20.0), st.floats(0.0, 1.0))
 def test_frame_weights_logistic(L, k, c):
-    cfg = B.FrameWeightConfig(midpoint=c, steepness=k)
+    cfg = B.FrameWeightConfig(midpoint=c, steepness=k, normalize=True)
     w = np.asarray(B.frame_weights(np.array([L], np.int32), 40, cfg, jnp.float32))[0]
     i = np.arange(1, L + 1)
     gamma = 1.0 / (1.0 + np.exp(-k * (i / L - c)))
@@ -66,6 +66,20 @@ def test_frame_weights_logistic(L, k, c):
     assert np.all(np.diff(w[:L]) >= 0)  # later frames count more
     if k >= 0.5 and L > 1:
         assert w[L - 1] > w[0]
+
+
+def test_default_frame_weights_with_the_loss_are_eq14():
+    """The default weights (raw γ) in train.weighted_loss give Eq. 14, (1/M) Σ_j (1/L_j) Σ_i γ_i e_ji: the loss
+    applies the 1/L_j (normalised weights as well counted every sequence 1/L_j²)."""
+    from jaxho import train
+
+    lengths, T = np.array([2, 8], np.int32), 8
+    mask = np.arange(T)[None] < lengths[:, None]
+    w = B.frame_weights(lengths, T)
+    pred, y = jnp.ones((2, T, 3)), jnp.zeros((2, 3))  # unit error per output
+    i = np.arange(1, T + 1)
+    eq14 = np.mean([np.sum(3.0 / (1 + np.exp(-10 * (i[:L] / L - 0.5)))) / L for L in lengths])
+    np.testing.assert_allclose(float(train.weighted_loss(pred, y, jnp.asarray(mask), w)), eq14, rtol=1e-5)
 
 
 def test_frame_weights_unnormalised():
@@ -166,17 +180,20 @@ def test_epoch_batches_is_a_permutation():
             B.epoch_batches(jax.random.key(0), n, bs)
     with pytest.raises(ValueError, match="shares"):
         B.share_lengths(np.array([5]), (float("nan"),))
+    with pytest.raises(ValueError, match="shares"):  # a bare int was a TypeError
+        B.share_lengths(np.array([5]), 20)
     with pytest.raises(ValueError, match="midpoint"):
         B.FrameWeightConfig(midpoint="a")
 
 
 def test_weighted_loss_over_prefixes_equals_eq14():
-    """A causal model's per-step outputs weighted by frame_weights give Eq. 14's (1/L) Σ γ_i ‖d − o_i‖²."""
+    """A causal model's per-step outputs weighted by normalised frame_weights, summed, give Eq. 14's
+    (1/L) Σ γ_i ‖d − o_i‖² (the default raw γ are for train.weighted_loss, which divides by L itself)."""
     x, lengths = _seqs(4)
     rng = np.random.default_rng(4)
     d = rng.normal(size=(len(lengths), 5))
     o = rng.normal(size=(len(lengths), T_MAX, 5))  # one output per prefix
-    w = np.asarray(B.frame_weights(jnp.asarray(lengths), T_MAX), np.float64)
+    w = np.asarray(B.frame_weights(jnp.asarray(lengths), T_MAX, B.FrameWeightConfig(normalize=True)), np.float64)
     got = np.sum(w * np.sum((d[:, None] - o) ** 2, -1), -1)
     for j, L in enumerate(lengths):
         i = np.arange(1, L + 1)

@@ -127,10 +127,18 @@ def test_python_step_with_none_and_bad_sample(setup):
     with pytest.raises(ValueError, match="inf"):
         control.Controller.check_sample(np.full(12, np.inf))
     assert control.Controller.check_sample(np.full((4, 3), np.nan)).shape == (12,)
+    for bad in (np.ones(12, bool), np.ones(12, complex), np.array(["0.1"] * 12)):  # not silently cast
+        with pytest.raises(ValueError, match="sample must hold real numbers"):
+            control.Controller.check_sample(bad)
     with pytest.raises(ValueError, match="q0"):
         ctrl.init(q0[:3], ds.R[0], ds.t[0])
+    with pytest.raises(ValueError, match="q0"):  # was "q contains NaN", from the kinematics inside
+        ctrl.init(q0.at[2].set(jnp.nan), ds.R[0], ds.t[0])
     for R, t, match in ((ds.R[0][:2], ds.t[0], "R must have shape"), (ds.R[0], ds.t[0][:2], "t must have shape"),
-                        (ds.R[0].at[0, 0].set(jnp.nan), ds.t[0], "R contains NaN")):
+                        (ds.R[0].at[0, 0].set(jnp.nan), ds.t[0], "R contains NaN"),
+                        (jnp.zeros((3, 3)), ds.t[0], "R must be a rotation"),
+                        (2.0 * ds.R[0], ds.t[0], "R must be a rotation"),
+                        (-ds.R[0], ds.t[0], "R must be a rotation")):  # det −1: a reflection
         with pytest.raises(ValueError, match=match):  # rejected before the (eager, slow) rest of init
             ctrl.init(q0, R, t)
     with pytest.raises(ValueError, match="speed_gate"):
@@ -206,6 +214,14 @@ def test_python_step_with_none_and_bad_sample(setup):
     for a, b in zip(jax.tree_util.tree_leaves(s_ref.replace(model_params=None)), jax.tree_util.tree_leaves(s2)):
         np.testing.assert_allclose(np.asarray(b, np.float64), np.asarray(a, np.float64), atol=1e-6)
     assert int(s2.n_switches) == int(s_ref.n_switches)
+    # a finite coordinate beyond MAX_COORD (3e38 overflows the hands' speed) is a dropout, exactly as NaN: it
+    # opened the gate and, held, drove the goal to the workspace corner
+    state = p1.unpack().replace(model_params=params)
+    s_far, q_far = jax.jit(ctrl.tick)(state, x.at[4].set(3e38), jnp.asarray(True), t2)
+    s_nan, q_nan = jax.jit(ctrl.tick)(state, x.at[4].set(jnp.nan), jnp.asarray(True), t2)
+    np.testing.assert_array_equal(np.asarray(q_far), np.asarray(q_nan))
+    for a, b in zip(jax.tree_util.tree_leaves(s_far), jax.tree_util.tree_leaves(s_nan)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     # the README's donated form takes a Python int t, a float64 NumPy sample and a 0/1 flag as they come
     tick = jax.jit(ctrl.tick_packed, donate_argnums=1)
     p3, q3 = tick(params, ctrl.pack(ctrl.init(q0, ds.R[0], ds.t[0], model_params=y))[1],
@@ -229,6 +245,8 @@ def test_limit_margin_keeps_commands_inside_the_limits(setup):
             for _ in range(400):  # 4 s at ≤ 2 rad/s: every joint arrives
                 q, qd = limit(q, qd, jnp.asarray(push))
             np.testing.assert_allclose(np.asarray(q), bound, atol=1e-5)
+            # within the float64 limits exactly, also in float32 (the cast rounded some bounds outwards)
+            assert np.all(np.asarray(q, np.float64) <= hi) and np.all(np.asarray(q, np.float64) >= lo)
         if margin:  # a start inside the margin band: no step outwards, inwards at the rate limits
             q0 = jnp.asarray(hi - 0.02)
             q1, _ = limit(q0, jnp.zeros(robot.nq), jnp.asarray(hi + 1.0))

@@ -113,6 +113,14 @@ def test_train_config_validation_and_round_trip():
         train.TrainConfig.from_dict({"learning_rate": 1.0})
     sched = train.make_schedule(train.TrainConfig(lr=1.0, steps=100, warmup_steps=10))
     assert float(sched(0)) == 0.0 and abs(float(sched(10)) - 1.0) < 1e-6 and float(sched(100)) < 0.02
+    # no warm-up: the first step at the full rate in every schedule, and a 1-step run is valid (warmup_cosine
+    # started at 0 and failed in optax for steps=1); a seed JAX would cut to 32 bits is refused
+    for name in ("constant", "cosine", "warmup_cosine", "linear"):
+        for steps in (1, 5):
+            sched = train.make_schedule(train.TrainConfig(lr=1.0, steps=steps, warmup_steps=0, schedule=name))
+            assert abs(float(sched(0)) - 1.0) < 1e-6, (name, steps)
+    with pytest.raises(ValueError, match="seed"):
+        train.TrainConfig(seed=2**32)
 
 
 # ---------------------------------------------------------------------------------------------- step

@@ -39,12 +39,14 @@ __all__ = [
 class FrameWeightConfig:
     """Logistic frame weights of Eq. 14: γ_i = 1 / (1 + exp(−steepness · (i / L − midpoint))), i = 1…L.
 
-    normalize: divide by L (the 1/L_j of Eq. 14), so every sequence weighs about the same in a batch.
+    normalize: divide by L (the 1/L_j of Eq. 14), for a loss that sums the weighted errors. Off by default:
+    :func:`jaxho.train.weighted_loss` applies the 1/L_j itself, and with both every sequence counted 1/L_j²
+    (short motions over-weighted).
     """
 
     midpoint: float = 0.5
     steepness: float = 10.0
-    normalize: bool = True
+    normalize: bool = False
 
     def __post_init__(self):
         check_field_types(self)
@@ -235,6 +237,8 @@ def share_lengths(lengths: jax.Array, shares: tuple[int, ...] = SHARES) -> jax.A
     Integer arithmetic, so it equals the real-data task's ``max(1, ceil(f · n))`` exactly.
     """
     lengths = _lengths(lengths)
+    if not isinstance(shares, (tuple, list, np.ndarray)) or np.ndim(shares) != 1:
+        raise ValueError(f"shares must be integer percentages in (0, 100], as a sequence, got {shares!r}")
     for s in shares:
         if not is_number(s) or not np.isfinite(s) or int(s) != s or not 0 < s <= 100:
             raise ValueError(f"shares must be integer percentages in (0, 100], got {shares!r}")
