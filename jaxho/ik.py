@@ -72,8 +72,9 @@ class IKConfig:
     table_size:    size of that table per arm.
     compact_after, compact_fraction: batched solves (vmapped lanes stop together, at the slowest one) run every
                    lane for ``compact_after`` iterations, then only the ``ceil(compact_fraction · batch)``
-                   lanes that have not converged (slowest first) go on to ``max_iters``; lanes beyond that
-                   count keep their best configuration so far. ``compact_after = 0`` disables it.
+                   lanes that have not converged (lowest cost first, so unreachable targets do not take the
+                   slots of slow reachable ones) go on to ``max_iters``; lanes beyond that count keep their best
+                   configuration so far. ``compact_after = 0`` disables it.
     kinematics:    forward-kinematics evaluator, ``"chain"`` or ``"mjx"`` (:mod:`jaxho.kinematics`; same
                    results to rounding, the chain is faster — ``experiments/bench_ik.py``).
     """
