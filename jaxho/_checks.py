@@ -15,12 +15,16 @@ import numpy as np
 MAX_COORD = 100.0  # metres: a tracked keypoint with a coordinate this far out is a tracker fault (a dropout)
 
 
-def inward(lo, hi, dtype) -> tuple[np.ndarray, np.ndarray]:
+def inward(lo, hi, dtype):
     """float64 bounds ``lo``, ``hi`` cast to ``dtype`` and rounded one ulp inwards where the cast rounded them
     outwards, so a value clipped to them lies within the float64 bounds exactly (float32 commands at a joint
-    limit were up to 1.2e-7 rad outside it)."""
-    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    limit were up to 1.2e-7 rad outside it). Traced bounds (a robot passed through jit) go one ulp inwards
+    (within either way); concrete ones come back as NumPy arrays."""
     dt = np.dtype(dtype)
+    if not (is_concrete(lo) and is_concrete(hi)):
+        lo, hi = jnp.asarray(lo, dt), jnp.asarray(hi, dt)
+        return jnp.nextafter(lo, jnp.asarray(jnp.inf, dt)), jnp.nextafter(hi, jnp.asarray(-jnp.inf, dt))
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
     lo_c, hi_c = lo.astype(dt), hi.astype(dt)
     lo_c = np.where(lo_c.astype(np.float64) < lo, np.nextafter(lo_c, dt.type(np.inf)), lo_c)
     hi_c = np.where(hi_c.astype(np.float64) > hi, np.nextafter(hi_c, dt.type(-np.inf)), hi_c)

@@ -585,11 +585,7 @@ def _dtype(robot: Robot):
 
 def _limits(robot: Robot, dtype) -> tuple[Array, Array]:
     """Joint limits in ``dtype``, rounded inwards so clipped values satisfy the float64 limits exactly."""
-    dt = np.dtype(dtype)
-    if not (is_concrete(robot.q_low) and is_concrete(robot.q_high)):  # the robot passed through jit: traced limits
-        lo, hi = jnp.asarray(robot.q_low, dt), jnp.asarray(robot.q_high, dt)  # one ulp inwards: within either way
-        return jnp.nextafter(lo, jnp.asarray(jnp.inf, dt)), jnp.nextafter(hi, jnp.asarray(-jnp.inf, dt))
-    lo, hi = inward(robot.q_low, robot.q_high, dt)
+    lo, hi = inward(robot.q_low, robot.q_high, dtype)  # traced limits (the robot through jit) too
     return jnp.asarray(lo), jnp.asarray(hi)
 
 

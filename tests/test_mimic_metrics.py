@@ -66,6 +66,13 @@ def test_eq12_is_rms_and_eq13_uses_its_square_root():
     np.testing.assert_allclose(float(metrics.quaternion_error(q, q2)), expect, rtol=1e-5)
     with pytest.raises(ValueError, match="p_r"):
         metrics.position_error(p, np.zeros((2, 4)))
+    for bad in (r[:1], np.zeros(3), np.zeros((3, 3))):  # broadcast or mismatched: an error, not a number
+        with pytest.raises(ValueError, match="same shape"):
+            metrics.position_error(p, bad)
+    with pytest.raises(ValueError, match="same shape"):
+        metrics.quaternion_error(q, q2[:1])
+    with pytest.raises(ValueError, match="same shape"):
+        metrics.summary(p, q, r[:1], q2[:1])
 
 
 def test_task_metrics_on_a_known_path():

@@ -74,6 +74,15 @@ def test_dropouts_are_held_not_sent_to_the_joints():
     np.testing.assert_allclose(streamed, th, atol=1e-5)
     with pytest.raises(ValueError, match="x0 must be finite"):
         N.stream_init(m, bad[3])
+    # a finite coordinate beyond MAX_COORD (3e38 overflowed inside the LSTM: ~29 rows of NaN joint targets) is
+    # a dropout too; an empty trajectory is refused by name
+    far = X.at[10, 0:3].set(3e38).at[12, 5].set(1e5)
+    np.testing.assert_allclose(PRED(m, far), PRED(m, X.at[10].set(X[9]).at[12].set(X[11])), atol=1e-6)
+    np.testing.assert_allclose(_stream(m, far)[0], PRED(m, far), atol=1e-5)
+    with pytest.raises(ValueError, match="x0 must be finite"):
+        N.stream_init(m, far[10])
+    with pytest.raises(ValueError, match="x must have shape"):
+        N.predict(m, np.zeros((0, 28), np.float32))
     # q and −q are one orientation: any device quaternion's sign gives the same joints (it gave 3.3 rad apart)
     flipped = X.at[:, 12:16].multiply(-1.0).at[5:, 20:24].multiply(-1.0)
     np.testing.assert_allclose(PRED(m, flipped), PRED(m, X), atol=1e-6)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jaxho  # noqa: F401
 from jaxho import quat, robots
@@ -49,7 +50,11 @@ def test_trajectory_ik_reaches_reachable_targets_within_limits():
     solve = jax.jit(lambda p, r, u: retarget.solve_trajectory(ROBOT, p, r, u, retarget.RetargetConfig()))
     q, info = solve(ee[:, :3], ee[:, 3:], elbow)
     q = np.asarray(q)
-    assert np.all(np.isfinite(q)) and np.all(q >= ROBOT.q_low - 1e-6) and np.all(q <= ROBOT.q_high + 1e-6)
+    # within the float64 limits exactly (float32 limits rounded outwards let labels exceed them by 5e-8 rad)
+    assert np.all(np.isfinite(q)) and np.all(q.astype(np.float64) >= ROBOT.q_low) and np.all(
+        q.astype(np.float64) <= ROBOT.q_high)
+    with pytest.raises(ValueError, match="q_init"):
+        retarget.solve_trajectory(ROBOT, ee[:, :3], ee[:, 3:], elbow, q_init=np.zeros(3))
     # the first sample (q_home's pose, rolls at 0: no posture bias) converges from q_home
     assert float(info.pos_err[0]) < 2e-3 and float(info.rot_err[0]) < 2e-2
     # along the path (w0, w2 up to 0.5 rad, pulled toward 0) within a centimetre and 0.1 rad

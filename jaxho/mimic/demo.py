@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxho._checks import ensure_out_dir, finite_at_least, seed_arg
+from jaxho._checks import ensure_out_dir, finite_at_least, inward, seed_arg
 from jaxho.robots import Robot
 from jaxho.shipped import CHECKPOINTS
 
@@ -34,7 +34,7 @@ def end_effector(robot: Robot, theta: jax.Array) -> jax.Array:
     clipped to the joint limits first (as the robot would execute them)."""
     from jaxho.mimic import retarget
 
-    th = jnp.clip(theta, jnp.asarray(robot.q_low, theta.dtype), jnp.asarray(robot.q_high, theta.dtype))
+    th = jnp.clip(theta, *(jnp.asarray(b) for b in inward(robot.q_low, robot.q_high, theta.dtype)))
     flat = th.reshape(-1, th.shape[-1])
     return jax.vmap(lambda t: retarget.ee_pose(robot, t))(flat).reshape(th.shape[:-1] + (7,))
 

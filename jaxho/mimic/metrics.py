@@ -38,11 +38,19 @@ def _check(name, a, last):
         raise ValueError(f"{name} must end in {last}, got shape {a.shape}")
 
 
+def _same(names: str, a: jax.Array, b: jax.Array) -> None:
+    """The human and robot trajectories compared sample by sample: equal shapes (a broadcast (1, 3) or a
+    shorter trajectory gave a number instead of an error)."""
+    if a.shape != b.shape:
+        raise ValueError(f"{names} must have the same shape, got {a.shape} and {b.shape}")
+
+
 def position_error(p_h: jax.Array, p_r: jax.Array) -> jax.Array:
-    """Eq. 12: RMS distance over the last-but-one axis; p_h, p_r (..., n, 3) → (...)."""
+    """Eq. 12: RMS distance over the last-but-one axis; p_h, p_r (..., n, 3), the same shape → (...)."""
     p_h, p_r = jnp.asarray(p_h), jnp.asarray(p_r)
     _check("p_h", p_h, 3)
     _check("p_r", p_r, 3)
+    _same("p_h and p_r", p_h, p_r)
     return jnp.sqrt(jnp.mean(jnp.sum((p_h - p_r) ** 2, -1), -1))
 
 
@@ -53,10 +61,11 @@ def quat_distance(q1: jax.Array, q2: jax.Array) -> jax.Array:
 
 
 def quaternion_error(q_h: jax.Array, q_r: jax.Array) -> jax.Array:
-    """Eq. 13: [mean |Q_R − Q_B|]^½ over the last-but-one axis; (..., n, 4) → (...)."""
+    """Eq. 13: [mean |Q_R − Q_B|]^½ over the last-but-one axis; (..., n, 4), the same shape → (...)."""
     q_h, q_r = jnp.asarray(q_h), jnp.asarray(q_r)
     _check("q_h", q_h, 4)
     _check("q_r", q_r, 4)
+    _same("q_h and q_r", q_h, q_r)
     return jnp.sqrt(jnp.mean(quat_distance(q_h, q_r), -1))
 
 
@@ -108,6 +117,8 @@ def summary(p_h, q_h, p_r, q_r) -> dict:
     """Eqs. 12-14 over a set of trajectories (..., n, 3|4) → dict of floats: pos (m, Eq. 12 over all
     samples), quat (Eq. 13), angle_mean (rad, mean of Eq. 14), pos_mean (m, mean distance)."""
     p_h, q_h, p_r, q_r = (jnp.asarray(a) for a in (p_h, q_h, p_r, q_r))
+    _same("p_h and p_r", p_h, p_r)
+    _same("q_h and q_r", q_h, q_r)
     ph, pr = p_h.reshape(-1, 3), p_r.reshape(-1, 3)
     qh, qr = q_h.reshape(-1, 4), q_r.reshape(-1, 4)
     return {

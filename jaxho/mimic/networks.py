@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxho._checks import is_concrete
+from jaxho._checks import MAX_COORD, is_concrete
 from jaxho.mimic.tracking import N_INPUT, SLICES, reference_hemisphere
 from jaxho.models import lstm_layer
 
@@ -235,17 +235,24 @@ def _rnn_traj(m: Mapping, name: str, feats: jax.Array) -> jax.Array:
 def _check_x(name: str, x, lead: int):
     """Shape check; device quaternions into the reference hemisphere (:func:`tracking.reference_hemisphere`)."""
     x = jnp.asarray(x)
-    if x.ndim != lead + 1 or x.shape[-1] != N_INPUT:
-        want = f"(T, {N_INPUT})" if lead else f"({N_INPUT},)"
+    if x.ndim != lead + 1 or x.shape[-1] != N_INPUT or (lead and x.shape[0] < 1):
+        want = f"(T, {N_INPUT}) with T >= 1" if lead else f"({N_INPUT},)"
         raise ValueError(f"{name} must have shape {want}, got {x.shape}")
     return reference_hemisphere(x)
 
 
+def _good(x: jax.Array, xp=jnp) -> jax.Array:
+    """Samples (..., 28) a tracker delivered whole: every entry finite and below ``MAX_COORD`` in magnitude (a
+    farther coordinate is a tracker fault; a finite float64 beyond float32's range became inf in the float32
+    networks and NaN joint targets)."""
+    return xp.all(xp.abs(x) < MAX_COORD, -1)
+
+
 def hold_last_good(x: jax.Array) -> jax.Array:
-    """Tracker dropouts gated out of x (T, 28): a sample with any non-finite entry is replaced by the last
-    sample that had none (leading bad samples by the first good one), as :func:`stream_step` does one sample at
+    """Tracker dropouts gated out of x (T, 28): a sample with any non-finite entry (or one beyond ``MAX_COORD``,
+    :func:`_good`) is replaced by the last sample that had none (leading bad samples by the first good one), as :func:`stream_step` does one sample at
     a time; unchanged where every sample is good (and left as is if none is)."""
-    ok = jnp.all(jnp.isfinite(x), -1)
+    ok = _good(x)
     idx = jnp.arange(x.shape[0])
     k = jax.lax.cummax(jnp.where(ok, idx, -1))
     return x[jnp.where(k >= 0, k, jnp.argmax(ok))]
@@ -290,8 +297,9 @@ def stream_init(m: Mapping, x0: jax.Array) -> tuple[StreamState, jax.Array]:
     """Consume the first sample x0 (28,): every history filled with it (as :func:`windows` pads) →
     (state, θ_0 (7,)); continue with :func:`stream_step` from the second sample on."""
     x0 = _check_x("x0", x0, 0)
-    if is_concrete(x0) and not np.all(np.isfinite(np.asarray(x0))):
-        raise ValueError("x0 must be finite: start the stream at the first sample the tracker delivered whole")
+    if is_concrete(x0) and not bool(_good(np.asarray(x0), np)):
+        raise ValueError(f"x0 must be finite with every entry below {MAX_COORD:g} in magnitude: start the stream "
+                         "at the first sample the tracker delivered whole")
     st = {}
     for name in ARCHS[m.arch]:
         cfg = m.cfg(name)
@@ -331,7 +339,7 @@ def stream_step(m: Mapping, state: StreamState, x_t: jax.Array) -> tuple[StreamS
     A sample with NaN or inf (a tracker dropout) is replaced by the last good one. θ has the networks' parameter
     dtype (module docstring: Dtype)."""
     x_t = _check_x("x_t", x_t, 0)
-    x_t = jnp.where(jnp.all(jnp.isfinite(x_t)), x_t, state.last.astype(x_t.dtype))
+    x_t = jnp.where(_good(x_t), x_t, state.last.astype(x_t.dtype))
     th, state = _stream(m, state, x_t)
     return state, th
 

@@ -61,7 +61,7 @@ import mujoco
 import numpy as np
 
 from jaxho import kinematics, quat
-from jaxho._checks import finite_at_least, is_number
+from jaxho._checks import finite_at_least, inward, is_number
 from jaxho.mimic.human import rot_x
 from jaxho.mimic.tracking import controller_offset
 from jaxho.robots import Robot
@@ -186,7 +186,7 @@ def ik_step(robot: Robot, cfg: RetargetConfig, q, pos, rot, elbow_dir, null_on=T
     J = Jee * w[:, None]
     e = jnp.concatenate([e_p, e_r]) * w
     n = J.shape[1]
-    lo, hi = jnp.asarray(robot.q_low, dt)[idx], jnp.asarray(robot.q_high, dt)[idx]
+    lo, hi = (jnp.asarray(b)[idx] for b in inward(robot.q_low, robot.q_high, dt))  # within the float64 limits
     x = q[idx]
     eye6 = cfg.lam_pose * jnp.eye(6, dtype=dt)
 
@@ -243,6 +243,8 @@ def solve_trajectory(robot: Robot, pos: jax.Array, rot: jax.Array, elbow_dir: ja
         raise ValueError(f"pos, rot, elbow_dir must be (T, 3), (T, 4), (T, 3); got {pos.shape}, {rot.shape}, "
                          f"{elbow_dir.shape}")
     q = jnp.asarray(robot.q_home if q_init is None else q_init, dt)
+    if q.shape != (robot.nq,):
+        raise ValueError(f"q_init must have shape ({robot.nq},), got {q.shape}")
     n_lead = -(-cfg.n_init_iters // cfg.n_iters)  # ticks on the first target before the trajectory starts
     lead = lambda a: jnp.concatenate([jnp.repeat(a[:1], n_lead, 0), a], 0)  # noqa: E731
     rot = quat.normalize(rot)
