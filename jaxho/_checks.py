@@ -15,6 +15,14 @@ import numpy as np
 MAX_COORD = 100.0  # metres: a tracked keypoint with a coordinate this far out is a tracker fault (a dropout)
 
 
+def tracked_ok(x, xp=jnp):
+    """Tracker values ``(..., k)`` → ``(...)`` bool: all k finite and within :data:`MAX_COORD` in magnitude (NaN
+    and inf fail the comparison too); ``xp`` is ``jnp`` or ``np``. The one test of a usable sample shared by the
+    predictors, the controller and the pose mapping."""
+    with np.errstate(invalid="ignore"):
+        return xp.all(xp.abs(x) < MAX_COORD, axis=-1)
+
+
 def inward(lo, hi, dtype):
     """float64 bounds ``lo``, ``hi`` cast to ``dtype`` and rounded one ulp inwards where the cast rounded them
     outwards, so a value clipped to them lies within the float64 bounds exactly (float32 commands at a joint

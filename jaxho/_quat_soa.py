@@ -66,13 +66,6 @@ def normalize(q: Quat) -> Quat:
     return (jnp.where(small, 1.0, w * inv),) + tuple(jnp.where(small, 0.0, c * inv) for c in (x, y, z))
 
 
-def log_canonical(q: Quat) -> Vec:
-    """``quat.log(quat.canonical(q))``: log of the representative with w ≥ 0."""
-    w, x, y, z = q
-    s = jnp.where(w < 0, -1.0, 1.0)
-    return log((w * s, x * s, y * s, z * s))
-
-
 def sign_w(q: Quat):
     """±1: the sign of q's w (1 at w = 0), so that ``sign_w(q) · q`` is :func:`quat.canonical`'s representative."""
     return jnp.where(q[0] < 0, -1.0, 1.0)

@@ -33,7 +33,7 @@ import numpy as np
 from flax import struct
 
 from jaxho import bimanual, dmp, ik, kinematics, packing, quat
-from jaxho._checks import MAX_COORD, check_field_types, check_finite, finite_at_least, inward, is_concrete, is_number
+from jaxho._checks import check_field_types, check_finite, finite_at_least, inward, is_concrete, is_number, tracked_ok
 from jaxho.data import targets as tg
 
 Array = jnp.ndarray
@@ -379,7 +379,7 @@ class Controller:
         """Take a robot-frame sample (NaN allowed) into the gate and the predictor (only when ``has``)."""
         cfg = self.cfg
         # a coordinate beyond MAX_COORD (or one that overflowed) is a tracker fault like NaN: never a good sample
-        valid = has & jnp.all(jnp.isfinite(sample_robot)) & jnp.all(jnp.abs(sample_robot) < MAX_COORD)
+        valid = has & tracked_ok(sample_robot)
         x = jnp.where(valid, sample_robot, s.last_good)
         hands = x[jnp.array([3, 4, 5, 9, 10, 11])]
         a = cfg.speed_smoothing

@@ -471,8 +471,9 @@ def _quat_step(cfg: DMPConfig, h, tau, g, eo):
         q0, eta0, o0 = c
         f = [qs.unpack(fi) for fi in f]
         og = qs.mul(o0, gbar)
-        sg = qs.scale(qs.sign_w(og), g)  # the goal's sign nearest o: the filtered goal stays continuous on S³
-        lg = M(qs.log_canonical(og))
+        sign = qs.sign_w(og)  # the goal's sign nearest o: the filtered goal stays continuous on S³
+        sg = qs.scale(sign, g)
+        lg = M(qs.log(qs.scale(sign, og)))  # shortest path toward the goal: log(canonical(o ḡ))
         o_at = {ci: M(qs.mul(qs.exp(qs.scale(_goal_decay(eo, ci), lg)), sg)) for ci in tb.goal_times}
         q0bar = qs.conj(q0)
 

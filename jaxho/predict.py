@@ -47,7 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxho import models as _models
-from jaxho._checks import MAX_COORD as _MAX_COORD, is_number, read_npz
+from jaxho._checks import MAX_COORD as _MAX_COORD, is_number, read_npz, tracked_ok
 from jaxho.models import transformer as _transformer
 
 FORMAT = "jaxho-handover-predictor-v1"
@@ -228,8 +228,7 @@ def n_features(feature_set: int = 1) -> int:
 def keypoints_ok(kp, xp=jnp):
     """Keypoints (..., 3) → (...) bool: a sample of the keypoint, i.e. every coordinate finite and within
     :data:`MAX_COORD` (a farther one is a tracker fault); ``xp`` is ``jnp`` or ``np`` (the streaming path)."""
-    with np.errstate(invalid="ignore"):
-        return xp.all(xp.abs(kp) < MAX_COORD, axis=-1)
+    return tracked_ok(kp, xp)
 
 
 def fill_dropouts(x: jax.Array, fill: jax.Array, extrapolate_frames: int = EXTRAPOLATE_FRAMES) -> jax.Array:
@@ -551,10 +550,9 @@ class PredictorStream:
     CACHE_LEN = 256  # first transformer cache length (samples; 17 s at 15 Hz)
 
     def __init__(self, predictor: HandoverPredictor, max_len: int | None = None):
-        if max_len is not None and (isinstance(max_len, bool) or not isinstance(max_len, (int, np.integer))
-                                    or max_len < 1):
+        if max_len is not None and not (is_number(max_len, integer=True) and max_len >= 1):
             raise ValueError(f"max_len must be a positive integer or None, got {max_len!r}")
-        self._first_len = self.CACHE_LEN if max_len is None else max(int(max_len), 1)
+        self._first_len = self.CACHE_LEN if max_len is None else int(max_len)
         self._p = predictor
         self._module = predictor._module()
         self._lag = predictor.features.vel_lag

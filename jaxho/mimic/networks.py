@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxho._checks import MAX_COORD, is_concrete
+from jaxho._checks import MAX_COORD, is_concrete, tracked_ok
 from jaxho.mimic.tracking import N_INPUT, SLICES, reference_hemisphere
 from jaxho.models import lstm_layer
 
@@ -241,18 +241,12 @@ def _check_x(name: str, x, lead: int):
     return reference_hemisphere(x)
 
 
-def _good(x: jax.Array, xp=jnp) -> jax.Array:
-    """Samples (..., 28) a tracker delivered whole: every entry finite and below ``MAX_COORD`` in magnitude (a
-    farther coordinate is a tracker fault; a finite float64 beyond float32's range became inf in the float32
-    networks and NaN joint targets)."""
-    return xp.all(xp.abs(x) < MAX_COORD, -1)
-
-
 def hold_last_good(x: jax.Array) -> jax.Array:
     """Tracker dropouts gated out of x (T, 28): a sample with any non-finite entry (or one beyond ``MAX_COORD``,
-    :func:`_good`) is replaced by the last sample that had none (leading bad samples by the first good one), as :func:`stream_step` does one sample at
+    :func:`jaxho._checks.tracked_ok`: a finite float64 beyond float32's range became inf in the float32 networks
+    and NaN joint targets) is replaced by the last sample that had none (leading bad samples by the first good one), as :func:`stream_step` does one sample at
     a time; unchanged where every sample is good (and left as is if none is)."""
-    ok = _good(x)
+    ok = tracked_ok(x)
     idx = jnp.arange(x.shape[0])
     k = jax.lax.cummax(jnp.where(ok, idx, -1))
     return x[jnp.where(k >= 0, k, jnp.argmax(ok))]
@@ -297,7 +291,7 @@ def stream_init(m: Mapping, x0: jax.Array) -> tuple[StreamState, jax.Array]:
     """Consume the first sample x0 (28,): every history filled with it (as :func:`windows` pads) →
     (state, θ_0 (7,)); continue with :func:`stream_step` from the second sample on."""
     x0 = _check_x("x0", x0, 0)
-    if is_concrete(x0) and not bool(_good(np.asarray(x0), np)):
+    if is_concrete(x0) and not bool(tracked_ok(np.asarray(x0), np)):
         raise ValueError(f"x0 must be finite with every entry below {MAX_COORD:g} in magnitude: start the stream "
                          "at the first sample the tracker delivered whole")
     st = {}
@@ -339,7 +333,7 @@ def stream_step(m: Mapping, state: StreamState, x_t: jax.Array) -> tuple[StreamS
     A sample with NaN or inf (a tracker dropout) is replaced by the last good one. θ has the networks' parameter
     dtype (module docstring: Dtype)."""
     x_t = _check_x("x_t", x_t, 0)
-    x_t = jnp.where(_good(x_t), x_t, state.last.astype(x_t.dtype))
+    x_t = jnp.where(tracked_ok(x_t), x_t, state.last.astype(x_t.dtype))
     th, state = _stream(m, state, x_t)
     return state, th
 
