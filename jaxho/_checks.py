@@ -64,6 +64,21 @@ def as_real_array(name: str, x):
     return a
 
 
+def real_numpy(name: str, x) -> np.ndarray:
+    """``x`` as a NumPy array of real numbers (ints or floats, dtype kept) for host-side boundaries (tracker
+    samples, prefixes); ValueError naming ``name`` for None, strings, ragged lists, bools and complex numbers
+    (NumPy dropped an imaginary part with only a warning and read True as 1)."""
+    if x is None:
+        raise ValueError(f"{name} is required, got None")
+    try:
+        a = np.asarray(x)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name} must be an array of real numbers ({err})") from None
+    if a.dtype.kind not in "iuf":
+        raise ValueError(f"{name} must hold real numbers, got dtype {a.dtype}")
+    return a
+
+
 def check_last(name: str, x, n: int, what: str = ""):
     """``x`` as an array (lists and NumPy arrays accepted) whose last axis has length ``n``; ``what`` describes
     that axis in the message."""

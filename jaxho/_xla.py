@@ -121,6 +121,13 @@ def apply() -> str:
     if "xla_cpu_use_fusion_emitters" in flags:
         return "user-set"
     if backend_initialised():
+        if flag_accepted():  # a jaxlib whose CPU kinematics the flag would have sped up: say so, once
+            import warnings
+
+            warnings.warn("jaxho was imported after JAX created its backends, too late to add "
+                          f"{FLAG} to XLA_FLAGS: MJX kinematics on CPU may run 200-14,000x slower. Import jaxho "
+                          "before running any JAX computation (or set the flag yourself; JAXHO_NO_XLA_FLAGS=1 "
+                          "silences this).", RuntimeWarning, stacklevel=2)
         return "too late: JAX backend already initialised (import jaxho before using jax)"
     if not flag_accepted():
         return f"flag not accepted by jaxlib {_jaxlib_version()}; not set"

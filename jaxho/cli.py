@@ -16,7 +16,7 @@ COMMANDS = {
 
 
 def _usage() -> str:
-    lines = ["usage: jaxho [command] [options]", "", "commands:"]
+    lines = ["usage: jaxho [command] [options]   (jaxho --version: the installed version)", "", "commands:"]
     lines += [f"  {name:11s} {help_}" for name, (_, help_) in COMMANDS.items()]
     return "\n".join(lines)
 
@@ -40,6 +40,14 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in ("-h", "--help"):
         print(_usage())
+        return 0
+    if argv and argv[0] in ("-V", "--version"):
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            print(f"jaxho {version('jaxho')}")
+        except PackageNotFoundError:  # a source tree on sys.path, not installed
+            print("jaxho (not installed)")
         return 0
     cmd = argv.pop(0) if argv and not argv[0].startswith("-") else "demo"
     if cmd not in COMMANDS:

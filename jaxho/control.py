@@ -33,7 +33,7 @@ import numpy as np
 from flax import struct
 
 from jaxho import bimanual, dmp, ik, kinematics, packing, quat
-from jaxho._checks import check_field_types, check_finite, finite_at_least, inward, is_concrete, is_number, tracked_ok
+from jaxho._checks import check_field_types, check_finite, finite_at_least, inward, is_concrete, is_number, real_numpy, tracked_ok
 from jaxho.data import targets as tg
 
 Array = jnp.ndarray
@@ -456,10 +456,7 @@ class Controller:
     def check_sample(sample) -> np.ndarray:
         """Boundary check of a landmark sample: shape (12,) or (4, 3) of real numbers; NaN allowed (dropout), inf
         is not. (Inside the loop a coordinate beyond ``MAX_COORD`` metres counts as a dropout too.)"""
-        raw = np.asarray(sample)
-        if raw.dtype.kind not in "iuf":  # bools, complex numbers, strings, objects
-            raise ValueError(f"sample must hold real numbers, got dtype {raw.dtype}")
-        a = raw.astype(np.float64)
+        a = real_numpy("sample", sample).astype(np.float64)
         if a.shape not in ((12,), (4, 3)):
             raise ValueError(f"sample must have shape (12,) or (4, 3), got {a.shape}")
         if np.isinf(a).any():

@@ -37,13 +37,10 @@ SENSORS = ("default", "zed", "nuitrack")
 def _models(path):
     import jax.numpy as jnp
 
-    from jaxho import control
     from jaxho.synthetic_predictor import load_synthetic_predictor
 
     pred = load_synthetic_predictor(path)
-    model = control.StreamingModel(params=pred, carry0=pred.init_carry(),
-                                   step_fn=lambda p, c, x: p.step(c, x))
-    return pred, model, jnp
+    return pred, pred.streaming_model(), jnp
 
 
 def precomputed_model(y_seq):
@@ -119,8 +116,18 @@ def real_scene(task, motion: int, predictor, spot=None, tau: float | None = 1.5)
     y_all = np.asarray(tg.absolute_targets(
         tcfg, jnp.asarray(np.concatenate([hands_pred, true_hands[None]])), jnp.asarray(np.append(tau, tau[0]))))
     y_seq, y_true = y_all[:-1], y_all[-1]
-    hands = np.stack([to_robot(x.reshape(L, 4, 3)[:, 1]), to_robot(x.reshape(L, 4, 3)[:, 3])], 1)
-    # the right hand (keypoint 15) hands over; the task point is near it — keep the giver's own labels
+    # the replay's box: one-handed real givers hand over with keypoint 15, so the box rides rigidly on that hand
+    # and reaches the handover point at the handover frame (between the two hands it lay ~0.5 m off the point and
+    # the robot never touched it); the replay's "hands" are the box's two sides, as the robot grasps them
+    hand = x.reshape(L, 4, 3)[:, 3]
+    hand = np.where(np.isfinite(hand), hand, np.nan)
+    ok = np.flatnonzero(np.all(np.isfinite(hand), axis=1))
+    if len(ok):  # dropouts hold the last tracked sample (the first one before it)
+        hand = hand[ok[np.clip(np.searchsorted(ok, np.arange(L), side="right") - 1, 0, None)]]
+        centre = to_robot(hand + (point - hand[-1]))
+    else:
+        centre = np.repeat(to_robot(point)[None], L, 0)
+    hands = np.stack([centre + [0, -half, 0], centre + [0, half, 0]], 1)  # (L, 2, 3): the robot's left, right
     return x, R, t, y_seq, y_true, hands, 2 * half
 
 
@@ -219,6 +226,7 @@ def run(seed: int = 7, data: str | None = None, motion: int = 0, model_path: Pat
         results["frames"] = _render(out_dir, outs["ours"], hands, box_width)
     results["total_wall_s"] = time.perf_counter() - t_start
     (out_dir / "handover_demo.json").write_text(json.dumps(_json_safe(results), indent=1, default=str, allow_nan=False))
+    print(f"  wrote {out_dir / 'handover_demo.json'} (metrics; angles in radians)")
     return results
 
 

@@ -47,7 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxho import models as _models
-from jaxho._checks import MAX_COORD as _MAX_COORD, is_number, read_npz, tracked_ok
+from jaxho._checks import MAX_COORD as _MAX_COORD, is_number, read_npz, real_numpy, tracked_ok
 from jaxho.models import transformer as _transformer
 
 FORMAT = "jaxho-handover-predictor-v1"
@@ -501,15 +501,17 @@ def _bucket(n: int) -> int:
     return max(16, 1 << (n - 1).bit_length()) if n <= 512 else -(-n // 256) * 256
 
 
-def _as_float32(a) -> np.ndarray:
-    """float32 array; a finite float64 beyond float32's range becomes inf without a RuntimeWarning (it then counts
-    as a dropout, like any coordinate beyond ``MAX_COORD``)."""
+def _as_float32(name: str, a) -> np.ndarray:
+    """float32 array of real numbers (:func:`~jaxho._checks.real_numpy` names ``name`` otherwise); a finite float64
+    beyond float32's range becomes inf without a RuntimeWarning (it then counts as a dropout, like any coordinate
+    beyond ``MAX_COORD``)."""
+    a = real_numpy(name, a)
     with np.errstate(over="ignore"):
-        return np.asarray(a, np.float32)
+        return a.astype(np.float32)
 
 
 def _check_prefix(prefix) -> np.ndarray:
-    x = _as_float32(prefix)
+    x = _as_float32("prefix", prefix)
     if x.ndim != 2 or x.shape[1] != INPUT_DIM or x.shape[0] < 1:
         raise ValueError(f"prefix must be (n, {INPUT_DIM}) with n >= 1, got {np.shape(prefix)}")
     return x
@@ -572,7 +574,7 @@ class PredictorStream:
             self._carry = None
 
     def update(self, sample) -> np.ndarray:
-        s = _as_float32(sample).reshape(-1)
+        s = _as_float32("sample", sample).reshape(-1)
         if s.shape != (INPUT_DIM,):
             raise ValueError(f"sample must be ({INPUT_DIM},), got {np.shape(sample)}")
         kp = s.reshape(4, 3)
@@ -667,10 +669,12 @@ def load_predictor(path: str | Path) -> HandoverPredictor:
         if (path / "mapping.json").is_file():
             hint = (" (this is a pose mapping of jaxho.mimic, for `jaxho mimic-demo --mapping`, loaded with "
                     "jaxho.mimic.train.load_mapping; not a handover-point predictor)")
-        elif (path / "params.msgpack").is_file():
-            hint = (" (this is a jaxho.checkpoint model, as `jaxho train` writes: a network with its own outputs, "
-                    "loaded with jaxho.checkpoint.load_model; a handover-point predictor is written by "
-                    "jaxho.predict.save_predictor, e.g. by experiments/real_predictors.py)")
+        elif (path / "predictor" / "config.json").is_file():
+            hint = f" (a `jaxho train` output folder: the predictor is {path / 'predictor'})"
+        elif (path / "params.msgpack").is_file() or (path / "model" / "params.msgpack").is_file():
+            hint = (" (this is a jaxho.checkpoint model or run directory, as `jaxho train` writes for prepared arrays: "
+                    "a network with its own outputs, loaded with jaxho.checkpoint.load_model; `jaxho train --data "
+                    "handovers_dev.npz --out DIR` trains a handover-point predictor into DIR/predictor)")
         raise ValueError(f"path: {path} must be a folder with config.json and params.npz{hint}")
     try:
         cfg = json.loads(cfg_path.read_text())

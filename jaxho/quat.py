@@ -80,9 +80,9 @@ def log(q: Array) -> Array:
     w = q[..., 0]
     v = q[..., 1:]
     vn, tiny = _safe_norm(v)
-    phi = jnp.arctan2(vn, w)
+    phi = jnp.arctan2(vn, jnp.where(tiny, 1.0, w))  # used only where v is not tiny (finite gradients at q = 0)
     near_id = tiny & (w > 0)  # log ≈ v / w: finite values and gradients at the identity
-    antipodal = tiny & (w <= 0)  # q ≈ −1: a rotation by 2π, log has norm π about an arbitrary axis
+    antipodal = tiny & (w < 0)  # q ≈ −1: a rotation by 2π, log has norm π about an arbitrary axis; q = 0 → 0
     scale = jnp.where(tiny, 1.0 / jnp.where(near_id, w, 1.0), phi / jnp.where(tiny, 1.0, vn))
     out = v * jnp.where(antipodal, 0.0, scale)[..., None]
     e_x = jnp.zeros_like(out).at[..., 0].set(jnp.pi)

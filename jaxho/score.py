@@ -99,6 +99,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from jaxho import predict as P  # jax only once the arguments are good
 
+    preds = {}
+    for path in args.checkpoint or _default_checkpoints():  # before the data: a bad folder fails in seconds
+        try:
+            preds[path] = P.load_predictor(path)
+        except ValueError as e:
+            print(f"jaxho score: --checkpoint {path}: {e}", file=sys.stderr)
+            return 2
     try:
         task = real.load_task(args.data)
     except (ValueError, OSError) as e:
@@ -112,12 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(task)} motions from {args.data} ({args.split})", flush=True)
     rows = baselines(task)
     base_names = set(rows)
-    for path in args.checkpoint or _default_checkpoints():
-        try:
-            pred = P.load_predictor(path)
-        except ValueError as e:
-            print(f"jaxho score: --checkpoint {path}: {e}", file=sys.stderr)
-            return 2
+    for path, pred in preds.items():
         t0, last = time.time(), [0.0]
 
         def progress(i, n, t0=t0, last=last):
@@ -126,7 +128,8 @@ def main(argv: list[str] | None = None) -> int:
                 last[0] = now
                 print(f"  {Path(path).name}: {i}/{n} motions ({now:.0f} s)", flush=True)
 
-        name = Path(path).name if Path(path).name not in rows else str(path)  # two folders of one name: full paths
+        name = Path(path).name if Path(path).name != "predictor" else f"{Path(path).parent.name}/predictor"
+        name = name if name not in rows else str(path)  # two folders of one name: full paths
         rows[name] = errors_by_share(pred, task, progress)
         trained = pred.info.get("trained_on")  # load_predictor refuses an info that is not an object
         if trained:

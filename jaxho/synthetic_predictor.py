@@ -34,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxho._checks import as_real_array, tracked_ok
 from jaxho import checkpoint, dmp, models
 from jaxho.data import targets as targets_lib
 from jaxho.shipped import CHECKPOINTS
@@ -143,12 +144,12 @@ class SyntheticPredictor:
         y is the un-standardised D_a vector (decode with :func:`jaxho.data.targets.decode_absolute`); its
         dtype is the statistics' dtype. Pure and jittable; O(1) work per sample.
         """
-        sample = jnp.asarray(sample)
+        sample = as_real_array("sample", sample)
         if sample.shape != (_N_IN,):
             raise ValueError(f"sample must have shape ({_N_IN},) (use jax.vmap for batches), got {sample.shape}")
         dtype = carry.last.dtype
         pts = sample.astype(dtype).reshape(_N_IN // 3, 3)
-        ok = jnp.all(jnp.isfinite(pts), axis=-1)  # (4,)
+        ok = tracked_ok(pts)  # (4,): finite and within MAX_COORD, the shared gate
         held = jnp.where(ok[:, None], pts, carry.last.reshape(_N_IN // 3, 3)).reshape(_N_IN)
         x = (held - self.stats.input_mean) / self.stats.input_std
         lstm = jax.tree.map(lambda a: a[:, None, :], carry.lstm)  # batch of one
@@ -158,12 +159,19 @@ class SyntheticPredictor:
         new = PredictorCarry(lstm=lstm, last=held, seen=carry.seen | ok, n=carry.n + 1)
         return new, y
 
+    def streaming_model(self):
+        """This predictor as the controller's model: ``control.Controller(robot, pred.streaming_model(), cfg)``
+        (a :class:`jaxho.control.StreamingModel` stepping :meth:`step` from :meth:`init_carry`)."""
+        from jaxho import control
+
+        return control.StreamingModel(params=self, carry0=self.init_carry(), step_fn=_step)
+
     def predict_sequence(self, x: jax.Array) -> jax.Array:
         """Predictions after every sample of a whole sequence: x (T, 12) → (T, m) un-standardised.
 
         Equals scanning :meth:`step` (same NaN handling); one ``lax.scan``.
         """
-        x = jnp.asarray(x)
+        x = as_real_array("x", x)
         if x.ndim != 2 or x.shape[-1] != _N_IN:
             raise ValueError(f"x must have shape (T, {_N_IN}), got {x.shape}")
         _, ys = jax.lax.scan(self.step, self.init_carry(), x)
@@ -173,6 +181,11 @@ class SyntheticPredictor:
         """y (..., m) un-standardised → AbsoluteTarget (τ clipped to ≥ 0.1 s so a rollout stays valid)."""
         t = targets_lib.decode_absolute(y, self.n_basis)
         return t.replace(dmp=t.dmp.replace(tau=jnp.maximum(t.dmp.tau, 0.1)))
+
+
+def _step(pred: SyntheticPredictor, carry: PredictorCarry, x: jax.Array):
+    """The StreamingModel step (one module-level function, so every model built from a predictor compiles alike)."""
+    return pred.step(carry, x)
 
 
 def _stats_from_json(d: dict, n_out: int) -> PredictorStats:

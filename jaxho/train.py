@@ -707,9 +707,13 @@ def _json_arg(text: str | None) -> dict:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="jaxho train", description="Train a handover prediction network (Eq. 14).")
+    p = argparse.ArgumentParser(
+        prog="jaxho train", description="Train a handover prediction network (Eq. 14) on prepared arrays. Given real "
+        "handovers instead (--data handovers_dev.npz or a folder of motion pickles), it trains a handover-point "
+        "predictor with the shipped recipe: see `jaxho train --data handovers_dev.npz --help`.")
     p.add_argument("--data", required=True,
-                   help="npz with x (N, T, n_in), y (N, m), optional mask, gamma (N, T) and alpha (m,)")
+                   help="npz with x (N, T, n_in), y (N, m), optional mask, gamma (N, T) and alpha (m,) — or real "
+                        "handovers (a handover-point predictor, jaxho.real_train)")
     p.add_argument("--out", required=True, help="run directory (config.json, metrics.jsonl, checkpoints/, model/)")
     p.add_argument("--model", default="lstm", choices=sorted(models.KINDS), help="model kind")
     p.add_argument("--model-config", default=None, help="JSON object or file: model attributes (hidden, ...)")
@@ -729,10 +733,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``jaxho train``: train on an npz dataset and write a run directory; returns the exit code."""
+    """``jaxho train``: train on an npz dataset and write a run directory; returns the exit code. Real handovers
+    as ``--data`` go to :func:`jaxho.real_train.main` (a handover-point predictor)."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--data")
+    data = pre.parse_known_args(argv)[0].data
+    if data is not None:
+        from jaxho import real_train
+
+        if real_train.is_real_dataset(data):
+            return real_train.main(argv)
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        if os.path.exists(args.out) and not os.path.isdir(args.out):
+            raise ValueError(f"--out: {args.out} is a file; give a run directory")
         arrays = read_npz(args.data, "--data")
         for k in ("x", "y"):
             if k not in arrays:

@@ -13,6 +13,8 @@ def test_usage_and_unknown_command(capsys):
     assert all(name in out for name in cli.COMMANDS)
     assert cli.main(["no-such-command"]) == 2
     assert "unknown command 'no-such-command'" in capsys.readouterr().err
+    assert cli.main(["--version"]) == 0
+    assert capsys.readouterr().out.startswith("jaxho ")
 
 
 def test_every_command_module_has_main():

@@ -42,6 +42,12 @@ def test_real_scene_places_the_handover_point_in_front_of_the_robot():
     goal = slice(3, 6)
     np.testing.assert_allclose(y_seq[:, goal], np.repeat(y_true[None, goal], L, 0), atol=1e-5)
     assert bw > 0
+    # the replay's box rides on the handing hand and its centre reaches the true point (the spot) at the end
+    np.testing.assert_allclose(hands[-1].mean(0), [0.4, 0.1, 1.0], atol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(hands[:, 1] - hands[:, 0], axis=1), bw, rtol=1e-6)
+    hand_robot = to_robot_frame(lm, R, t).reshape(L, 4, 3)[:, 3]
+    moved = hands.mean(1) - hand_robot
+    np.testing.assert_allclose(moved, np.repeat(moved[-1:], L, 0), atol=1e-5)  # carried rigidly
     # the plans' τ: wait-then-move's by default (causal), the motion's duration on request, a given value else
     tau_at = tg.absolute_layout(tg.TargetConfig().dmp.n_basis).slice("tau").start
     np.testing.assert_allclose(y_seq[:, tau_at], sim.SimConfig().wait_tau, rtol=1e-6)

@@ -258,6 +258,13 @@ def test_bad_input(tiny):
         tiny(np.zeros((0, 12)))
     with pytest.raises(ValueError, match="sample"):
         tiny.stream().update(np.zeros(13))
+    # not silently cast: NumPy dropped an imaginary part with only a warning and read True as 1
+    for bad in (np.ones((3, 12), complex), np.ones((3, 12), bool), "abc", None, [[0.0] * 12, [0.0] * 11]):
+        with pytest.raises(ValueError, match="prefix"):
+            tiny(bad)
+    for bad in (np.ones(12, complex), np.ones(12, bool), "a" * 12, None):
+        with pytest.raises(ValueError, match="sample"):
+            tiny.stream().update(bad)
 
 
 def test_round_trip_and_bad_checkpoints(tmp_path):
@@ -432,24 +439,65 @@ def test_correction_config_checks(tmp_path):
     assert P.load_predictor(tmp_path / "c").correction == corr
 
 
-def test_score_command(tmp_path, capsys):
-    """``jaxho score``: one predict_all pass per motion gives the per-prefix errors; JSON, plot, bad --data."""
+def motion_folder(tmp_path, n_motions: int):
+    """A folder of ``n_motions`` source-format motion pickles (the original dataset's layout)."""
     import pickle
-
-    from jaxho import score
-    from jaxho.data import real
 
     folder = tmp_path / "whole_motions"
     folder.mkdir()
     rng = np.random.default_rng(3)
-    for i in range(3):
-        n = 20 + 4 * i
+    for i in range(n_motions):
+        n = 20 + 4 * (i % 3)
         g = np.zeros((n, 34, 3), np.float32) + np.array([0.0, 0.0, 1.0], np.float32)
         g[:, [7, 8, 14, 15]] = motion(n, seed=i).reshape(n, 4, 3)
         r = g + np.array([0.6, 0.0, 0.0], np.float32) + 0.02 * rng.normal(size=g.shape).astype(np.float32)
         d = {"pose_giver": g, "pose_receiver": r, "pose_object": g[:, 15], "quat_object": np.tile([1.0, 0, 0, 0], (n, 1))}
         with open(folder / f"motion_normal_{i}.pkl", "wb") as fh:
             pickle.dump(d, fh)
+    return folder
+
+
+def test_train_command_on_real_handovers(tmp_path, capsys):
+    """``jaxho train --data <real handovers>`` trains a handover-point predictor with the shipped recipe into
+    OUT/predictor, which load_predictor and ``jaxho score`` read; bad options are named."""
+    from jaxho import real_train, score, train
+    from jaxho.data import real
+
+    folder = motion_folder(tmp_path, 8)
+    assert real_train.is_real_dataset(folder) and not real_train.is_real_dataset(tmp_path / "missing.npz")
+    task = real.load_task(folder)
+    tr, va = real.split_indices(task.names, 0.5)
+    assert len(tr) and len(va)
+    out = tmp_path / "run"
+    small = ["--members", "1", "--steps", "2", "--hidden", "8", "--batch", "4", "--val-fraction", "0.5"]
+    assert train.main(["--data", str(folder), "--out", str(out), *small]) == 0
+    log = capsys.readouterr().out
+    assert "mean handover point" in log and "jaxho score" in log
+    pred = P.load_predictor(out / "predictor")
+    assert pred.n_members == 1 and pred.info["recipe"]["steps"] == 2 and pred.features.head == "anchor"
+    assert np.all(np.isfinite(pred(task.inputs[0])))
+    res = json.loads((out / "scores.json").read_text())
+    assert res["n_val"] == len(va) and len(res["val_mean_m"]["predictor"]) == 5
+    assert score.main(["--data", str(folder), "--checkpoint", str(out / "predictor")]) == 0
+    assert "run/predictor" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="predictor"):  # the output folder itself: the hint names predictor/
+        P.load_predictor(out)
+    assert train.main(["--data", str(folder), "--out", str(out), *small]) == 2  # never overwrites
+    assert "exists" in capsys.readouterr().err
+    for flag, bad in (("--members", "0"), ("--lr", "-1"), ("--steps", "0")):
+        assert train.main(["--data", str(folder), "--out", str(tmp_path / "bad"), *small, flag, bad]) == 2
+        assert flag in capsys.readouterr().err
+    assert train.main(["--data", str(folder), "--out", str(tmp_path / "bad"), *small[:-2], "--val-fraction",
+                       "0.01"]) == 2
+    assert "--val-fraction" in capsys.readouterr().err
+
+
+def test_score_command(tmp_path, capsys):
+    """``jaxho score``: one predict_all pass per motion gives the per-prefix errors; JSON, plot, bad --data."""
+    from jaxho import score
+    from jaxho.data import real
+
+    folder = motion_folder(tmp_path, 3)
     ckpt = tiny_predictor(tmp_path, "lstm", members=1)
     pred = P.load_predictor(ckpt)
     task = real.load_task(folder)

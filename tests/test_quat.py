@@ -89,6 +89,10 @@ def test_gradients_finite_at_identity_and_pi():
     J = jax.jacfwd(quat.log)(jnp.array([1.0, 0, 0, 0]))
     np.testing.assert_allclose(J[:, 1:], np.eye(3), atol=1e-6)
     np.testing.assert_allclose(quat.log(jnp.array([0.0, 0, 0, 1])), [0, 0, np.pi / 2], atol=1e-6)
+    # the zero quaternion (degenerate input) logs like normalize(0), the identity, with a finite gradient
+    z = jnp.zeros(4)
+    np.testing.assert_array_equal(quat.log(z), quat.log(quat.normalize(z)))
+    assert np.all(np.isfinite(np.asarray(jax.grad(lambda q: jnp.sum(quat.log(q)))(z))))
     # the angle between a quaternion and itself (a loss term's minimum): finite gradient, zero there
     a = quat.from_yaw(0.3)
     g = jax.grad(lambda q: quat.angle_between(q, a))(a)

@@ -75,6 +75,8 @@ def test_nan_points_hold_last_valid(saved):
     x_held = x.copy()
     x_held[2, 0:3] = x[1, 0:3]
     x_held[3, 6:12] = x[2, 6:12]
+    x_nan[4, 3:6] = 3e38  # a finite coordinate beyond MAX_COORD is a tracker fault too (the shared gate)
+    x_held[4, 3:6] = x[3, 3:6]
     a, b = p.predict_sequence(jnp.asarray(x_nan)), p.predict_sequence(jnp.asarray(x_held))
     assert np.all(np.isfinite(a))
     np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)

@@ -295,9 +295,10 @@ def test_ctrl_c_saves_a_checkpoint_and_a_finished_run_keeps_its_result(tmp_path,
     raw = tmp_path / "d.npz"
     np.savez(raw, **data)
     (tmp_path / "trunc.npz").write_bytes(raw.read_bytes()[:300])
-    for bad in (tmp_path / "trunc.npz", tmp_path):  # a damaged file, a folder
+    for bad, msg in ((tmp_path / "trunc.npz", "--data: cannot read"),  # a damaged file
+                     (tmp_path, "--data: path: no *.pkl files")):  # a folder: real handovers are read from one
         assert train.main(["--data", str(bad), "--out", str(tmp_path / "cli"), "--quiet"]) == 2
-        assert "--data: cannot read" in capsys.readouterr().err
+        assert msg in capsys.readouterr().err
     np.savez(raw, x=data["x"])
     assert train.main(["--data", str(raw), "--out", str(tmp_path / "cli"), "--quiet"]) == 2
     assert "has no array 'y'" in capsys.readouterr().err

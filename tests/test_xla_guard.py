@@ -40,3 +40,13 @@ def test_import_in_fresh_process_is_fast_and_sets_status():
     status, seconds = out.stdout.split("\n")[:2]
     assert status in ("set", "disabled by JAXHO_NO_XLA_FLAGS") or status.startswith("flag not accepted")
     assert float(seconds) < 5.0
+
+
+def test_import_after_jax_started_warns_in_a_fresh_process():
+    code = ("import warnings; warnings.simplefilter('always'); import jax; jax.numpy.zeros(1).block_until_ready(); "
+            "import jaxho; print(jaxho._xla.STATUS)")
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXHO_NO_XLA_FLAGS")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("too late")
+    assert ("import jaxho before" in out.stderr.replace("Import", "import")) == _xla.flag_accepted()

@@ -210,7 +210,9 @@ def load_motions(path: str | Path) -> Motions:
     if path.is_dir():
         files = sorted(path.glob("*.pkl"), key=_natural_key)
         if not files:
-            raise ValueError(f"path: no *.pkl files in folder {path}")
+            npz = sorted(f.name for f in path.glob("*.npz"))
+            hint = f" (it holds {', '.join(npz)}: pass that file)" if npz else ""
+            raise ValueError(f"path: no *.pkl files in folder {path}{hint}")
         cols = [[], [], [], []]
         for f in files:
             try:
