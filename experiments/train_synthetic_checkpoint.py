@@ -8,7 +8,9 @@ target standardisation statistics and the TargetConfig; see :mod:`jaxho.syntheti
 ``jaxho.synthetic_predictor.load_synthetic_predictor(path)`` without the training run. The run directory
 (orbax checkpoints, metrics.jsonl) goes to ``experiments/results/tmp_train_synthetic/`` (git-ignored).
 
-The helpers :func:`synthetic_data` and :func:`training_arrays` are shared with ``fig3_prediction_errors.py``.
+The training itself is :func:`jaxho.synthetic_train.train_predictor` (also ``jaxho train --synthetic N``); this script
+adds the dataset cache. :func:`synthetic_data` and the re-exported :func:`training_arrays` are shared with
+``fig3_prediction_errors.py``.
 Generated datasets are cached as ``experiments/results/tmp_synth_<n>_<seed>.npz`` (git-ignored).
 """
 
@@ -29,11 +31,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import machine_info  # noqa: E402
 
-from jaxho import train  # noqa: E402
-from jaxho.data import batching, synthetic  # noqa: E402
-from jaxho.data import targets as targets_lib  # noqa: E402
-from jaxho.synthetic_predictor import (  # noqa: E402
-    DEFAULT_PATH, PredictorStats, load_synthetic_predictor, save_synthetic_predictor)
+from jaxho import synthetic_train  # noqa: E402
+from jaxho.data import synthetic  # noqa: E402
+from jaxho.synthetic_predictor import DEFAULT_PATH, load_synthetic_predictor  # noqa: E402
+from jaxho.synthetic_train import fit_arrays, split_masks, training_arrays  # noqa: E402, F401  (used by fig3, rollout_loss)
 
 RESULTS = Path(__file__).resolve().parent / "results"
 _FIELDS = ("landmarks", "lengths", "R", "t", "clean", "lost", "glitch", "final_hands", "beta", "box_width",
@@ -61,31 +62,6 @@ def synthetic_data(n: int, seed: int, cache: bool = True) -> synthetic.HandoverD
     return ds
 
 
-def split_masks(n: int, seed: int, val_frac: float) -> tuple[np.ndarray, np.ndarray]:
-    """Disjoint (train, val) boolean masks (n,) from a seeded permutation."""
-    perm = np.random.default_rng(seed).permutation(n)
-    n_val = max(1, int(round(val_frac * n)))
-    val = np.zeros(n, bool)
-    val[perm[:n_val]] = True
-    return ~val, val
-
-
-def training_arrays(ds, tcfg: targets_lib.TargetConfig, kind: str, train_mask: np.ndarray):
-    """(TrainingSet over all rows with statistics from ``train_mask``, Targets).
-
-    Frame weights γ without the 1/L factor: ``train.weighted_loss`` divides by L_j itself (Eq. 14).
-    """
-    tg = targets_lib.from_dataset(tcfg, ds, kind, mask=jnp.asarray(train_mask))
-    ts = batching.from_dataset(ds, tg, batching.FrameWeightConfig(normalize=False), mask=jnp.asarray(train_mask))
-    return ts, tg
-
-
-def fit_arrays(ts, rows: np.ndarray) -> dict:
-    """The dict ``train.fit`` samples from: x (standardised inputs), y (standardised targets), mask, gamma."""
-    return {"x": np.asarray(ts.normalized_inputs())[rows], "y": np.asarray(ts.targets)[rows],
-            "mask": np.asarray(ts.mask)[rows], "gamma": np.asarray(ts.frame_weights)[rows]}
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=1151, help="synthetic motions (train + val)")
@@ -105,61 +81,21 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.quick:
         a.n, a.hidden, a.steps, a.batch = 64, 16, 30, 16
-    t_start = time.perf_counter()
     ds = synthetic_data(a.n, a.data_seed)
-    tcfg = targets_lib.TargetConfig(alpha_g=a.alpha_g, alpha_s=a.alpha_s)
-    tr_mask, va_mask = split_masks(a.n, a.data_seed, a.val_frac)
-    ts, tg = training_arrays(ds, tcfg, "absolute", tr_mask)
-    data = fit_arrays(ts, tr_mask)
-    val = fit_arrays(ts, va_mask)
-    mcfg = {"kind": "lstm", "n_in": 12, "n_out": tg.values.shape[-1], "hidden": a.hidden, "mlp": [a.hidden],
-            "dropout": a.dropout}
-    tc = train.TrainConfig(lr=a.lr, steps=a.steps, weight_decay=a.weight_decay, batch_size=min(a.batch, int(tr_mask.sum())),
-                           warmup_steps=min(50, a.steps // 10), seed=a.seed, checkpoint_every=max(a.steps // 3, 1),
-                           log_every=max(a.steps // 30, 1), eval_every=max(a.steps // 5, 1))
-    loss_fn = train.make_loss(np.asarray(tg.weights))
-    model = None
-
-    def eval_fn(params):
-        nonlocal model
-        from jaxho import models
-        model = model or models.build(mcfg)
-        pred = jax.jit(model.apply)(params, jnp.asarray(val["x"]))
-        loss, _ = loss_fn(pred, {k: jnp.asarray(v) for k, v in val.items()})
-        return {"loss": float(loss)}
-
+    recipe = synthetic_train.Recipe(hidden=a.hidden, steps=a.steps, batch=a.batch, lr=a.lr, weight_decay=a.weight_decay,
+                                    dropout=a.dropout, seed=a.seed, data_seed=a.data_seed, val_frac=a.val_frac,
+                                    alpha_g=a.alpha_g, alpha_s=a.alpha_s)
     run_dir = RESULTS / ("tmp_train_synthetic_quick" if a.quick else "tmp_train_synthetic")
-    log(f"training LSTM hidden {a.hidden} on {int(tr_mask.sum())} motions, {a.steps} steps x batch {tc.batch_size}")
     shutil.rmtree(run_dir, ignore_errors=True)  # a fresh run each time (our own scratch directory)
-    state, hist = train.fit(mcfg, tc, data, run_dir, loss_fn=loss_fn, eval_fn=eval_fn, resume=False)
-    stats = PredictorStats(input_mean=ts.input_mean, input_std=ts.input_std, target_mean=tg.mean, target_std=tg.std)
-    wall = time.perf_counter() - t_start
-    extra = {"training": {"n_motions": a.n, "n_train": int(tr_mask.sum()), "n_val": int(va_mask.sum()),
-                          "data_seed": a.data_seed, "scene_config": "SceneConfig() defaults",
-                          "train_config": tc.to_dict(), "final_loss": hist[-1]["loss"],
-                          "val_loss": hist[-1].get("val_loss"), "wall_s": round(wall, 1),
-                          "machine": {k: v for k, v in machine_info().items() if k in
-                                      ("cpu_model", "cpu_count", "jax", "backend", "commit")}}}
-    # Fig. 3 errors of the final model on the validation split (metres / radians, by share of motion)
-    from jaxho import evaluate as ev
-    from jaxho import models
-
-    model = models.build(mcfg)
-    out_v = tg.unstandardize(jax.jit(model.apply)(state.params, jnp.asarray(val["x"])))
-    lengths = jnp.asarray(np.asarray(ds.lengths)[va_mask])
-    ecfg = ev.EvalConfig(dt=0.04, n_steps=int(np.ceil(float(lengths.max() - 1) / ds.rate_hz / 0.04)) + 1)
-    errs = jax.jit(lambda p, t: ev.evaluate(tcfg, ecfg, p, t, "absolute"))(
-        ev.prefix_outputs(out_v, lengths), jnp.asarray(np.asarray(tg.values)[va_mask])[:, None, :])
-    extra["training"]["val_errors_by_share"] = {"shares": list(batching.SHARES), **{
-        k: [round(float(x), 5) for x in v] for k, v in ev.mean_by_share(errs).items()}}
-    log(f"val errors by share: { {k: v for k, v in extra['training']['val_errors_by_share'].items()} }")
-    out = save_synthetic_predictor(a.out, state.params, mcfg, stats, tcfg, extra=extra)
+    machine = {k: v for k, v in machine_info().items() if k in ("cpu_model", "cpu_count", "jax", "backend", "commit")}
+    out, record = synthetic_train.train_predictor(ds, recipe, a.out, run_dir, log, progress=True,
+                                                  notes={"scene_config": "SceneConfig() defaults", "machine": machine})
     pred = load_synthetic_predictor(out)  # round trip
     size = sum(f.stat().st_size for f in out.iterdir())
     log(f"wrote {out} ({size / 1e6:.2f} MB, {pred.config['n_params']} parameters), val loss "
-        f"{hist[-1].get('val_loss')}, {wall:.0f} s")
-    print(json.dumps({"out": str(out), "val_loss": hist[-1].get("val_loss"), "loss": hist[-1]["loss"],
-                      "wall_s": wall}))
+        f"{record['val_loss']}, {record['wall_s']:.0f} s")
+    print(json.dumps({"out": str(out), "val_loss": record["val_loss"], "loss": record["final_loss"],
+                      "wall_s": record["wall_s"]}))
     return 0
 
 

@@ -43,8 +43,12 @@ def quat_sqrt(r: Array) -> Array:
 def absolute_relative(pose_1: Array, pose_2: Array) -> tuple[Array, Array, Array, Array]:
     """Eq. 2: per-arm poses ``(*batch, 7)`` → (abs_pos (*b, 3), abs_quat (*b, 4), rel_pos (*b, 3), rel_quat (*b, 4)).
 
-    Quaternions are renormalised. ``abs_quat`` has the sign of q_1 ∗ s (s with w ≥ 0); ``rel_quat = q̄_1 ∗ q_2``
-    keeps the sign of the inputs, so :func:`per_arm` inverts this map exactly.
+    Quaternions are renormalised. The square root is that of the relative *rotation*, s = √(canonical(q̄_1 ∗ q_2)):
+    half the relative angle (≤ 90°) about its axis, so ``abs_quat`` = ``quat.slerp(q_1, q_2, ½)``, the midpoint of the
+    shortest rotation from arm 1 to arm 2, the same rotation whatever signs q_1 and q_2 carry, with the bounded
+    Jacobian of :func:`absolute_relative_jacobian`. (The principal quaternion power of a q̄_1 ∗ q_2 with w < 0 would
+    give the long-way midpoint, a half turn away; it changes with the sign of q_2.) ``abs_quat`` has the sign of
+    q_1 ∗ s; ``rel_quat = q̄_1 ∗ q_2`` keeps the sign of the inputs, so :func:`per_arm` inverts this map exactly.
     """
     what = " (position, then quaternion w, x, y, z)"
     pose_1, pose_2 = check_last("pose_1", pose_1, 7, what), check_last("pose_2", pose_2, 7, what)

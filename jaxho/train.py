@@ -710,8 +710,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="jaxho train", description="Train a handover prediction network (Eq. 14) on prepared arrays. Given real "
         "handovers instead (--data handovers_dev.npz or a folder of motion pickles), it trains a handover-point "
-        "predictor with the shipped recipe: see `jaxho train --data handovers_dev.npz --help`.")
-    p.add_argument("--data", required=True,
+        "predictor with the shipped recipe: see `jaxho train --data handovers_dev.npz --help`; with --synthetic N, "
+        "the controller's predictor on N synthetic handovers: see `jaxho train --synthetic N --help`.")
+    p.add_argument("--data", required=True,  # (--synthetic N: jaxho.synthetic_train)
                    help="npz with x (N, T, n_in), y (N, m), optional mask, gamma (N, T) and alpha (m,) — or real "
                         "handovers (a handover-point predictor, jaxho.real_train)")
     p.add_argument("--out", required=True, help="run directory (config.json, metrics.jsonl, checkpoints/, model/)")
@@ -734,10 +735,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """``jaxho train``: train on an npz dataset and write a run directory; returns the exit code. Real handovers
-    as ``--data`` go to :func:`jaxho.real_train.main` (a handover-point predictor)."""
+    as ``--data`` go to :func:`jaxho.real_train.main` (a handover-point predictor), ``--synthetic N`` to
+    :func:`jaxho.synthetic_train.main` (the controller's D_a predictor on N synthetic handovers)."""
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--data")
-    data = pre.parse_known_args(argv)[0].data
+    pre.add_argument("--synthetic")
+    known = pre.parse_known_args(argv)[0]
+    data = known.data
+    if known.synthetic is not None:
+        if data is not None:
+            print("jaxho train: error: give --data or --synthetic, not both", file=sys.stderr)
+            return 2
+        from jaxho import synthetic_train
+
+        return synthetic_train.main(argv)
     if data is not None:
         from jaxho import real_train
 

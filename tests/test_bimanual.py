@@ -78,6 +78,11 @@ def test_definitions(seed):
     np.testing.assert_allclose(a1, a12 / 2, atol=1e-3)
     np.testing.assert_allclose(a2, a12 / 2, atol=1e-3)
     np.testing.assert_allclose(np.linalg.norm(aq, axis=-1), 1.0, atol=1e-6)
+    # the square root is the rotation's: q_a is slerp(q1, q2, 1/2), whatever sign either quaternion carries
+    same_rotation(aq, quat.slerp(p1[:, 3:], p2[:, 3:], 0.5), 1e-5)
+    flipped = p2.copy()
+    flipped[:, 3:] *= -1.0
+    same_rotation(absolute_relative(p1, flipped)[1], aq, 1e-6)
 
 
 def test_equal_orientations_and_symmetry():

@@ -168,3 +168,25 @@ def test_x64_mode(saved):
         y64 = p.predict_sequence(jnp.asarray(x, jnp.float64))
         assert y64.dtype == jnp.float64 and p.init_carry().lstm.h.dtype == jnp.float32
     np.testing.assert_allclose(y64, y32, rtol=1e-4, atol=1e-4 * np.abs(y32).max())
+
+
+def test_train_command_on_synthetic_handovers(tmp_path, capsys):
+    """``jaxho train --synthetic N`` writes OUT/predictor, a SyntheticPredictor the controller can use."""
+    from jaxho import control, robots, train
+
+    out = tmp_path / "syn"
+    small = ["--hidden", "8", "--steps", "2", "--batch", "4", "--val-frac", "0.34", "--quiet"]
+    assert train.main(["--synthetic", "6", "--out", str(out), *small]) == 0
+    assert json.loads(capsys.readouterr().out)["out"] == str(out / "predictor")
+    pred = load_synthetic_predictor(out / "predictor")
+    rec = pred.config["extra"]["training"]
+    assert rec["n_motions"] == 6 and rec["n_val"] == 2 and rec["recipe"]["hidden"] == 8
+    assert set(rec["val_errors_by_share"]) >= {"shares", "goal"}
+    ctrl = control.Controller(robots.load("nextage"), pred.streaming_model(), control.ControllerConfig())
+    assert ctrl.model.params is pred
+    assert train.main(["--synthetic", "6", "--out", str(out), *small]) == 2  # never overwrites
+    assert "exists" in capsys.readouterr().err
+    for extra, flag in ((["--hidden", "0"], "--hidden"), (["--scene", '{"nope": 1}'], "--scene"),
+                        (["--data", str(tmp_path / "x.npz")], "--synthetic")):
+        assert train.main(["--synthetic", "6", "--out", str(tmp_path / "bad"), *small, *extra]) == 2
+        assert flag in capsys.readouterr().err
