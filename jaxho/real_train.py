@@ -323,11 +323,15 @@ def stack(trees):
 
 
 def train_ensemble(kind: str, task_tr: real.HandoverTask, task_va: real.HandoverTask, recipe: "Recipe",
-                   log=print):
+                   log=print, member_dir=None):
     """An ensemble of ``recipe.members`` nets of ``kind`` ("lstm" or "transformer") trained on ``task_tr``, each
     member's stopping step picked on ``task_va`` (the last parameter average with ``recipe.last``). Returns
     (model config, stacked member parameters, FeatureConfig, per-member info) — what
-    :func:`jaxho.predict.save_predictor` writes. ``log`` gets one progress line every ``recipe.eval_every`` steps."""
+    :func:`jaxho.predict.save_predictor` writes. ``log`` gets one progress line every ``recipe.eval_every`` steps.
+
+    ``member_dir``: a folder where each finished member is saved (``member_<k>.npz``) and from which a rerun of
+    the same training (:func:`_run_key`: kind, recipe, motions) takes the finished members instead of training
+    them again, so an interrupted run loses at most the member in progress."""
     Xtr, Ltr, Ytr = pad_task(task_tr)
     fc = feature_config(Xtr, Ltr, Ytr, recipe.vel_lag, left_arm=recipe.left_arm, head=recipe.head,
                         feature_set=recipe.feature_set, center=recipe.center)
@@ -349,15 +353,88 @@ def train_ensemble(kind: str, task_tr: real.HandoverTask, task_va: real.Handover
     cfg = models.normalize_config(cfg)
     module = models.build(cfg)
     data = tuple(map(jnp.asarray, (Xtr, Ltr, Ytr, Wtr, Xva, Lva, Iva, Yva)))
+    if member_dir is not None:  # (experiments/real_predictors.py passes its argparse namespace, and no folder)
+        member_dir = _member_dir(member_dir, _run_key(kind, recipe, task_tr, task_va))
     members, info = [], []
     for m in range(recipe.members):
         init = module.init(jax.random.PRNGKey(recipe.seed * 100 + m), jnp.zeros((1, 2, nf)))
-        score, params, it, e = train_member(module, init, fc, data, recipe, recipe.seed * 100 + m, log)
-        log(f"{kind} member {m}: best step {it}, val mean {score * 100:.2f} cm")
+        saved = None if member_dir is None else _load_member(member_dir / f"member_{m}.npz", init)
+        if saved is not None:
+            params, member_info = saved
+            log(f"{kind} member {m}: taken from {member_dir} (trained before)")
+        else:
+            score, params, it, e = train_member(module, init, fc, data, recipe, recipe.seed * 100 + m, log)
+            log(f"{kind} member {m}: best step {it}, val mean {score * 100:.2f} cm")
+            member_info = {"seed": recipe.seed * 100 + m, "best_step": it, "val": [float(v) for v in e]}
+            if member_dir is not None:
+                _save_member(member_dir / f"member_{m}.npz", params, member_info)
         members.append(params)
-        info.append({"seed": recipe.seed * 100 + m, "best_step": it, "val": [float(v) for v in e]})
+        info.append(member_info)
     params = stack(members)
     return cfg, params, fc, info
+
+
+def _run_key(kind, recipe, task_tr, task_va) -> dict:
+    """What makes two trainings the same (member files are reused only between such runs)."""
+    import hashlib
+
+    def digest(task):
+        h = hashlib.sha256()
+        for name, x, t in zip(task.names, task.inputs, task.targets):
+            h.update(str(name).encode())
+            h.update(np.ascontiguousarray(x, np.float32).tobytes())
+            h.update(np.ascontiguousarray(t, np.float32).tobytes())
+        return h.hexdigest()
+
+    return {"kind": kind, "recipe": dataclasses.asdict(recipe), "train": digest(task_tr), "val": digest(task_va)}
+
+
+def _member_dir(path, key: dict):
+    import json
+    from pathlib import Path
+
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    f = path / "run.json"
+    if f.is_file():
+        try:
+            old = json.loads(f.read_text())
+        except json.JSONDecodeError:
+            old = None
+        if old != json.loads(json.dumps(key)):
+            raise ValueError(f"{path} holds members of another training (other kind, recipe or motions); "
+                             "give another folder or remove it")
+    else:
+        f.write_text(json.dumps(key, indent=1))
+    return path
+
+
+def _save_member(path, params, info: dict) -> None:
+    import json
+    import os
+
+    leaves = jax.tree_util.tree_leaves(params)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, info=np.array(json.dumps(info)), **{f"p{i}": np.asarray(a) for i, a in enumerate(leaves)})
+    os.replace(tmp, path)  # atomic: a kill mid-write leaves no half member
+
+
+def _load_member(path, like):
+    """(params shaped like ``like``, info) from a member file, or None if there is none (or it does not fit)."""
+    import json
+
+    if not path.is_file():
+        return None
+    leaves, treedef = jax.tree_util.tree_flatten(like)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            got = [z[f"p{i}"] for i in range(len(leaves))]
+            info = json.loads(str(z["info"]))
+    except (OSError, KeyError, ValueError):
+        return None
+    if any(g.shape != np.shape(a) for g, a in zip(got, leaves)):
+        return None
+    return jax.tree_util.tree_unflatten(treedef, [jnp.asarray(g, jnp.asarray(a).dtype) for g, a in zip(got, leaves)]), info
 
 
 # ----------------------------------------------------------------------------------------------- command line
@@ -387,7 +464,8 @@ def build_parser():
         "shipped checkpoints, jaxho.real_train) and write OUT/predictor/, which jaxho.predict.load_predictor and "
         "`jaxho score --checkpoint OUT/predictor` read.")
     p.add_argument("--data", required=True, help="handovers_dev.npz or a folder of motion pickles")
-    p.add_argument("--out", required=True, help="output folder: predictor/ (the checkpoint), scores.json, train.log")
+    p.add_argument("--out", required=True, help="output folder: predictor/ (the checkpoint), members/ (each finished "
+                   "member; the same command resumes from them after an interruption), scores.json, train.log")
     p.add_argument("--model", default="lstm", choices=("lstm", "transformer"),
                    help="network kind; its shipped recipe is the default (Recipe.shipped)")
     for name, typ in (("members", int), ("steps", int), ("hidden", int), ("batch", int), ("lr", float),
@@ -439,7 +517,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.fit_all:
         tr = np.sort(np.concatenate([tr, va]))
     out.mkdir(parents=True, exist_ok=True)
-    logf = open(out / "train.log", "w")
+    logf = open(out / "train.log", "a")
 
     def log(s: str) -> None:
         if not args.quiet:
@@ -454,8 +532,13 @@ def main(argv: list[str] | None = None) -> int:
         + (" (--fit-all: validation is in sample)" if args.fit_all else "") + f"; {recipe}")
     t0 = time.time()
     try:
-        cfg, params, fc, info = train_ensemble(args.model, task_tr, task_va, recipe, log)
+        cfg, params, fc, info = train_ensemble(args.model, task_tr, task_va, recipe, log, member_dir=out / "members")
+    except ValueError as e:
+        print(f"jaxho train: error: --out: {e}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
+        print(f"jaxho train: interrupted; the finished members are in {out / 'members'}: the same command "
+              "resumes from them", file=sys.stderr)
         return 130
     extra = {"trained_on": f"{len(tr)} motions of {Path(args.data).name} (split salt {args.salt}"
                            + (", training + validation)" if args.fit_all else ")"),

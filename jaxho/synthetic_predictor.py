@@ -236,7 +236,10 @@ def load_synthetic_predictor(path: str | os.PathLike = DEFAULT_PATH) -> Syntheti
         raise checkpoint.CheckpointError(f"{path}: expected an LSTM checkpoint, got {type(model).__name__}")
     extra = meta.get("extra", {})
     if "stats" not in extra or "target_config" not in extra:
-        raise checkpoint.CheckpointError(f"{path / 'config.json'}: extra lacks 'stats' or 'target_config'")
+        raise checkpoint.CheckpointError(
+            f"{path / 'config.json'}: extra lacks 'stats' or 'target_config', so this is not a synthetic-scene "
+            "predictor (a network `jaxho train` fitted to prepared arrays has no input/target statistics; "
+            "`jaxho train --synthetic N --out DIR` writes a predictor to DIR/predictor)")
     try:
         stats = _stats_from_json(extra["stats"], int(model.n_out))
         target_config_from_dict(extra["target_config"])

@@ -484,6 +484,18 @@ def test_train_command_on_real_handovers(tmp_path, capsys):
         P.load_predictor(out)
     assert train.main(["--data", str(folder), "--out", str(out), *small]) == 2  # never overwrites
     assert "exists" in capsys.readouterr().err
+    # an interrupted run resumes from its finished members (here: all of them), giving the same predictor
+    import shutil
+
+    shutil.rmtree(out / "predictor")
+    assert train.main(["--data", str(folder), "--out", str(out), *small]) == 0
+    assert "taken from" in capsys.readouterr().out
+    again = P.load_predictor(out / "predictor")
+    for a, b in zip(jax.tree_util.tree_leaves(again.params), jax.tree_util.tree_leaves(pred.params)):
+        np.testing.assert_array_equal(a, b)
+    shutil.rmtree(out / "predictor")  # members of another recipe are never mixed in
+    assert train.main(["--data", str(folder), "--out", str(out), *small, "--seed", "1"]) == 2
+    assert "another training" in capsys.readouterr().err
     for flag, bad in (("--members", "0"), ("--lr", "-1"), ("--steps", "0")):
         assert train.main(["--data", str(folder), "--out", str(tmp_path / "bad"), *small, flag, bad]) == 2
         assert flag in capsys.readouterr().err
