@@ -770,6 +770,9 @@ def main(argv: list[str] | None = None) -> int:
             if v is not None:
                 tcfg[f.name] = v
         cfg = TrainConfig.from_dict(tcfg)
+        if cfg.schedule in ("warmup_cosine", "linear") and cfg.warmup_steps > cfg.steps // 2:
+            print(f"jaxho train: note: the warm-up ({cfg.warmup_steps} steps) covers more than half of the "
+                  f"{cfg.steps} steps, so the rate hardly decays; --warmup-steps sets it", file=sys.stderr)
         mcfg = {"kind": args.model, **_json_arg(args.model_config)}
         mcfg.setdefault("n_in", int(arrays["x"].shape[-1]))
         mcfg.setdefault("n_out", int(arrays["y"].shape[-1]))

@@ -358,6 +358,7 @@ def test_cli_val_data_is_evaluated(tmp_path, capsys):
     assert train.main(["--data", str(tmp_path / "d.npz"), "--val-data", str(tmp_path / "v.npz"), "--out", str(run),
                        "--quiet", "--steps", "4", "--batch-size", "8", "--log-every", "1", "--eval-every", "2",
                        "--model-config", json.dumps({"hidden": 8, "n_layers": 1, "mlp": [8]})]) == 0
+    assert "warm-up (100 steps) covers" in capsys.readouterr().err  # the default warm-up outlasts 4 steps
     recs = [json.loads(l) for l in (run / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in recs if "val_loss" in r] == [2, 4]
     module, params, _ = load_model(run / "model")
