@@ -50,33 +50,29 @@ def check_finite(name: str, x) -> None:
         raise ValueError(f"{name} contains NaN or inf")
 
 
-def as_real_array(name: str, x):
-    """``x`` as a JAX array of real numbers (lists, NumPy arrays, scalars and tracers accepted); ValueError naming
-    ``name`` for None, strings, ragged lists and non-real dtypes (they were TypeErrors from deep inside JAX)."""
+def _real(name: str, x, asarray, kinds: str):
     if x is None:
         raise ValueError(f"{name} is required, got None")
     try:
-        a = jnp.asarray(x)
+        a = asarray(x)
     except (TypeError, ValueError) as err:
         raise ValueError(f"{name} must be an array of real numbers ({err})") from None
-    if a.dtype.kind not in "biuf":
+    if a.dtype.kind not in kinds:
         raise ValueError(f"{name} must be an array of real numbers, got dtype {a.dtype}")
     return a
+
+
+def as_real_array(name: str, x):
+    """``x`` as a JAX array of real numbers (lists, NumPy arrays, scalars and tracers accepted); ValueError naming
+    ``name`` for None, strings, ragged lists and non-real dtypes (they were TypeErrors from deep inside JAX)."""
+    return _real(name, x, jnp.asarray, "biuf")
 
 
 def real_numpy(name: str, x) -> np.ndarray:
     """``x`` as a NumPy array of real numbers (ints or floats, dtype kept) for host-side boundaries (tracker
     samples, prefixes); ValueError naming ``name`` for None, strings, ragged lists, bools and complex numbers
     (NumPy dropped an imaginary part with only a warning and read True as 1)."""
-    if x is None:
-        raise ValueError(f"{name} is required, got None")
-    try:
-        a = np.asarray(x)
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"{name} must be an array of real numbers ({err})") from None
-    if a.dtype.kind not in "iuf":
-        raise ValueError(f"{name} must hold real numbers, got dtype {a.dtype}")
-    return a
+    return _real(name, x, np.asarray, "iuf")
 
 
 def check_last(name: str, x, n: int, what: str = ""):
@@ -189,3 +185,22 @@ def ensure_out_dir(path):
     except OSError as e:
         raise ValueError(f"--out: cannot create the folder {path} ({e.strerror or e})") from None
     return p
+
+
+def fresh_output(out, subs: tuple[str, ...]):
+    """The command output folder ``out`` (created, :func:`ensure_out_dir`) when none of its entries ``subs`` exists
+    yet (a command never overwrites a finished result); ValueError naming ``--out`` otherwise."""
+    p = ensure_out_dir(out)
+    for sub in subs:
+        if (p / sub).exists():
+            raise ValueError(f"--out: {p / sub} exists; give another --out or remove it")
+    return p
+
+
+def replace_from_flags(cfg, **changes):
+    """``dataclasses.replace(cfg, **changes)`` for command-line overrides: a field's ValueError (messages start
+    with the field's name) is re-raised naming its flag, ``--field-name: ...``."""
+    try:
+        return dataclasses.replace(cfg, **changes)
+    except ValueError as e:
+        raise ValueError(f"--{str(e).split()[0].replace('_', '-')}: {e}") from None

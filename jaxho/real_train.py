@@ -23,6 +23,7 @@ import optax
 
 from jaxho import models
 from jaxho import predict as P
+from jaxho._checks import check_field_types, finite_at_least, fresh_output, replace_from_flags
 from jaxho.data import real
 
 
@@ -80,31 +81,22 @@ class Recipe:
         raise ValueError(f"kind must be 'lstm' or 'transformer', got {kind!r}")
 
     def __post_init__(self):
-        for name in ("members", "hidden", "steps", "batch", "eval_every"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ValueError(f"{name} must be a positive integer, got {v!r}")
-        for name in ("lr", "wd", "dropout", "rot", "trans", "jitter", "mirror_x", "warp", "eval_share", "aux_phase",
-                     "ema"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not np.isfinite(v) \
-                    or v < 0:
-                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
-        if not self.lr > 0:
-            raise ValueError(f"lr must be > 0, got {self.lr}")
-        for name in ("dropout", "mirror_x", "eval_share", "ema"):
-            if getattr(self, name) > 1 or (name == "dropout" and self.dropout >= 1):
-                raise ValueError(f"{name} must lie in [0, 1), got {getattr(self, name)}")
-        if self.warp >= 1:
-            raise ValueError(f"warp must lie in [0, 1), got {self.warp}")
+        check_field_types(self)
+        for name in ("members", "hidden", "steps", "batch", "eval_every", "vel_lag"):
+            finite_at_least(name, getattr(self, name), 1)
+        for name in ("wd", "rot", "trans", "jitter", "aux_phase"):
+            finite_at_least(name, getattr(self, name), 0.0)
+        finite_at_least("lr", self.lr, 0.0, strict=True)
+        for name in ("dropout", "mirror_x", "eval_share", "ema", "warp"):
+            v = finite_at_least(name, getattr(self, name), 0.0)
+            if v > 1 or (v == 1 and name in ("dropout", "warp")):
+                raise ValueError(f"{name} must lie in [0, 1{')' if name in ('dropout', 'warp') else ']'}, got {v}")
         if self.head not in P.HEADS:
             raise ValueError(f"head must be one of {sorted(P.HEADS)}, got {self.head!r}")
         if self.feature_set not in (1, 2):
             raise ValueError(f"feature_set must be 1 or 2, got {self.feature_set!r}")
         if self.center not in ("mean", "geomedian"):
             raise ValueError(f"center must be 'mean' or 'geomedian', got {self.center!r}")
-        if self.vel_lag < 1:
-            raise ValueError(f"vel_lag must be >= 1, got {self.vel_lag}")
         if self.share_weights is not None:
             try:
                 w = [float(v) for v in str(self.share_weights).split(",")]
@@ -490,16 +482,10 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     out = Path(args.out)
     try:
-        if out.exists() and not out.is_dir():
-            raise ValueError(f"--out: {out} is a file; give a folder")
-        if (out / "predictor").exists():
-            raise ValueError(f"--out: {out / 'predictor'} exists; give another --out or remove it")
         over = {k: getattr(args, k) for k in ("members", "steps", "hidden", "batch", "lr", "seed")
                 if getattr(args, k) is not None}
-        try:
-            recipe = dataclasses.replace(Recipe.shipped(args.model), **over)
-        except ValueError as e:
-            raise ValueError(f"--{str(e).split()[0].replace('_', '-')}: {e}") from None
+        recipe = replace_from_flags(Recipe.shipped(args.model), **over)
+        fresh_output(out, ("predictor",))
         try:
             task = real.load_task(args.data)
         except ValueError as e:
@@ -516,7 +502,6 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.fit_all:
         tr = np.sort(np.concatenate([tr, va]))
-    out.mkdir(parents=True, exist_ok=True)
     logf = open(out / "train.log", "a")
 
     def log(s: str) -> None:

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxho import train
+from jaxho._checks import check_field_types, finite_at_least, fresh_output, replace_from_flags
 from jaxho.data import batching, synthetic
 from jaxho.data import targets as targets_lib
 
@@ -71,19 +72,16 @@ class Recipe:
     alpha_s: float = 1.0
 
     def __post_init__(self):
+        check_field_types(self)
         for name in ("hidden", "steps", "batch"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ValueError(f"{name} must be a positive integer, got {v!r}")
-        for name in ("lr", "weight_decay", "dropout", "val_frac", "alpha_g", "alpha_s"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not np.isfinite(v) \
-                    or v < 0:
-                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
-        if not self.lr > 0:
-            raise ValueError(f"lr must be > 0, got {self.lr}")
-        if not 0 < self.val_frac < 1 or self.dropout >= 1:
-            raise ValueError(f"val_frac must lie in (0, 1) and dropout in [0, 1), got {self.val_frac}, {self.dropout}")
+            finite_at_least(name, getattr(self, name), 1)
+        for name in ("weight_decay", "dropout", "alpha_g", "alpha_s"):
+            finite_at_least(name, getattr(self, name), 0.0)
+        finite_at_least("lr", self.lr, 0.0, strict=True)
+        if not 0 < self.val_frac < 1:
+            raise ValueError(f"val_frac must lie in (0, 1), got {self.val_frac}")
+        if self.dropout >= 1:
+            raise ValueError(f"dropout must lie in [0, 1), got {self.dropout}")
 
 
 def train_predictor(ds: synthetic.HandoverDataset, recipe: Recipe, out: str | Path, run_dir: str | Path,
@@ -172,16 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.synthetic < 2:
             raise ValueError(f"--synthetic must be at least 2 motions, got {args.synthetic}")
-        if out.exists() and not out.is_dir():
-            raise ValueError(f"--out: {out} is a file; give a folder")
-        for sub in ("predictor", "run"):
-            if (out / sub).exists():
-                raise ValueError(f"--out: {out / sub} exists; give another --out or remove it")
         over = {f.name: getattr(args, f.name) for f in dataclasses.fields(Recipe) if getattr(args, f.name) is not None}
-        try:
-            recipe = Recipe(**over)
-        except ValueError as e:
-            raise ValueError(f"--{str(e).split()[0].replace('_', '-')}: {e}") from None
+        recipe = replace_from_flags(Recipe(), **over)
         scene = synthetic.SceneConfig()
         if args.scene is not None:
             fields = train._json_arg(args.scene)
@@ -193,6 +183,7 @@ def main(argv: list[str] | None = None) -> int:
                 scene = dataclasses.replace(scene, **fields)
             except (TypeError, ValueError) as e:
                 raise ValueError(f"--scene: {e}") from None
+        fresh_output(out, ("predictor", "run"))
     except ValueError as e:
         print(f"jaxho train: error: {e}", file=sys.stderr)
         return 2

@@ -128,7 +128,7 @@ def test_python_step_with_none_and_bad_sample(setup):
         control.Controller.check_sample(np.full(12, np.inf))
     assert control.Controller.check_sample(np.full((4, 3), np.nan)).shape == (12,)
     for bad in (np.ones(12, bool), np.ones(12, complex), np.array(["0.1"] * 12)):  # not silently cast
-        with pytest.raises(ValueError, match="sample must hold real numbers"):
+        with pytest.raises(ValueError, match="sample must be an array of real numbers"):
             control.Controller.check_sample(bad)
     with pytest.raises(ValueError, match="q0"):
         ctrl.init(q0[:3], ds.R[0], ds.t[0])
