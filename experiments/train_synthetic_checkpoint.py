@@ -83,7 +83,7 @@ def main(argv=None) -> int:
         a.n, a.hidden, a.steps, a.batch = 64, 16, 30, 16
     ds = synthetic_data(a.n, a.data_seed)
     recipe = synthetic_train.Recipe(hidden=a.hidden, steps=a.steps, batch=a.batch, lr=a.lr, weight_decay=a.weight_decay,
-                                    dropout=a.dropout, seed=a.seed, data_seed=a.data_seed, val_frac=a.val_frac,
+                                    dropout=a.dropout, seed=a.seed, data_seed=a.data_seed, val_fraction=a.val_frac,
                                     alpha_g=a.alpha_g, alpha_s=a.alpha_s)
     run_dir = RESULTS / ("tmp_train_synthetic_quick" if a.quick else "tmp_train_synthetic")
     shutil.rmtree(run_dir, ignore_errors=True)  # a fresh run each time (our own scratch directory)

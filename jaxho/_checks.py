@@ -187,14 +187,18 @@ def ensure_out_dir(path):
     return p
 
 
-def fresh_output(out, subs: tuple[str, ...]):
-    """The command output folder ``out`` (created, :func:`ensure_out_dir`) when none of its entries ``subs`` exists
-    yet (a command never overwrites a finished result); ValueError naming ``--out`` otherwise."""
-    p = ensure_out_dir(out)
+def fresh_output(out, subs: tuple[str, ...]) -> None:
+    """Check, before any work and without creating anything, that ``out`` can be a command's output folder (not
+    a file) and holds none of the finished results ``subs`` (a command never overwrites one); ValueError naming
+    ``--out`` otherwise. Create it with :func:`ensure_out_dir` once the other arguments are good."""
+    from pathlib import Path
+
+    p = Path(out)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"--out: {out} is a file; give a folder")
     for sub in subs:
         if (p / sub).exists():
             raise ValueError(f"--out: {p / sub} exists; give another --out or remove it")
-    return p
 
 
 def replace_from_flags(cfg, **changes):
@@ -204,3 +208,16 @@ def replace_from_flags(cfg, **changes):
         return dataclasses.replace(cfg, **changes)
     except ValueError as e:
         raise ValueError(f"--{str(e).split()[0].replace('_', '-')}: {e}") from None
+
+
+def dict_differences(a: dict, b: dict, prefix: str = "") -> list[str]:
+    """``"key old -> new"`` for every (nested, dotted) key whose value differs between two JSON-like dicts (a key
+    ending in ``motions``, a digest, is named without its values): says why a saved run is not this one."""
+    out = []
+    for k in sorted(set(a) | set(b)):
+        va, vb = a.get(k), b.get(k)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            out += dict_differences(va, vb, f"{prefix}{k}.")
+        elif va != vb:
+            out.append(f"{prefix}{k}" if k.endswith("motions") else f"{prefix}{k} {va!r} -> {vb!r}")
+    return out

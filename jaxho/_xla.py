@@ -113,6 +113,14 @@ def backend_initialised() -> bool:
         return True
 
 
+def _cpu_default() -> bool:
+    """Whether JAX (already started) computes on the CPU by default; the flag does not matter on a GPU."""
+    try:
+        return sys.modules["jax"].default_backend() == "cpu"
+    except Exception:  # pragma: no cover
+        return True
+
+
 def apply() -> str:
     """Add the fast CPU flag to ``XLA_FLAGS`` if safe; returns a short status string."""
     if os.environ.get("JAXHO_NO_XLA_FLAGS") == "1":
@@ -121,7 +129,7 @@ def apply() -> str:
     if "xla_cpu_use_fusion_emitters" in flags:
         return "user-set"
     if backend_initialised():
-        if flag_accepted():  # a jaxlib whose CPU kinematics the flag would have sped up: say so, once
+        if flag_accepted() and _cpu_default():  # kinematics the flag would have sped up: say so, once
             import warnings
 
             warnings.warn("jaxho was imported after JAX created its backends, too late to add "

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxho._checks import ensure_out_dir, seed_arg
+from jaxho._checks import ensure_out_dir, seed_arg, tracked_ok
 from jaxho.shipped import CHECKPOINTS
 
 CKPT = CHECKPOINTS
@@ -120,8 +120,7 @@ def real_scene(task, motion: int, predictor, spot=None, tau: float | None = 1.5)
     # and reaches the handover point at the handover frame (between the two hands it lay ~0.5 m off the point and
     # the robot never touched it); the replay's "hands" are the box's two sides, as the robot grasps them
     hand = x.reshape(L, 4, 3)[:, 3]
-    hand = np.where(np.isfinite(hand), hand, np.nan)
-    ok = np.flatnonzero(np.all(np.isfinite(hand), axis=1))
+    ok = np.flatnonzero(tracked_ok(hand, np))  # the predictors' gate: NaN and coordinates beyond MAX_COORD
     if len(ok):  # dropouts hold the last tracked sample (the first one before it)
         hand = hand[ok[np.clip(np.searchsorted(ok, np.arange(L), side="right") - 1, 0, None)]]
         centre = to_robot(hand + (point - hand[-1]))

@@ -14,7 +14,10 @@ gives the recipes of the shipped checkpoints (BENCHMARKS.md, "Real-data handover
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
+import zipfile
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -23,7 +26,8 @@ import optax
 
 from jaxho import models
 from jaxho import predict as P
-from jaxho._checks import check_field_types, finite_at_least, fresh_output, replace_from_flags
+from jaxho._checks import (check_field_types, dict_differences, ensure_out_dir, finite_at_least, fresh_output,
+                           replace_from_flags)
 from jaxho.data import real
 
 
@@ -278,7 +282,7 @@ def train_member(module, init_params, fc, data, recipe, seed, log):
     @jax.jit
     def step(params, ema, opt_state, key):
         kb, ka, kd = jax.random.split(key, 3)
-        idx = jax.random.choice(kb, Xtr.shape[0], (recipe.batch,), replace=False)
+        idx = jax.random.choice(kb, Xtr.shape[0], (min(recipe.batch, Xtr.shape[0]),), replace=False)  # ≤ the pool
         X, Y = augment(ka, Xtr[idx], Ytr[idx], center, recipe.rot, recipe.trans, recipe.jitter, recipe.mirror_x)
         loss, g = jax.value_and_grad(loss_fn)(params, X, Y, Wtr[idx], Ltr[idx], kd)
         upd, opt_state = opt.update(g, opt_state, params)
@@ -321,9 +325,10 @@ def train_ensemble(kind: str, task_tr: real.HandoverTask, task_va: real.Handover
     (model config, stacked member parameters, FeatureConfig, per-member info) — what
     :func:`jaxho.predict.save_predictor` writes. ``log`` gets one progress line every ``recipe.eval_every`` steps.
 
-    ``member_dir``: a folder where each finished member is saved (``member_<k>.npz``) and from which a rerun of
-    the same training (:func:`_run_key`: kind, recipe, motions) takes the finished members instead of training
-    them again, so an interrupted run loses at most the member in progress."""
+    ``member_dir``: a folder where each finished member is saved (``member_<k>.npz``, written atomically, with
+    what makes two trainings the same: :func:`_run_key`), from which a rerun of the same training takes the
+    finished members instead of training them again, so an interrupted run loses at most the member in progress.
+    A member file of another training raises :class:`StaleMember`."""
     Xtr, Ltr, Ytr = pad_task(task_tr)
     fc = feature_config(Xtr, Ltr, Ytr, recipe.vel_lag, left_arm=recipe.left_arm, head=recipe.head,
                         feature_set=recipe.feature_set, center=recipe.center)
@@ -345,12 +350,15 @@ def train_ensemble(kind: str, task_tr: real.HandoverTask, task_va: real.Handover
     cfg = models.normalize_config(cfg)
     module = models.build(cfg)
     data = tuple(map(jnp.asarray, (Xtr, Ltr, Ytr, Wtr, Xva, Lva, Iva, Yva)))
+    key = None
     if member_dir is not None:  # (experiments/real_predictors.py passes its argparse namespace, and no folder)
-        member_dir = _member_dir(member_dir, _run_key(kind, recipe, task_tr, task_va))
+        key = _run_key(kind, recipe, task_tr, task_va)
+        member_dir = Path(member_dir)
+        member_dir.mkdir(parents=True, exist_ok=True)
     members, info = [], []
     for m in range(recipe.members):
         init = module.init(jax.random.PRNGKey(recipe.seed * 100 + m), jnp.zeros((1, 2, nf)))
-        saved = None if member_dir is None else _load_member(member_dir / f"member_{m}.npz", init)
+        saved = None if member_dir is None else _load_member(member_dir / f"member_{m}.npz", init, key)
         if saved is not None:
             params, member_info = saved
             log(f"{kind} member {m}: taken from {member_dir} (trained before)")
@@ -359,16 +367,22 @@ def train_ensemble(kind: str, task_tr: real.HandoverTask, task_va: real.Handover
             log(f"{kind} member {m}: best step {it}, val mean {score * 100:.2f} cm")
             member_info = {"seed": recipe.seed * 100 + m, "best_step": it, "val": [float(v) for v in e]}
             if member_dir is not None:
-                _save_member(member_dir / f"member_{m}.npz", params, member_info)
+                _save_member(member_dir / f"member_{m}.npz", params, member_info, key)
         members.append(params)
         info.append(member_info)
     params = stack(members)
     return cfg, params, fc, info
 
 
+class StaleMember(ValueError):
+    """A saved member of another training (other kind, recipe, motions, precision or jaxho version)."""
+
+
 def _run_key(kind, recipe, task_tr, task_va) -> dict:
-    """What makes two trainings the same (member files are reused only between such runs)."""
+    """What makes two trainings the same (a saved member is reused only by such a run)."""
     import hashlib
+
+    from jaxho import __version__
 
     def digest(task):
         h = hashlib.sha256()
@@ -378,52 +392,37 @@ def _run_key(kind, recipe, task_tr, task_va) -> dict:
             h.update(np.ascontiguousarray(t, np.float32).tobytes())
         return h.hexdigest()
 
-    return {"kind": kind, "recipe": dataclasses.asdict(recipe), "train": digest(task_tr), "val": digest(task_va)}
+    return json.loads(json.dumps({
+        "kind": kind, "recipe": dataclasses.asdict(recipe), "train_motions": digest(task_tr),
+        "val_motions": digest(task_va), "x64": bool(jax.config.jax_enable_x64), "jaxho": __version__}))
 
 
-def _member_dir(path, key: dict):
-    import json
-    from pathlib import Path
-
-    path = Path(path)
-    path.mkdir(parents=True, exist_ok=True)
-    f = path / "run.json"
-    if f.is_file():
-        try:
-            old = json.loads(f.read_text())
-        except json.JSONDecodeError:
-            old = None
-        if old != json.loads(json.dumps(key)):
-            raise ValueError(f"{path} holds members of another training (other kind, recipe or motions); "
-                             "give another folder or remove it")
-    else:
-        f.write_text(json.dumps(key, indent=1))
-    return path
-
-
-def _save_member(path, params, info: dict) -> None:
-    import json
+def _save_member(path: Path, params, info: dict, key: dict) -> None:
     import os
 
     leaves = jax.tree_util.tree_leaves(params)
     tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, info=np.array(json.dumps(info)), **{f"p{i}": np.asarray(a) for i, a in enumerate(leaves)})
+    np.savez(tmp, info=np.array(json.dumps(info)), key=np.array(json.dumps(key)),
+             **{f"p{i}": np.asarray(a) for i, a in enumerate(leaves)})
     os.replace(tmp, path)  # atomic: a kill mid-write leaves no half member
 
 
-def _load_member(path, like):
-    """(params shaped like ``like``, info) from a member file, or None if there is none (or it does not fit)."""
-    import json
-
+def _load_member(path: Path, like, key: dict):
+    """(params shaped like ``like``, info) from a member file of this training (``key``), None if there is no
+    usable file; :class:`StaleMember` if it belongs to another training."""
     if not path.is_file():
         return None
     leaves, treedef = jax.tree_util.tree_flatten(like)
     try:
         with np.load(path, allow_pickle=False) as z:
+            saved_key = json.loads(str(z["key"]))
             got = [z[f"p{i}"] for i in range(len(leaves))]
             info = json.loads(str(z["info"]))
-    except (OSError, KeyError, ValueError):
-        return None
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+        return None  # damaged (not written by _save_member, which renames a finished file): train it again
+    if saved_key != key:
+        raise StaleMember(f"{path} is a member of another training ({', '.join(dict_differences(saved_key, key))}); "
+                          "give another --out or remove its members/ folder")
     if any(g.shape != np.shape(a) for g, a in zip(got, leaves)):
         return None
     return jax.tree_util.tree_unflatten(treedef, [jnp.asarray(g, jnp.asarray(a).dtype) for g, a in zip(got, leaves)]), info
@@ -452,17 +451,20 @@ def build_parser():
     import argparse
 
     p = argparse.ArgumentParser(
-        prog="jaxho train", description="Train a handover-point predictor on real handovers (the recipe of the "
-        "shipped checkpoints, jaxho.real_train) and write OUT/predictor/, which jaxho.predict.load_predictor and "
-        "`jaxho score --checkpoint OUT/predictor` read.")
+        prog="jaxho train --data <real handovers>", description="Train a handover-point predictor on real "
+        "handovers (the recipe of the shipped checkpoints, jaxho.real_train) and write OUT/predictor, which "
+        "jaxho.predict.load_predictor and `jaxho score --checkpoint OUT/predictor` read. (Any folder or "
+        "handovers_dev.npz-style file as --data selects this mode.)")
     p.add_argument("--data", required=True, help="handovers_dev.npz or a folder of motion pickles")
     p.add_argument("--out", required=True, help="output folder: predictor/ (the checkpoint), members/ (each finished "
                    "member; the same command resumes from them after an interruption), scores.json, train.log")
     p.add_argument("--model", default="lstm", choices=("lstm", "transformer"),
                    help="network kind; its shipped recipe is the default (Recipe.shipped)")
-    for name, typ in (("members", int), ("steps", int), ("hidden", int), ("batch", int), ("lr", float),
-                      ("seed", int)):
-        p.add_argument(f"--{name}", type=typ, default=None, help=f"Recipe.{name} (default: the shipped recipe's)")
+    for flag, field, typ in (("members", "members", int), ("steps", "steps", int), ("hidden", "hidden", int),
+                             ("batch", "batch", int), ("lr", "lr", float), ("weight-decay", "wd", float),
+                             ("seed", "seed", int)):
+        p.add_argument(f"--{flag}", dest=field, type=typ, default=None,
+                       help=f"Recipe.{field} (default: the shipped recipe's)")
     p.add_argument("--val-fraction", type=float, default=real.DEFAULT_VAL_FRACTION,
                    help="share of the motions held out for validation scores (deterministic by name)")
     p.add_argument("--salt", default=real.DEFAULT_SPLIT_SALT, help="split salt (another salt: another split)")
@@ -474,17 +476,21 @@ def build_parser():
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``jaxho train --data <real handovers> --out DIR``: train, validate and write a predictor; the exit code."""
-    import json
+    """``jaxho train --data <real handovers> --out DIR``: train, validate and write a predictor; the exit code.
+    Progress goes to stderr (and DIR/train.log), a JSON summary to stdout, as the other train commands do."""
     import sys
-    from pathlib import Path
 
     args = build_parser().parse_args(argv)
     out = Path(args.out)
     try:
-        over = {k: getattr(args, k) for k in ("members", "steps", "hidden", "batch", "lr", "seed")
+        over = {k: getattr(args, k) for k in ("members", "steps", "hidden", "batch", "lr", "wd", "seed")
                 if getattr(args, k) is not None}
-        recipe = replace_from_flags(Recipe.shipped(args.model), **over)
+        recipe = replace_from_flags(Recipe.shipped(args.model), **{k: v for k, v in over.items() if k != "wd"})
+        if "wd" in over:  # its flag is --weight-decay, as in the other train commands
+            try:
+                recipe = dataclasses.replace(recipe, wd=over["wd"])
+            except ValueError as e:
+                raise ValueError(f"--weight-decay: {e}") from None
         fresh_output(out, ("predictor",))
         try:
             task = real.load_task(args.data)
@@ -497,18 +503,34 @@ def main(argv: list[str] | None = None) -> int:
         if len(tr) == 0 or len(va) == 0:
             raise ValueError(f"--val-fraction {args.val_fraction}: {len(tr)} training / {len(va)} validation "
                              f"motions of {len(task)}; both need at least one")
+        out = ensure_out_dir(out)
     except (ValueError, OSError) as e:
         print(f"jaxho train: error: {e}", file=sys.stderr)
         return 2
     if args.fit_all:
         tr = np.sort(np.concatenate([tr, va]))
-    logf = open(out / "train.log", "a")
+    with open(out / "train.log", "a") as logf:
 
-    def log(s: str) -> None:
-        if not args.quiet:
-            print(s, flush=True)
-        logf.write(s + "\n")
-        logf.flush()
+        def log(s: str) -> None:
+            if not args.quiet:
+                print(s, file=sys.stderr, flush=True)
+            logf.write(s + "\n")
+            logf.flush()
+
+        try:
+            return _train_and_write(args, recipe, task, tr, va, out, log)
+        except StaleMember as e:
+            print(f"jaxho train: error: --out: {e}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            print(f"jaxho train: interrupted; the finished members are in {out / 'members'}: the same command "
+                  "resumes from them", file=sys.stderr)
+            return 130
+
+
+def _train_and_write(args, recipe: Recipe, task, tr, va, out: Path, log) -> int:
+    import os
+    import shutil
 
     from jaxho import score
 
@@ -516,20 +538,15 @@ def main(argv: list[str] | None = None) -> int:
     log(f"{args.model}: {len(tr)} training / {len(va)} validation motions of {args.data}"
         + (" (--fit-all: validation is in sample)" if args.fit_all else "") + f"; {recipe}")
     t0 = time.time()
-    try:
-        cfg, params, fc, info = train_ensemble(args.model, task_tr, task_va, recipe, log, member_dir=out / "members")
-    except ValueError as e:
-        print(f"jaxho train: error: --out: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"jaxho train: interrupted; the finished members are in {out / 'members'}: the same command "
-              "resumes from them", file=sys.stderr)
-        return 130
+    cfg, params, fc, info = train_ensemble(args.model, task_tr, task_va, recipe, log, member_dir=out / "members")
     extra = {"trained_on": f"{len(tr)} motions of {Path(args.data).name} (split salt {args.salt}"
                            + (", training + validation)" if args.fit_all else ")"),
              "members": info, "script": "jaxho train", "recipe": dataclasses.asdict(recipe),
              "args": {"fit_all": bool(args.fit_all), "salt": args.salt, "val_fraction": args.val_fraction}}
-    P.save_predictor(out / "predictor", cfg, params, fc, extra)
+    tmp = out / "predictor.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    P.save_predictor(tmp, cfg, params, fc, extra)
+    os.replace(tmp, out / "predictor")  # whole or not at all: an interrupted save leaves no half predictor
     pred = P.load_predictor(out / "predictor")
     errs = score.errors_by_share(pred, task_va)
     mean_pt = task_tr.targets.mean(0)
@@ -542,8 +559,14 @@ def main(argv: list[str] | None = None) -> int:
         log(f"  {name:40s} " + " ".join(f"{x * 100:5.1f}" for x in v))
     scores = {"fractions": list(real.FRACTIONS), "n_train": len(tr), "n_val": len(va), "in_sample": args.fit_all,
               "val_mean_m": {k: [float(x) for x in v] for k, v in rows.items()}, "train_seconds": time.time() - t0}
-    (out / "scores.json").write_text(json.dumps(scores, indent=1))
-    log(f"wrote {out / 'predictor'} ({time.time() - t0:.0f} s); score it with "
-        f"`jaxho score --data {args.data} --checkpoint {out / 'predictor'}`")
-    logf.close()
+    (out / "scores.tmp.json").write_text(json.dumps(scores, indent=1))
+    os.replace(out / "scores.tmp.json", out / "scores.json")
+    split = "" if args.fit_all else (" --split val" + ("" if args.salt == real.DEFAULT_SPLIT_SALT else
+                                                        f" --salt {args.salt}")
+                                     + ("" if args.val_fraction == real.DEFAULT_VAL_FRACTION else
+                                        f" --val-fraction {args.val_fraction}"))
+    log(f"wrote {out / 'predictor'} ({time.time() - t0:.0f} s); score it on the motions it did not see with "
+        f"`jaxho score --data {args.data} --checkpoint {out / 'predictor'}{split}`")
+    print(json.dumps({"out": str(out / "predictor"), "val_mean_m": scores["val_mean_m"]["predictor"],
+                      "in_sample": bool(args.fit_all), "wall_s": round(time.time() - t0, 1)}))
     return 0

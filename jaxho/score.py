@@ -73,6 +73,8 @@ def _parser() -> argparse.ArgumentParser:
                     help="predictor folder (repeatable; default: both shipped dynamic_handover_* checkpoints)")
     ap.add_argument("--split", choices=("all", "val"), default="all", help="score every motion or the validation split")
     ap.add_argument("--salt", default=real.DEFAULT_SPLIT_SALT, help="split salt for --split val")
+    ap.add_argument("--val-fraction", type=float, default=real.DEFAULT_VAL_FRACTION,
+                    help="validation share for --split val (as the predictor was trained with)")
     ap.add_argument("--json", type=Path, help="write the per-share means and medians here")
     ap.add_argument("--plot", type=Path, help="write a PNG of mean error against share here")
     return ap
@@ -112,7 +114,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"jaxho score: --data {args.data}: {e}", file=sys.stderr)
         return 2
     if args.split == "val":
-        task = task.subset(real.split_indices(task.names, salt=args.salt)[1])
+        try:
+            task = task.subset(real.split_indices(task.names, args.val_fraction, salt=args.salt)[1])
+        except ValueError as e:
+            print(f"jaxho score: --val-fraction: {e}", file=sys.stderr)
+            return 2
     if len(task) == 0:
         print(f"jaxho score: no motions to score in {args.data} (--split {args.split})", file=sys.stderr)
         return 2
@@ -128,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
                 last[0] = now
                 print(f"  {Path(path).name}: {i}/{n} motions ({now:.0f} s)", flush=True)
 
-        name = Path(path).name if Path(path).name != "predictor" else f"{Path(path).parent.name}/predictor"
+        name = Path(path).name if Path(path).name != "predictor" else f"{Path(path).resolve().parent.name}/predictor"
         name = name if name not in rows else str(path)  # two folders of one name: full paths
         rows[name] = errors_by_share(pred, task, progress)
         trained = pred.info.get("trained_on")  # load_predictor refuses an info that is not an object

@@ -20,7 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxho import train
-from jaxho._checks import check_field_types, finite_at_least, fresh_output, replace_from_flags
+from jaxho._checks import (check_field_types, dict_differences, ensure_out_dir, finite_at_least, fresh_output,
+                           replace_from_flags)
 from jaxho.data import batching, synthetic
 from jaxho.data import targets as targets_lib
 
@@ -56,7 +57,7 @@ class Recipe:
     and 600 steps; BENCHMARKS.md, "Prediction errors").
 
     hidden: LSTM width (the paper: 256); steps, batch, lr, weight_decay, dropout: training; seed: initialisation
-    and batch order; val_frac: share of the motions held out (seeded by ``data_seed``); alpha_g, alpha_s: Eq. 14
+    and batch order; val_fraction: share of the motions held out (seeded by ``data_seed``); alpha_g, alpha_s: Eq. 14
     weights of the goal and of the β, s outputs."""
 
     hidden: int = 128
@@ -67,7 +68,7 @@ class Recipe:
     dropout: float = 0.0
     seed: int = 0
     data_seed: int = 0
-    val_frac: float = 0.15
+    val_fraction: float = 0.15
     alpha_g: float = 1.0
     alpha_s: float = 1.0
 
@@ -78,17 +79,19 @@ class Recipe:
         for name in ("weight_decay", "dropout", "alpha_g", "alpha_s"):
             finite_at_least(name, getattr(self, name), 0.0)
         finite_at_least("lr", self.lr, 0.0, strict=True)
-        if not 0 < self.val_frac < 1:
-            raise ValueError(f"val_frac must lie in (0, 1), got {self.val_frac}")
+        if not 0 < self.val_fraction < 1:
+            raise ValueError(f"val_fraction must lie in (0, 1), got {self.val_fraction}")
         if self.dropout >= 1:
             raise ValueError(f"dropout must lie in [0, 1), got {self.dropout}")
 
 
 def train_predictor(ds: synthetic.HandoverDataset, recipe: Recipe, out: str | Path, run_dir: str | Path,
-                    log=print, progress: bool = True, notes: dict | None = None) -> tuple[Path, dict]:
+                    log=print, progress: bool = True, notes: dict | None = None,
+                    resume: bool = False) -> tuple[Path, dict]:
     """Train the D_a LSTM on ``ds`` (its first ``1 − val_frac`` of the motions, by a seeded permutation) and write
     a :class:`~jaxho.synthetic_predictor.SyntheticPredictor` to ``out``; the orbax run (checkpoints,
-    metrics.jsonl) goes to ``run_dir``, which must not hold another run. Returns (out, the ``training`` record
+    metrics.jsonl) goes to ``run_dir``, which must not hold another run (``resume``: continue the one it holds,
+    which the caller has checked to be this one, from its newest checkpoint). Returns (out, the ``training`` record
     stored in its config.json: sizes, configs, final losses, the Fig. 3 errors on the held-out motions, and
     ``notes``, e.g. the scene and the machine)."""
     from jaxho import evaluate as ev
@@ -99,9 +102,9 @@ def train_predictor(ds: synthetic.HandoverDataset, recipe: Recipe, out: str | Pa
     t_start = time.perf_counter()
     n = int(ds.landmarks.shape[0])
     tcfg = targets_lib.TargetConfig(alpha_g=r.alpha_g, alpha_s=r.alpha_s)
-    tr_mask, va_mask = split_masks(n, r.data_seed, r.val_frac)
+    tr_mask, va_mask = split_masks(n, r.data_seed, r.val_fraction)
     if not tr_mask.any():
-        raise ValueError(f"val_frac {r.val_frac} leaves no training motion of {n}")
+        raise ValueError(f"val_fraction {r.val_fraction} leaves no training motion of {n}")
     ts, tg = training_arrays(ds, tcfg, "absolute", tr_mask)
     data = fit_arrays(ts, tr_mask)
     val = fit_arrays(ts, va_mask)
@@ -121,12 +124,16 @@ def train_predictor(ds: synthetic.HandoverDataset, recipe: Recipe, out: str | Pa
         return {"loss": float(loss)}
 
     log(f"training LSTM hidden {r.hidden} on {int(tr_mask.sum())} motions, {r.steps} steps x batch {tc.batch_size}")
-    state, hist = train.fit(mcfg, tc, data, run_dir, loss_fn=loss_fn, eval_fn=eval_fn, resume=False,
+    state, hist = train.fit(mcfg, tc, data, run_dir, loss_fn=loss_fn, eval_fn=eval_fn, resume=resume,
                             progress=progress)
+    if not hist:  # a resumed run that had already finished: its metrics log has the records
+        lines = (Path(run_dir) / "metrics.jsonl").read_text().splitlines()
+        hist = [json.loads(line) for line in lines if line.strip()]
+    last = lambda k: next((h[k] for h in reversed(hist) if k in h), None)  # noqa: E731
     stats = PredictorStats(input_mean=ts.input_mean, input_std=ts.input_std, target_mean=tg.mean, target_std=tg.std)
     record = {"n_motions": n, "n_train": int(tr_mask.sum()), "n_val": int(va_mask.sum()),
               "data_seed": r.data_seed, **(notes or {}), "train_config": tc.to_dict(),
-              "final_loss": hist[-1]["loss"], "val_loss": hist[-1].get("val_loss"),
+              "final_loss": last("loss"), "val_loss": last("val_loss"),
               "wall_s": round(time.perf_counter() - t_start, 1)}
     # Fig. 3 errors of the final model on the held-out motions (metres / radians, by share of motion)
     out_v = tg.unstandardize(apply(state.params, jnp.asarray(val["x"])))
@@ -162,8 +169,13 @@ def build_parser():
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``jaxho train --synthetic N --out DIR``; returns the exit code."""
+    """``jaxho train --synthetic N --out DIR``; returns the exit code. An interrupted run (DIR/run without
+    DIR/predictor) resumes from its newest checkpoint when the same command is given again."""
+    import os
+    import shutil
     import sys
+
+    from jaxho import __version__
 
     args = build_parser().parse_args(argv)
     out = Path(args.out)
@@ -172,18 +184,26 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--synthetic must be at least 2 motions, got {args.synthetic}")
         over = {f.name: getattr(args, f.name) for f in dataclasses.fields(Recipe) if getattr(args, f.name) is not None}
         recipe = replace_from_flags(Recipe(), **over)
-        scene = synthetic.SceneConfig()
+        scene, scene_note = synthetic.SceneConfig(), "SceneConfig() defaults"
         if args.scene is not None:
-            fields = train._json_arg(args.scene)
-            known = {f.name for f in dataclasses.fields(synthetic.SceneConfig)}
-            if set(fields) - known:
-                raise ValueError(f"--scene: unknown SceneConfig fields {sorted(set(fields) - known)}")
-            fields = {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
+            scene_note, scene = _scene(args.scene)
+        fresh_output(out, ("predictor",))
+        key = json.loads(json.dumps({"synthetic": args.synthetic, "scene": scene_note,
+                                     "recipe": dataclasses.asdict(recipe), "x64": bool(jax.config.jax_enable_x64),
+                                     "jaxho": __version__}))
+        key_path = out / "run_key.json"
+        resume = (out / "run").exists()
+        if resume:
             try:
-                scene = dataclasses.replace(scene, **fields)
-            except (TypeError, ValueError) as e:
-                raise ValueError(f"--scene: {e}") from None
-        fresh_output(out, ("predictor", "run"))
+                old = json.loads(key_path.read_text())
+            except (OSError, json.JSONDecodeError):
+                old = {}
+            if old != key:
+                raise ValueError(f"--out: {out / 'run'} holds another training ("
+                                 + (", ".join(dict_differences(old, key)) if old else "no readable run_key.json")
+                                 + "); give another --out or remove it")
+        out = ensure_out_dir(out)
+        key_path.write_text(json.dumps(key, indent=1))
     except ValueError as e:
         print(f"jaxho train: error: {e}", file=sys.stderr)
         return 2
@@ -193,15 +213,18 @@ def main(argv: list[str] | None = None) -> int:
             print(f"[{time.strftime('%H:%M:%S')}] {s}", file=sys.stderr, flush=True)
 
     t0 = time.perf_counter()
-    log(f"generating {args.synthetic} synthetic motions (seed {recipe.data_seed}) ...")
+    log(f"generating {args.synthetic} synthetic motions (seed {recipe.data_seed}) ..."
+        + (f" (resuming the run in {out / 'run'})" if resume else ""))
+    tmp = out / "predictor.tmp"
     try:
         ds = synthetic.generate(jax.random.key(recipe.data_seed), scene, args.synthetic)
         jax.block_until_ready(ds.landmarks)
         log(f"  generated in {time.perf_counter() - t0:.1f} s")
-        notes = {"recipe": dataclasses.asdict(recipe), "scene_config": "SceneConfig() defaults" if args.scene is None
-                 else {k: list(v) if isinstance(v, tuple) else v for k, v in fields.items()}, "script": "jaxho train"}
-        path, record = train_predictor(ds, recipe, out / "predictor", out / "run", log, progress=not args.quiet,
-                                       notes=notes)
+        notes = {"recipe": dataclasses.asdict(recipe), "scene_config": scene_note, "script": "jaxho train"}
+        shutil.rmtree(tmp, ignore_errors=True)
+        _, record = train_predictor(ds, recipe, tmp, out / "run", log, progress=not args.quiet, notes=notes,
+                                    resume=resume)
+        os.replace(tmp, out / "predictor")  # whole or not at all
     except ValueError as e:
         print(f"jaxho train: error: {e}", file=sys.stderr)
         return 2
@@ -209,8 +232,33 @@ def main(argv: list[str] | None = None) -> int:
         print(f"jaxho train: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
+        print(f"jaxho train: interrupted; the run's checkpoints are in {out / 'run'}: the same command resumes "
+              "from the newest", file=sys.stderr)
         return 130
+    path = out / "predictor"
     log(f"wrote {path}; run it with `jaxho demo --model {path}`")
     print(json.dumps({"out": str(path), "val_loss": record["val_loss"], "loss": record["final_loss"],
                       "wall_s": round(time.perf_counter() - t0, 1)}))
     return 0
+
+
+def _scene(text: str):
+    """(JSON-able note, SceneConfig) from ``--scene`` (a JSON object or file of SceneConfig fields; ranges as
+    [low, high], ``sensor`` as an object of SensorConfig fields); ValueError naming ``--scene``."""
+    from jaxho.data.sensor import SensorConfig
+
+    try:
+        fields = train._json_arg(text)
+    except ValueError as e:
+        raise ValueError(f"--scene: {e}") from None
+    known = {f.name for f in dataclasses.fields(synthetic.SceneConfig)}
+    if set(fields) - known:
+        raise ValueError(f"--scene: unknown SceneConfig fields {sorted(set(fields) - known)}")
+    tup = lambda d: {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}  # noqa: E731
+    conf = tup(fields)
+    try:
+        if isinstance(conf.get("sensor"), dict):
+            conf["sensor"] = dataclasses.replace(SensorConfig(), **tup(conf["sensor"]))
+        return fields, dataclasses.replace(synthetic.SceneConfig(), **conf)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"--scene: {e}") from None

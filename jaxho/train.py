@@ -737,10 +737,13 @@ def main(argv: list[str] | None = None) -> int:
     """``jaxho train``: train on an npz dataset and write a run directory; returns the exit code. Real handovers
     as ``--data`` go to :func:`jaxho.real_train.main` (a handover-point predictor), ``--synthetic N`` to
     :func:`jaxho.synthetic_train.main` (the controller's D_a predictor on N synthetic handovers)."""
-    pre = argparse.ArgumentParser(add_help=False)
+    pre = argparse.ArgumentParser(prog="jaxho train", add_help=False, exit_on_error=False)
     pre.add_argument("--data")
     pre.add_argument("--synthetic")
-    known = pre.parse_known_args(argv)[0]
+    try:
+        known = pre.parse_known_args(argv)[0]
+    except argparse.ArgumentError:  # e.g. a bare --data: the full parser below says what is wrong
+        known = argparse.Namespace(data=None, synthetic=None)
     data = known.data
     if known.synthetic is not None:
         if data is not None:

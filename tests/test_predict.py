@@ -471,8 +471,9 @@ def test_train_command_on_real_handovers(tmp_path, capsys):
     out = tmp_path / "run"
     small = ["--members", "1", "--steps", "2", "--hidden", "8", "--batch", "4", "--val-fraction", "0.5"]
     assert train.main(["--data", str(folder), "--out", str(out), *small]) == 0
-    log = capsys.readouterr().out
-    assert "mean handover point" in log and "jaxho score" in log
+    cap = capsys.readouterr()
+    assert "mean handover point" in cap.err and "--split val" in cap.err  # progress on stderr, as everywhere
+    assert json.loads(cap.out)["out"] == str(out / "predictor")  # the summary on stdout
     pred = P.load_predictor(out / "predictor")
     assert pred.n_members == 1 and pred.info["recipe"]["steps"] == 2 and pred.features.head == "anchor"
     assert np.all(np.isfinite(pred(task.inputs[0])))
@@ -489,13 +490,19 @@ def test_train_command_on_real_handovers(tmp_path, capsys):
 
     shutil.rmtree(out / "predictor")
     assert train.main(["--data", str(folder), "--out", str(out), *small]) == 0
-    assert "taken from" in capsys.readouterr().out
+    assert "taken from" in capsys.readouterr().err
     again = P.load_predictor(out / "predictor")
     for a, b in zip(jax.tree_util.tree_leaves(again.params), jax.tree_util.tree_leaves(pred.params)):
         np.testing.assert_array_equal(a, b)
     shutil.rmtree(out / "predictor")  # members of another recipe are never mixed in
     assert train.main(["--data", str(folder), "--out", str(out), *small, "--seed", "1"]) == 2
-    assert "another training" in capsys.readouterr().err
+    assert "another training (recipe.seed 0 -> 1)" in capsys.readouterr().err
+    # a run that failed before any member was saved does not block its folder
+    assert train.main(["--data", str(folder), "--out", str(tmp_path / "r2"), *small, "--lr", "-1"]) == 2
+    capsys.readouterr()
+    (tmp_path / "r2" / "members").mkdir(parents=True)
+    assert train.main(["--data", str(folder), "--out", str(tmp_path / "r2"), *small[:2], "--steps", "1",
+                       *small[4:]]) == 0
     for flag, bad in (("--members", "0"), ("--lr", "-1"), ("--steps", "0")):
         assert train.main(["--data", str(folder), "--out", str(tmp_path / "bad"), *small, flag, bad]) == 2
         assert flag in capsys.readouterr().err

@@ -175,7 +175,7 @@ def test_train_command_on_synthetic_handovers(tmp_path, capsys):
     from jaxho import control, robots, train
 
     out = tmp_path / "syn"
-    small = ["--hidden", "8", "--steps", "2", "--batch", "4", "--val-frac", "0.34", "--quiet"]
+    small = ["--hidden", "8", "--steps", "2", "--batch", "4", "--val-fraction", "0.34", "--quiet"]
     assert train.main(["--synthetic", "6", "--out", str(out), *small]) == 0
     assert json.loads(capsys.readouterr().out)["out"] == str(out / "predictor")
     pred = load_synthetic_predictor(out / "predictor")
@@ -186,7 +186,18 @@ def test_train_command_on_synthetic_handovers(tmp_path, capsys):
     assert ctrl.model.params is pred
     assert train.main(["--synthetic", "6", "--out", str(out), *small]) == 2  # never overwrites
     assert "exists" in capsys.readouterr().err
+    import shutil
+
+    shutil.rmtree(out / "predictor")  # as if interrupted after the run: the same command resumes and finishes
+    assert train.main(["--synthetic", "6", "--out", str(out), *small]) == 0
+    again = load_synthetic_predictor(out / "predictor")
+    for a, b in zip(jax.tree_util.tree_leaves(again.params), jax.tree_util.tree_leaves(pred.params)):
+        np.testing.assert_array_equal(a, b)
+    shutil.rmtree(out / "predictor")  # another recipe never continues this run
+    assert train.main(["--synthetic", "6", "--out", str(out), *small, "--steps", "3"]) == 2
+    assert "another training (recipe.steps 2 -> 3)" in capsys.readouterr().err
     for extra, flag in ((["--hidden", "0"], "--hidden"), (["--scene", '{"nope": 1}'], "--scene"),
+                        (["--scene", "[1]"], "--scene"), (["--scene", '{"sensor": {"nope": 1}}'], "--scene"),
                         (["--data", str(tmp_path / "x.npz")], "--synthetic")):
         assert train.main(["--synthetic", "6", "--out", str(tmp_path / "bad"), *small, *extra]) == 2
         assert flag in capsys.readouterr().err
