@@ -160,13 +160,14 @@ def run(seed: int = 7, data: str | None = None, motion: int = 0, model_path: Pat
         hands = np.asarray(ds.clean[0]).reshape(-1, 4, 3)[: int(L), [1, 3]]  # past the stop clean is 0-padded;
         # the replay holds the last sample instead
         box_width = float(ds.box_width[0])
-        source = f"synthetic motion (seed {seed}" + ("" if sensor == "default" else f", {sensor} tracker") + ")"
+        source = (f"synthetic motion (seed {seed}" + ("" if sensor == "default" else f", {sensor} tracker")
+                  + f"), predictor {model_path}")
     else:
         x, R, t, y_seq, y_true, hands, box_width = real_motion(data, motion, CKPT / "dynamic_handover_lstm")
         lm, L = jnp.asarray(x), jnp.asarray(len(x))
         R, t, y_true = jnp.asarray(R), jnp.asarray(t), jnp.asarray(y_true)
         model = precomputed_model(y_seq)
-        source = f"real motion {motion} of {data}"
+        source = f"real motion {motion} of {data}, predictor {CKPT / 'dynamic_handover_lstm'}"
     n_samples = int(L)
     t_stop = (n_samples - 1) / 15.0
     duration = t_stop + scfg.tail

@@ -660,6 +660,13 @@ def _tf_step(module, params, cache, feat):
     return jax.vmap(one)(params, cache)  # (cache, (K, n_out))
 
 
+def _text(path: Path) -> str:
+    try:
+        return path.read_text()
+    except (OSError, UnicodeDecodeError):
+        return ""
+
+
 def load_predictor(path: str | Path) -> HandoverPredictor:
     """Load a predictor checkpoint folder written by :func:`save_predictor`."""
     path = Path(path)
@@ -671,6 +678,10 @@ def load_predictor(path: str | Path) -> HandoverPredictor:
                     "jaxho.mimic.train.load_mapping; not a handover-point predictor)")
         elif (path / "predictor" / "config.json").is_file():
             hint = f" (a `jaxho train` output folder: the predictor is {path / 'predictor'})"
+        elif (path / "params.msgpack").is_file() and '"target_config"' in _text(path / "config.json"):
+            hint = (" (this is a synthetic-scene predictor, the controller's (jaxho.synthetic_predictor, for "
+                    "`jaxho demo --model`); `jaxho train --data handovers_dev.npz --out DIR` trains a "
+                    "handover-point predictor into DIR/predictor)")
         elif (path / "params.msgpack").is_file() or (path / "model" / "params.msgpack").is_file():
             hint = (" (this is a jaxho.checkpoint model or run directory, as `jaxho train` writes for prepared arrays: "
                     "a network with its own outputs, loaded with jaxho.checkpoint.load_model; `jaxho train --data "

@@ -523,8 +523,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"jaxho train: error: --out: {e}", file=sys.stderr)
             return 2
         except KeyboardInterrupt:
-            print(f"jaxho train: interrupted; the finished members are in {out / 'members'}: the same command "
-                  "resumes from them", file=sys.stderr)
+            done = sorted((out / "members").glob("member_*.npz")) if (out / "members").is_dir() else []
+            print("jaxho train: interrupted; " + (f"{len(done)} finished member(s) in {out / 'members'}: the same "
+                  "command resumes from them" if done else "no member had finished (each takes a while); the same "
+                  "command starts again"), file=sys.stderr)
             return 130
 
 

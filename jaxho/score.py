@@ -138,8 +138,14 @@ def main(argv: list[str] | None = None) -> int:
         name = name if name not in rows else str(path)  # two folders of one name: full paths
         rows[name] = errors_by_share(pred, task, progress)
         trained = pred.info.get("trained_on")  # load_predictor refuses an info that is not an object
-        if trained:
-            print(f"  note: {Path(path).name} was trained on {trained}; any of those motions scored here is in sample",
+        targs = pred.info.get("args") if isinstance(pred.info.get("args"), dict) else {}
+        held_out = (args.split == "val" and targs.get("fit_all") is False and targs.get("salt") == args.salt
+                    and targs.get("val_fraction") == args.val_fraction)
+        if held_out:
+            print(f"  note: {name} was trained on the other motions of this split: every motion scored here is "
+                  "held out", flush=True)
+        elif trained:
+            print(f"  note: {name} was trained on {trained}; any of those motions scored here is in sample",
                   flush=True)
     shares = [f"{round(f * 100)} %" for f in real.FRACTIONS]
     width = max(len(k) for k in rows)

@@ -231,6 +231,11 @@ def load_synthetic_predictor(path: str | os.PathLike = DEFAULT_PATH) -> Syntheti
     statistics; the network computes in its config dtype, float32).
     """
     path = Path(path)
+    if (path / "params.npz").is_file() and not (path / "params.msgpack").is_file():
+        raise checkpoint.CheckpointError(
+            f"{path} is a real-data handover-point predictor (jaxho.predict.load_predictor, for `jaxho score`), "
+            "not a synthetic-scene predictor: `jaxho demo --model` takes one of those (`jaxho train --synthetic N` "
+            "writes one); `jaxho demo --data PATH --motion K` replays a real motion with the shipped real-data LSTM")
     model, params, meta = checkpoint.load_model(path)
     if not isinstance(model, models.LSTMNet):
         raise checkpoint.CheckpointError(f"{path}: expected an LSTM checkpoint, got {type(model).__name__}")

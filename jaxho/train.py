@@ -640,8 +640,9 @@ def fit(
 
         import orbax.checkpoint as ocp
 
-        saved = start
-        try:
+        saved, saving = start, None
+        sigint = _DeferredSigint()  # Ctrl-C ends the loop between steps: never inside a step (its input state is
+        try:  # donated) or a checkpoint write, which left deleted arrays or half-written folders behind
             for step in range(start, cfg.steps):
                 state, metrics = train_step(state, batch_fn(step))
                 done = step + 1
@@ -660,15 +661,25 @@ def fit(
                     record(rec)
                     bar.update(done, rec)
                 if (cfg.checkpoint_every and done % cfg.checkpoint_every == 0) or last:
+                    saving = done
                     manager.save(done, args=ocp.args.StandardSave(state), force=True)
-                    saved = done
+                    saved, saving = done, None
+                if sigint.pending:
+                    raise KeyboardInterrupt
         except KeyboardInterrupt:  # Ctrl-C: keep what was trained since the last periodic checkpoint
-            if int(state.step) > saved:
-                manager.save(int(state.step), args=ocp.args.StandardSave(state), force=True)  # written in finally
-            print(f"\njaxho.train: interrupted at step {int(state.step)}; checkpoint saved in {run_dir / 'checkpoints'}, "
-                  "run the same command again to resume", file=sys.stderr)
+            try:
+                now = int(state.step)
+            except RuntimeError:  # a second Ctrl-C inside a step: its donated input is gone
+                now = None
+            if now is not None and now > saved and now != saving:
+                manager.save(now, args=ocp.args.StandardSave(state), force=True)  # written in finally
+                saved = now
+            print(f"\njaxho.train: interrupted at step {now if now is not None else '?'}; the newest checkpoint "
+                  f"(step {max(saved, saving or 0)}) is in {run_dir / 'checkpoints'}, run the same command again to "
+                  "resume", file=sys.stderr)
             raise
         finally:  # every way out of the loop: the progress line ends, pending saves are written
+            sigint.restore()
             bar.close()
             manager.wait_until_finished()
             manager.close()
@@ -676,6 +687,35 @@ def fit(
                extra={"train": cfg.to_dict(), "steps": int(state.step),
                       "final_loss": history[-1]["loss"] if history else _last_loss(log_path)})
     return state, history
+
+
+class _DeferredSigint:
+    """While alive (main thread only), a first Ctrl-C sets ``pending`` instead of raising, so the training loop
+    stops at the end of the step; the previous handler is back at once, so a second Ctrl-C interrupts at once.
+    ``restore()`` puts the previous handler back (idempotent)."""
+
+    def __init__(self):
+        import signal
+        import threading
+
+        self.pending = False
+        self._previous = None
+        if threading.current_thread() is threading.main_thread():
+            try:
+                self._previous = signal.signal(signal.SIGINT, self._on_sigint)
+            except (ValueError, OSError):  # pragma: no cover - no signals here (embedded interpreters)
+                self._previous = None
+
+    def _on_sigint(self, signum, frame):
+        self.pending = True
+        self.restore()
+
+    def restore(self) -> None:
+        import signal
+
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
 
 
 def _version() -> str:
@@ -773,12 +813,16 @@ def main(argv: list[str] | None = None) -> int:
             if v is not None:
                 tcfg[f.name] = v
         cfg = TrainConfig.from_dict(tcfg)
+        try:
+            mcfg = {"kind": args.model, **_json_arg(args.model_config)}
+            mcfg.setdefault("n_in", int(arrays["x"].shape[-1]))
+            mcfg.setdefault("n_out", int(arrays["y"].shape[-1]))
+            models.normalize_config(mcfg)
+        except (ValueError, TypeError) as e:
+            raise ValueError(f"--model-config: {e}") from None
         if cfg.schedule in ("warmup_cosine", "linear") and cfg.warmup_steps > cfg.steps // 2:
             print(f"jaxho train: note: the warm-up ({cfg.warmup_steps} steps) covers more than half of the "
                   f"{cfg.steps} steps, so the rate hardly decays; --warmup-steps sets it", file=sys.stderr)
-        mcfg = {"kind": args.model, **_json_arg(args.model_config)}
-        mcfg.setdefault("n_in", int(arrays["x"].shape[-1]))
-        mcfg.setdefault("n_out", int(arrays["y"].shape[-1]))
         loss_fn = make_loss(alpha)
         if cfg.eval_every and args.val_data is None:
             raise ValueError("--eval-every needs --val-data (the sequences to evaluate on)")
@@ -789,8 +833,9 @@ def main(argv: list[str] | None = None) -> int:
             eval_fn = dataset_eval(mcfg, val, cfg.batch_size, loss_fn, name="--val-data")
         state, hist = fit(mcfg, cfg, arrays, args.out, loss_fn=loss_fn, eval_fn=eval_fn,
                           resume=not args.no_resume, progress=not args.quiet)
-    except (ValueError, OSError, KeyError) as e:
-        print(f"jaxho train: error: {e}", file=sys.stderr)
+    except (ValueError, OSError, KeyError) as e:  # fit's messages speak of its arguments; say the flags
+        msg = str(e).replace("use another run_dir or resume=False", "use another --out or --no-resume")
+        print(f"jaxho train: error: {msg}", file=sys.stderr)
         return 2
     except FloatingPointError as e:  # the loss diverged (lr too high?); the log and checkpoints stay
         print(f"jaxho train: {e}", file=sys.stderr)

@@ -481,6 +481,13 @@ def test_train_command_on_real_handovers(tmp_path, capsys):
     assert res["n_val"] == len(va) and len(res["val_mean_m"]["predictor"]) == 5
     assert score.main(["--data", str(folder), "--checkpoint", str(out / "predictor")]) == 0
     assert "run/predictor" in capsys.readouterr().out
+    assert score.main(["--data", str(folder), "--checkpoint", str(out / "predictor"), "--split", "val",
+                       "--val-fraction", "0.5"]) == 0
+    assert "every motion scored here is held out" in capsys.readouterr().out
+    from jaxho.synthetic_predictor import load_synthetic_predictor
+
+    with pytest.raises(ValueError, match="real-data handover-point predictor"):  # `jaxho demo --model` says so
+        load_synthetic_predictor(out / "predictor")
     with pytest.raises(ValueError, match="predictor"):  # the output folder itself: the hint names predictor/
         P.load_predictor(out)
     assert train.main(["--data", str(folder), "--out", str(out), *small]) == 2  # never overwrites

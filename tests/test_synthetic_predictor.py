@@ -182,6 +182,10 @@ def test_train_command_on_synthetic_handovers(tmp_path, capsys):
     rec = pred.config["extra"]["training"]
     assert rec["n_motions"] == 6 and rec["n_val"] == 2 and rec["recipe"]["hidden"] == 8
     assert set(rec["val_errors_by_share"]) >= {"shares", "goal"}
+    from jaxho import predict
+
+    with pytest.raises(ValueError, match="synthetic-scene predictor"):  # `jaxho score --checkpoint` says so
+        predict.load_predictor(out / "predictor")
     ctrl = control.Controller(robots.load("nextage"), pred.streaming_model(), control.ControllerConfig())
     assert ctrl.model.params is pred
     assert train.main(["--synthetic", "6", "--out", str(out), *small]) == 2  # never overwrites

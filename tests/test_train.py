@@ -262,6 +262,39 @@ def test_fit_resume_is_exact_and_logs(tmp_path):
         train.fit(MCFG, cfg, dict(data, y=data["y"][:, :3]), tmp_path / "bad", progress=False)
 
 
+def test_a_real_ctrl_c_stops_between_steps(tmp_path, capsys):
+    """A SIGINT during a step (here: while its batch is drawn) lets the step finish, saves it and then stops, so
+    nothing is lost and no donated state is touched; a second Ctrl-C would interrupt at once (the handler is
+    back); resuming gives the uninterrupted run."""
+    import os
+    import signal
+    import threading
+
+    assert threading.current_thread() is threading.main_thread()  # pytest (and xdist workers) run tests there
+    data = _data()
+    cfg = train.TrainConfig(lr=1e-2, steps=8, batch_size=8, checkpoint_every=100, log_every=1, warmup_steps=2)
+    full, _ = train.fit(MCFG, cfg, data, tmp_path / "full", progress=False)
+    before = signal.getsignal(signal.SIGINT)
+
+    def batches(step):
+        if step == 4 and not (tmp_path / "hit").exists():
+            (tmp_path / "hit").touch()
+            os.kill(os.getpid(), signal.SIGINT)
+            assert signal.getsignal(signal.SIGINT) is before  # a second Ctrl-C interrupts at once
+        return train.sample_batch(data, cfg.batch_size, cfg.seed, step)
+
+    with pytest.raises(KeyboardInterrupt):
+        train.fit(MCFG, cfg, batches, tmp_path / "run", progress=False)
+    assert "interrupted at step 5" in capsys.readouterr().err  # step 5 (index 4) finished first
+    assert signal.getsignal(signal.SIGINT) is before
+    mngr = open_manager(tmp_path / "run" / "checkpoints")
+    assert mngr.latest_step() == 5
+    mngr.close()
+    resumed, _ = train.fit(MCFG, cfg, batches, tmp_path / "run", progress=False)
+    for a, b in zip(jax.tree.leaves(full.params), jax.tree.leaves(resumed.params)):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_ctrl_c_saves_a_checkpoint_and_a_finished_run_keeps_its_result(tmp_path, capsys):
     """Ctrl-C (a KeyboardInterrupt in the loop) saves the state of the last finished step before it propagates,
     so nothing since the last periodic checkpoint is lost; resuming gives the uninterrupted run. Re-running a
@@ -340,7 +373,8 @@ def test_refused_or_damaged_run_directories(tmp_path, capsys):
     for extra, msg in ((["--out", str(tmp_path / "file")], "file"),
                        (["--out", str(tmp_path / "c1"), "--train-config", '{"lr": "0.1"}'], "lr"),
                        (["--out", str(tmp_path / "c2"), "--grad-clip", "nan"], "grad_clip"),
-                       (["--out", str(tmp_path / "c3"), "--model-config", '{"hidden": -3}'], "hidden"),
+                       (["--out", str(tmp_path / "c3"), "--model-config", '{"hidden": -3}'], "--model-config: "),
+                       (["--out", str(tmp_path / "c6"), "--model-config", '{"hiden": 8}'], "--model-config: "),
                        (["--out", str(tmp_path / "c4"), "--eval-every", "1"], "--val-data")):
         assert train.main(base + extra) == 2, extra
         assert msg in capsys.readouterr().err
