@@ -201,13 +201,15 @@ def fresh_output(out, subs: tuple[str, ...]) -> None:
             raise ValueError(f"--out: {p / sub} exists; give another --out or remove it")
 
 
-def replace_from_flags(cfg, **changes):
+def replace_from_flags(cfg, flags: dict | None = None, **changes):
     """``dataclasses.replace(cfg, **changes)`` for command-line overrides: a field's ValueError (messages start
-    with the field's name) is re-raised naming its flag, ``--field-name: ...``."""
+    with the field's name) is re-raised naming its flag, ``--field-name: ...``, or ``--{flags[field]}`` for a
+    field whose flag has another name."""
     try:
         return dataclasses.replace(cfg, **changes)
     except ValueError as e:
-        raise ValueError(f"--{str(e).split()[0].replace('_', '-')}: {e}") from None
+        field = str(e).split()[0]
+        raise ValueError(f"--{(flags or {}).get(field, field.replace('_', '-'))}: {e}") from None
 
 
 def dict_differences(a: dict, b: dict, prefix: str = "") -> list[str]:
@@ -221,3 +223,14 @@ def dict_differences(a: dict, b: dict, prefix: str = "") -> list[str]:
         elif va != vb:
             out.append(f"{prefix}{k}" if k.endswith("motions") else f"{prefix}{k} {va!r} -> {vb!r}")
     return out
+
+
+def run_key(**fields) -> dict:
+    """What identifies a training run for resuming it: ``fields`` (JSON-able) plus the precision mode and the
+    jaxho version, normalised through JSON so that it compares equal to a stored copy. A saved run is continued
+    only under an equal key (the train commands' resume guards)."""
+    import json
+
+    from jaxho import __version__
+
+    return json.loads(json.dumps({**fields, "x64": bool(jax.config.jax_enable_x64), "jaxho": __version__}))

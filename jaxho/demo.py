@@ -82,6 +82,7 @@ def real_scene(task, motion: int, predictor, spot=None, tau: float | None = 1.5)
     import jax.numpy as jnp
 
     from jaxho.data import targets as tg
+    from jaxho.data.sensor import hold_last_valid
     from jaxho.data.synthetic import SceneConfig
 
     if spot is None:
@@ -120,11 +121,11 @@ def real_scene(task, motion: int, predictor, spot=None, tau: float | None = 1.5)
     # and reaches the handover point at the handover frame (between the two hands it lay ~0.5 m off the point and
     # the robot never touched it); the replay's "hands" are the box's two sides, as the robot grasps them
     hand = x.reshape(L, 4, 3)[:, 3]
-    ok = np.flatnonzero(tracked_ok(hand, np))  # the predictors' gate: NaN and coordinates beyond MAX_COORD
-    if len(ok):  # dropouts hold the last tracked sample (the first one before it)
-        hand = hand[ok[np.clip(np.searchsorted(ok, np.arange(L), side="right") - 1, 0, None)]]
+    hand = np.where(tracked_ok(hand, np)[:, None], hand, np.nan)  # the predictors' gate: NaN and beyond MAX_COORD
+    hand = np.asarray(hold_last_valid(hand), np.float64)  # dropouts hold the last tracked sample (the first before)
+    if np.all(np.isfinite(hand)):
         centre = to_robot(hand + (point - hand[-1]))
-    else:
+    else:  # the hand was never tracked
         centre = np.repeat(to_robot(point)[None], L, 0)
     hands = np.stack([centre + [0, -half, 0], centre + [0, half, 0]], 1)  # (L, 2, 3): the robot's left, right
     return x, R, t, y_seq, y_true, hands, 2 * half

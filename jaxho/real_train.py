@@ -27,7 +27,7 @@ import optax
 from jaxho import models
 from jaxho import predict as P
 from jaxho._checks import (check_field_types, dict_differences, ensure_out_dir, finite_at_least, fresh_output,
-                           replace_from_flags)
+                           replace_from_flags, run_key)
 from jaxho.data import real
 
 
@@ -382,8 +382,6 @@ def _run_key(kind, recipe, task_tr, task_va) -> dict:
     """What makes two trainings the same (a saved member is reused only by such a run)."""
     import hashlib
 
-    from jaxho import __version__
-
     def digest(task):
         h = hashlib.sha256()
         for name, x, t in zip(task.names, task.inputs, task.targets):
@@ -392,9 +390,8 @@ def _run_key(kind, recipe, task_tr, task_va) -> dict:
             h.update(np.ascontiguousarray(t, np.float32).tobytes())
         return h.hexdigest()
 
-    return json.loads(json.dumps({
-        "kind": kind, "recipe": dataclasses.asdict(recipe), "train_motions": digest(task_tr),
-        "val_motions": digest(task_va), "x64": bool(jax.config.jax_enable_x64), "jaxho": __version__}))
+    return run_key(kind=kind, recipe=dataclasses.asdict(recipe), train_motions=digest(task_tr),
+                   val_motions=digest(task_va))
 
 
 def _save_member(path: Path, params, info: dict, key: dict) -> None:
@@ -485,12 +482,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         over = {k: getattr(args, k) for k in ("members", "steps", "hidden", "batch", "lr", "wd", "seed")
                 if getattr(args, k) is not None}
-        recipe = replace_from_flags(Recipe.shipped(args.model), **{k: v for k, v in over.items() if k != "wd"})
-        if "wd" in over:  # its flag is --weight-decay, as in the other train commands
-            try:
-                recipe = dataclasses.replace(recipe, wd=over["wd"])
-            except ValueError as e:
-                raise ValueError(f"--weight-decay: {e}") from None
+        recipe = replace_from_flags(Recipe.shipped(args.model), {"wd": "weight-decay"}, **over)
         fresh_output(out, ("predictor",))
         try:
             task = real.load_task(args.data)
@@ -551,10 +543,8 @@ def _train_and_write(args, recipe: Recipe, task, tr, va, out: Path, log) -> int:
     os.replace(tmp, out / "predictor")  # whole or not at all: an interrupted save leaves no half predictor
     pred = P.load_predictor(out / "predictor")
     errs = score.errors_by_share(pred, task_va)
-    mean_pt = task_tr.targets.mean(0)
-    base = {"mean handover point (training motions)": real.evaluate(task_va, lambda x: mean_pt)["mean"],
-            "most-moved hand": real.evaluate(task_va, real.most_moved_hand)["mean"]}
-    rows = {"predictor": errs.mean(1), **base}
+    base = score.baselines(task_va, mean_point=task_tr.targets.mean(0))
+    rows = {"predictor": errs.mean(1), **{k: e.mean(1) for k, e in base.items()}}
     log(f"validation ({len(va)} motions{', in sample' if args.fit_all else ''}), mean error in cm at "
         + " / ".join(f"{f:.0%}" for f in real.FRACTIONS) + ":")
     for name, v in rows.items():

@@ -50,11 +50,14 @@ def errors_by_share(pred, task: real.HandoverTask, progress=None) -> np.ndarray:
     return errors_at_shares(task, preds)
 
 
-def baselines(task: real.HandoverTask) -> dict[str, np.ndarray]:
-    """The two reference baselines on ``task``: name → (len(real.FRACTIONS), M) errors in metres."""
-    mean_pt = task.targets.mean(0)
+def baselines(task: real.HandoverTask, mean_point=None) -> dict[str, np.ndarray]:
+    """The two reference baselines on ``task``: name → (len(real.FRACTIONS), M) errors in metres. ``mean_point``:
+    the constant prediction (3,), e.g. the training motions' mean; default the mean of ``task``'s own points."""
+    held = mean_point is not None
+    mean_pt = np.asarray(mean_point) if held else task.targets.mean(0)
     return {
-        "mean handover point (in sample)": real.evaluate(task, lambda x: mean_pt)["errors"],
+        f"mean handover point ({'training motions' if held else 'in sample'})":
+            real.evaluate(task, lambda x: mean_pt)["errors"],
         "most-moved hand": real.evaluate(task, real.most_moved_hand)["errors"],
     }
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from jaxho import train
 from jaxho._checks import (check_field_types, dict_differences, ensure_out_dir, finite_at_least, fresh_output,
-                           replace_from_flags)
+                           replace_from_flags, run_key)
 from jaxho.data import batching, synthetic
 from jaxho.data import targets as targets_lib
 
@@ -175,8 +175,6 @@ def main(argv: list[str] | None = None) -> int:
     import shutil
     import sys
 
-    from jaxho import __version__
-
     args = build_parser().parse_args(argv)
     out = Path(args.out)
     try:
@@ -188,9 +186,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.scene is not None:
             scene_note, scene = _scene(args.scene)
         fresh_output(out, ("predictor",))
-        key = json.loads(json.dumps({"synthetic": args.synthetic, "scene": scene_note,
-                                     "recipe": dataclasses.asdict(recipe), "x64": bool(jax.config.jax_enable_x64),
-                                     "jaxho": __version__}))
+        key = run_key(synthetic=args.synthetic, scene=scene_note, recipe=dataclasses.asdict(recipe))
         key_path = out / "run_key.json"
         resume = (out / "run").exists()
         if resume:
